@@ -303,8 +303,9 @@ def _build_codebook(root: zarr.Group, db: Database, config: BuildConfig) -> None
     faces = np.concatenate([db.view_features(i, faces=True)[0] for i in range(len(db))])
     # A codebook needs several features per word; tiny stores (tests) get fewer words.
     n_words = max(1, min(config.n_words, len(faces) // 4))
-    codebook = build_codebook(faces, n_words, method=config.codebook_method, seed=0)
-    write_codebook(root, codebook.words, codebook.method, codebook.params)
+    codebook = build_codebook(faces, n_words, method=config.codebook_method, seed=0,
+                              descriptor=config.codebook_descriptor)
+    write_codebook(root, codebook)
     from cgdb_mj.views import viewpoints
 
     bags = np.stack([pack_bags(codebook.bags(*db.view_features(i))) for i in range(len(db))])

@@ -15,8 +15,15 @@ sums as a sparse vector-matrix product). Its memory is about 4 float32 and 2 int
 edge (plus the input graph): 10⁵ features × 501 edges ≈ 1.2 GB, about 2 GB at the peak. The kNN
 graph (`knn_graph`) is exact brute force: O(n² · 128) flops, minutes for 10⁵ features.
 
-Quantisation: a descriptor's word is its nearest word (Euclidean); a view's bag of words is
-binary (presence/absence, [26] in the paper).
+Descriptor space: words live in RootSIFT space by default (``descriptor="rootsift"``: each SIFT
+descriptor L1-normalised, then square-rooted, so Euclidean distance between words is the Hellinger
+distance between gradient histograms; Arandjelović & Zisserman 2012). On the PSB train split this
+raises CapSet_π's nearest-neighbour precision from 0.58 to 0.61 with the same 1500 words
+(``benchmarks/results``); ``descriptor="sift"`` clusters raw SIFT as the paper did. Features are
+stored raw; the codebook applies its transform when it is built and when it quantises.
+
+Quantisation: a descriptor's word is its nearest word (Euclidean, in the codebook's descriptor
+space); a view's bag of words is binary (presence/absence, [26] in the paper).
 """
 
 from __future__ import annotations
@@ -42,18 +49,43 @@ DESCRIPTOR_DIM = 128
 # float64 distance matrix stays near 16 MB for 1500 words.
 _QUANTIZE_BLOCK = 1024
 
+DESCRIPTOR_SPACES = ("rootsift", "sift")
+"""Descriptor spaces a codebook can cluster and quantise in (see the module docstring)."""
+
+
+def root_sift(descriptors: np.ndarray) -> np.ndarray:
+    """(n, 128) float32 RootSIFT of (n, 128) non-negative SIFT descriptors: sqrt(d / sum(d)); an
+    all-zero descriptor stays zero. Unit L2 norm rows."""
+    x = np.asarray(descriptors, dtype=np.float32)
+    if (x < 0).any():
+        raise CgdbInputError("RootSIFT needs SIFT descriptors >= 0: these have negative entries")
+    total = x.sum(axis=1, keepdims=True)
+    return np.sqrt(np.divide(x, total, out=np.zeros_like(x), where=total > 0))
+
+
+def to_descriptor_space(descriptors: np.ndarray, descriptor: str) -> np.ndarray:
+    """Raw SIFT descriptors (n, 128) in the codebook space ``descriptor`` (one of DESCRIPTOR_SPACES)."""
+    if descriptor == "rootsift":
+        return root_sift(descriptors)
+    if descriptor == "sift":
+        return np.asarray(descriptors)
+    raise CgdbInputError(f"descriptor={descriptor!r}: use one of {DESCRIPTOR_SPACES}")
+
 
 @dataclass(frozen=True, eq=False)
 class Codebook:
     """Visual words for quantising SIFT descriptors.
 
-    words: (k, 128) float32, read-only. method: "affinity_propagation" or "kmeans". params: the
-    resolved build parameters and outcomes (JSON-serialisable values; `dict(codebook.params)`).
+    words: (k, 128) float32, read-only, in the space ``descriptor`` ("rootsift" or "sift"; raw
+    SIFT descriptors given to `quantize` and `bags` are taken there first). method:
+    "affinity_propagation" or "kmeans". params: the resolved build parameters and outcomes
+    (JSON-serialisable values; `dict(codebook.params)`).
     """
 
     words: np.ndarray
     method: str
     params: Mapping[str, object] = field(default_factory=dict)
+    descriptor: str = "rootsift"
 
     def __post_init__(self) -> None:
         words = np.array(self.words, dtype=np.float32, copy=True)
@@ -63,6 +95,8 @@ class Codebook:
             )
         if not np.isfinite(words).all():
             raise CgdbInputError("codebook words contain NaN or inf: rebuild the codebook from finite features")
+        if self.descriptor not in DESCRIPTOR_SPACES:
+            raise CgdbInputError(f"codebook descriptor={self.descriptor!r}: use one of {DESCRIPTOR_SPACES}")
         words.setflags(write=False)
         object.__setattr__(self, "words", words)
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
@@ -73,8 +107,10 @@ class Codebook:
         return self.words.shape[0]
 
     def quantize(self, descriptors: np.ndarray) -> np.ndarray:
-        """(n,) int32 index of the nearest word (Euclidean; ties to the lower index) of each of (n, 128) descriptors."""
-        return nearest_rows(_check_features(descriptors, "descriptors", allow_empty=True), self.words)
+        """(n,) int32 index of the nearest word (Euclidean in the codebook's space; ties to the lower
+        index) of each of (n, 128) raw SIFT descriptors."""
+        x = _check_features(descriptors, "descriptors", allow_empty=True)
+        return nearest_rows(to_descriptor_space(x, self.descriptor), self.words)
 
     def bags(self, descriptors: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """(n_views, k) bool binary bags of words: word j is present in view v.
@@ -409,10 +445,11 @@ def build_codebook_ap(
     convergence_iter: int = 15,
     max_searches: int = 16,
     seed: int = 0,
+    descriptor: str = "rootsift",
 ) -> Codebook:
     """The paper's codebook: affinity propagation on the features' kNN graph, words = cluster means.
 
-    features: (n, 128) SIFT descriptors. The preference is p = q · median(edge similarities)
+    features: (n, 128) raw SIFT descriptors, clustered in the space ``descriptor``. The preference is p = q · median(edge similarities)
     (negative), and q is searched (bracketing by factors of 4, then regula falsi on the cluster
     count against log q) until the number of clusters is within `tolerance` of n_words, or
     `max_searches` affinity propagation runs have been made (then the closest count is kept,
@@ -420,7 +457,7 @@ def build_codebook_ap(
     the nearest exemplar. params records the preference, the cluster count, iterations and the
     search's history.
     """
-    x = _check_features(features, "features")
+    x = to_descriptor_space(_check_features(features, "features"), descriptor)
     target = operator.index(n_words)
     if not 1 <= target <= len(x):
         raise CgdbInputError(f"n_words={n_words}: give between 1 and the number of features ({len(x)})")
@@ -496,7 +533,7 @@ def build_codebook_ap(
         "search": [[q, c] for q, c in history],
         "seed": seed,
     }
-    return Codebook(words, "affinity_propagation", params)
+    return Codebook(words, "affinity_propagation", params, descriptor)
 
 
 def build_codebook_kmeans(
@@ -507,11 +544,13 @@ def build_codebook_kmeans(
     batch_size: int = 4096,
     n_init: int = 3,
     max_iter: int = 100,
+    descriptor: str = "rootsift",
 ) -> Codebook:
-    """The fast alternative: scikit-learn's MiniBatchKMeans (seeded) on (n, 128) features; words = its centres."""
+    """The fast alternative: scikit-learn's MiniBatchKMeans (seeded) on (n, 128) raw SIFT features
+    taken to the space ``descriptor``; words = its centres."""
     from sklearn.cluster import MiniBatchKMeans
 
-    x = _check_features(features, "features")
+    x = to_descriptor_space(_check_features(features, "features"), descriptor)
     k = operator.index(n_words)
     if not 1 <= k <= len(x):
         raise CgdbInputError(f"n_words={n_words}: give between 1 and the number of features ({len(x)})")
@@ -520,15 +559,21 @@ def build_codebook_kmeans(
     ).fit(np.asarray(x, dtype=np.float32))
     params = {"n_words": k, "n_features": len(x), "batch_size": batch_size, "n_init": n_init,
               "max_iter": max_iter, "inertia": float(km.inertia_), "seed": seed}
-    return Codebook(km.cluster_centers_, "kmeans", params)
+    return Codebook(km.cluster_centers_, "kmeans", params, descriptor)
 
 
 def build_codebook(
-    features: np.ndarray, n_words: int = 1500, *, method: str = "affinity_propagation", seed: int = 0
+    features: np.ndarray,
+    n_words: int = 1500,
+    *,
+    method: str = "affinity_propagation",
+    seed: int = 0,
+    descriptor: str = "rootsift",
 ) -> Codebook:
-    """About n_words words from (n, 128) features; method "affinity_propagation" (the paper's) or "kmeans"."""
+    """About n_words words from (n, 128) raw SIFT features; method "affinity_propagation" (the
+    paper's) or "kmeans"; ``descriptor`` the space they are clustered in ("rootsift" or "sift")."""
     if method == "affinity_propagation":
-        return build_codebook_ap(features, n_words, seed=seed)
+        return build_codebook_ap(features, n_words, seed=seed, descriptor=descriptor)
     if method == "kmeans":
-        return build_codebook_kmeans(features, n_words, seed=seed)
+        return build_codebook_kmeans(features, n_words, seed=seed, descriptor=descriptor)
     raise CgdbInputError(f"method={method!r}: use 'affinity_propagation' or 'kmeans'")

@@ -15,7 +15,7 @@ scales/          factors (S,), approx_radius, max_radius, mass (N, S), center_of
 rejected/        name, source, reason (R,): models that could not be made simulable
 views/           directions (60, 3); features (n, 128) uint8 SIFT of the 60 views, CSR by view
                  (feature_offsets (N * 60 + 1,)); face_features of the 6 bounding-box-face views
-codebook/        words (k, 128) float32; attrs method, params
+codebook/        words (k, 128) float32; attrs method, descriptor ("rootsift" | "sift"), params
 bags/            packed (N, 60, w) uint64 binary bags of words, sizes (N, 60)
 caps/<i>/        packed (N, 60, w) CapSet at the i-th of attrs["omegas"], sizes (N, 60)
 grasps/          offsets (N * S + 1,) CSR by (model, scale); T_object_palm (G, 4, 4) pre-grasp
@@ -52,8 +52,9 @@ class BuildConfig:
     """Everything that decides a store's content; written into its attrs.
 
     ``max_faces``: meshes with more faces are decimated to this many before anything else (None:
-    keep them whole); the default database uses it to stay small. ``n_words`` and
-    ``codebook_method`` ("affinity_propagation", the paper's, or "kmeans") make the codebook.
+    keep them whole); the default database uses it to stay small. ``n_words``,
+    ``codebook_method`` ("affinity_propagation", the paper's, or "kmeans") and
+    ``codebook_descriptor`` ("rootsift" or the paper's raw "sift") make the codebook.
     """
 
     scales: tuple[float, ...] = SCALES
@@ -65,6 +66,7 @@ class BuildConfig:
     sift: SiftParams = field(default_factory=SiftParams)
     n_words: int = 1500
     codebook_method: str = "affinity_propagation"
+    codebook_descriptor: str = "rootsift"
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def to_dict(self) -> dict:
@@ -165,10 +167,12 @@ def write_views(root: zarr.Group, records: list[dict], directions: np.ndarray, f
     g.attrs["face_views"] = face_counts
 
 
-def write_codebook(root: zarr.Group, words: np.ndarray, method: str, params: dict) -> None:
+def write_codebook(root: zarr.Group, codebook) -> None:
+    """The codebook (cgdb_mj.codebook.Codebook): its words, method, descriptor space and params."""
     g = root.require_group("codebook")
-    write_array(g, "words", np.asarray(words, np.float32))
-    g.attrs.update({"method": method, "params": json.loads(json.dumps(dict(params), default=str))})
+    write_array(g, "words", np.asarray(codebook.words, np.float32))
+    g.attrs.update({"method": codebook.method, "descriptor": codebook.descriptor,
+                    "params": json.loads(json.dumps(dict(codebook.params), default=str))})
 
 
 def write_bags(root: zarr.Group, packed: np.ndarray, directions: np.ndarray) -> None:
@@ -320,7 +324,9 @@ class Database:
 
         self._need("codebook")
         g = self.root["codebook"]
-        return Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]))
+        # Stores written before codebooks had a descriptor space clustered raw SIFT.
+        return Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]),
+                        str(g.attrs.get("descriptor", "sift")))
 
     def bags(self) -> np.ndarray:
         """Packed binary bags of words of every model's 60 views, (N, 60, w) uint64."""

@@ -12,6 +12,14 @@ CapSet and a Cap, eq. (1): D(A, b) = min over a ∈ A of J(a, b). Between two Ca
 D(A, B) = min over a ∈ A, b ∈ B of J(a, b), the distance of their closest pair of caps, so
 D(A, B) = D(B, A) and D(A, A) = 0 (it is not a metric: the triangle inequality fails).
 
+A ``prior`` (words, >= 0; 0 gives eq. (3) exactly) adds that many phantom words to every union:
+J_p(a, b) = 1 − |a ∩ b| / (|a ∪ b| + p). Eq. (3) rates two bags of 3 words sharing 2 as close as two
+bags of 300 sharing 200, so with single views (Ω = 0, about 22 words a view, a tenth of views
+under 10) eq. (2)'s minimum over 3600 pairs of caps is often won by a chance match of two tiny
+bags; the prior shrinks small bags' similarities towards 0. On the PSB train split it raises
+CapSet_0's nearest-neighbour precision from 0.30 to 0.44 with p = 20 and leaves Ω ≥ π within
+±0.01 (``benchmarks/results``).
+
 View directions are unit vectors (n_views, 3) from the model's centre towards the viewpoint, in
 the object frame; solid angles are in steradians.
 """
@@ -201,31 +209,43 @@ def distinguishable_omegas(directions: np.ndarray, nominal: tuple[float, ...] = 
     return tuple(chosen)
 
 
-def jaccard(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Eq. (3): (...) float64 Jaccard distance of (..., w) uint64 bitsets, broadcasting; J(∅, ∅) = 0."""
+def jaccard(a: np.ndarray, b: np.ndarray, prior: float = 0.0) -> np.ndarray:
+    """Eq. (3): (...) float64 Jaccard distance of (..., w) uint64 bitsets, broadcasting; J(∅, ∅) = 0.
+    ``prior`` > 0 (words): the shrunk distance 1 − |a ∩ b| / (|a ∪ b| + prior) (module docstring)."""
     a = _check_packed(a, "bitsets")
     b = _check_packed(b, "bitsets")
+    prior = check_prior(prior)
     inter = np.bitwise_count(a & b).sum(axis=-1, dtype=np.int64)
     union = np.bitwise_count(a | b).sum(axis=-1, dtype=np.int64)
-    return _jaccard_from_counts(inter, union)
+    return jaccard_from_counts(inter, union, prior)
 
 
-def _jaccard_from_counts(inter: np.ndarray, union: np.ndarray) -> np.ndarray:
+def check_prior(prior: float) -> float:
+    """The Jaccard prior as a float, or CgdbInputError unless it is finite and >= 0 (words)."""
+    p = float(prior)
+    if not (math.isfinite(p) and p >= 0):
+        raise CgdbInputError(f"prior={prior!r}: give a finite number of words >= 0 (0 is eq. (3))")
+    return p
+
+
+def jaccard_from_counts(inter: np.ndarray, union: np.ndarray, prior: float = 0.0) -> np.ndarray:
+    """(...) float64 distances from intersection and union counts (...) of bitsets (see `jaccard`)."""
     out = np.zeros(np.shape(union), dtype=np.float64)
-    np.divide(union - inter, union, out=out, where=union > 0)
+    denominator = np.add(union, prior, dtype=np.float64)
+    np.divide(denominator - inter, denominator, out=out, where=denominator > 0)
     return out
 
 
-def capset_cap_distance(capset: np.ndarray, cap: np.ndarray) -> np.ndarray:
+def capset_cap_distance(capset: np.ndarray, cap: np.ndarray, prior: float = 0.0) -> np.ndarray:
     """Eq. (1): D(A, b) = min over a ∈ A of J(a, b). capset (..., m, w), cap (..., w) uint64 → (...) float64."""
-    return jaccard(capset, np.asarray(cap)[..., None, :]).min(axis=-1)
+    return jaccard(capset, np.asarray(cap)[..., None, :], prior).min(axis=-1)
 
 
-def capset_distance(capset_a: np.ndarray, capset_b: np.ndarray) -> np.ndarray:
+def capset_distance(capset_a: np.ndarray, capset_b: np.ndarray, prior: float = 0.0) -> np.ndarray:
     """Eq. (2): D(A, B) = min over a ∈ A, b ∈ B of J(a, b). (..., m, w) and (..., n, w) uint64 → (...) float64."""
     a = np.asarray(capset_a)[..., :, None, :]
     b = np.asarray(capset_b)[..., None, :, :]
-    return jaccard(a, b).min(axis=(-2, -1))
+    return jaccard(a, b, prior).min(axis=(-2, -1))
 
 
 def best_view(cap: np.ndarray, capset: np.ndarray) -> np.ndarray:
@@ -295,16 +315,19 @@ def _row_sums(counts: np.ndarray) -> np.ndarray:
     return total.view(np.int64)
 
 
-def _best_similarities(c: np.ndarray, c_size: int, m: np.ndarray, sizes: np.ndarray | None) -> np.ndarray:
-    """(n_models,) max over caps j of |c ∩ m[i, j]| / |c ∪ m[i, j]| = 1 − J, for a non-empty c of c_size bits.
+def _best_similarities(
+    c: np.ndarray, c_size: int, m: np.ndarray, sizes: np.ndarray | None, prior: float
+) -> np.ndarray:
+    """(n_models,) max over caps j of |c ∩ m[i, j]| / (|c ∪ m[i, j]| + prior) = 1 − J_prior, for a
+    non-empty c of c_size bits.
 
     sizes: |m| (n_models, n_caps), or None to count them in the same pass (while each block is
     still in cache after the AND). The ratios are float32 when that keeps their order exact: two
     different ratios of integers up to 64 w differ by at least 1 / (64 w)², above float32's
-    resolution for 64 w < 2¹², and equal ratios round alike.
+    resolution for 64 w < 2¹², and equal ratios round alike (float64 with a non-zero prior).
     """
     n_models, n_caps, w = m.shape
-    dtype = np.float32 if WORD_BITS * w < 1 << 12 else np.float64
+    dtype = np.float32 if WORD_BITS * w < 1 << 12 and prior == 0 else np.float64
     out = np.empty(n_models, dtype=dtype)
     flat = m.reshape(-1)
     block_models = max(1, _MATCH_BLOCK_WORDS // (n_caps * w))
@@ -330,19 +353,22 @@ def _best_similarities(c: np.ndarray, c_size: int, m: np.ndarray, sizes: np.ndar
         m_size = sizes[group:group_end].reshape(-1) if size_counts is None else _row_sums(size_counts[:n_rows])
         union = c_size - inter
         union += m_size
-        ratio = np.divide(inter, union, dtype=dtype)
+        ratio = np.divide(inter, union + prior if prior else union, dtype=dtype)
         np.maximum.reduce(ratio.reshape(-1, n_caps), axis=1, out=out[group:group_end])
     return out
 
 
-def match(cap: np.ndarray, capsets: np.ndarray, k: int = 10, *, sizes: np.ndarray | None = None) -> Match:
+def match(
+    cap: np.ndarray, capsets: np.ndarray, k: int = 10, *, sizes: np.ndarray | None = None, prior: float = 0.0
+) -> Match:
     """The k models whose CapSets are nearest to a Cap by eq. (1), each with its best view by eq. (4).
 
     cap: (w,) uint64 the sensed Cap. capsets: (n_models, n_caps, w) uint64, C-contiguous (a copy
     is made otherwise). sizes: (n_models, n_caps) int, cardinality(capsets) of these very caps
     (not of the views' bags), which a store keeps per Ω to spare the scan a popcount per word;
-    counted in the same pass when not given. One brute-force
-    pass over the store in blocks of models: |c ∩ m| by popcount, |c ∪ m| = |c| + |m| − |c ∩ m|.
+    counted in the same pass when not given. prior: the Jaccard prior in words (module
+    docstring; 0, the default, is eq. (3)). One brute-force pass over the store in blocks of
+    models: |c ∩ m| by popcount, |c ∪ m| = |c| + |m| − |c ∩ m|.
     """
     c = _check_packed(cap, "the cap")
     m = _check_packed(capsets, "the CapSets")
@@ -353,6 +379,7 @@ def match(cap: np.ndarray, capsets: np.ndarray, k: int = 10, *, sizes: np.ndarra
     k = operator.index(k)
     if k < 1:
         raise CgdbInputError(f"k={k}: ask for at least one model")
+    prior = check_prior(prior)
     n_models, n_caps, w = m.shape
     k = min(k, n_models)
     if sizes is not None:
@@ -371,15 +398,15 @@ def match(cap: np.ndarray, capsets: np.ndarray, k: int = 10, *, sizes: np.ndarra
     c_size = int(np.bitwise_count(c).sum())
 
     if c_size == 0:
-        # J(∅, m) is 1 unless m is empty too (then 0): no intersections to count.
+        # J(∅, m) is 1 unless m is empty too (then 0, or 1 with a prior): no intersections to count.
         empty = (sizes if sizes is not None else cardinality(m)) == 0
-        key = np.where(empty.any(axis=1), -1.0, 0.0)
+        key = np.where(empty.any(axis=1) & (prior == 0), -1.0, 0.0)
     else:
-        key = -_best_similarities(c, c_size, m, sizes)
+        key = -_best_similarities(c, c_size, m, sizes, prior)
     # Rank by −(1 − J), whose order is exactly that of J; the k distances are then computed as
     # `jaccard` computes them.
     cut = np.partition(key, k - 1)[k - 1]
     candidates = np.flatnonzero(key <= cut)
     nearest = candidates[np.lexsort((candidates, key[candidates]))[:k]]
     chosen = m[nearest]
-    return Match(nearest.astype(np.int64), capset_cap_distance(chosen, c), best_view(c, chosen).astype(np.int64))
+    return Match(nearest.astype(np.int64), capset_cap_distance(chosen, c, prior), best_view(c, chosen).astype(np.int64))

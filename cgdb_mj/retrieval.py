@@ -155,31 +155,38 @@ def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
             "face_descriptors": np.asarray(fdesc, np.uint8), "face_offsets": np.asarray(foff), "zernike": zd}
 
 
-def capset_distance_matrix(capsets: np.ndarray, n_words: int, block: int = 8) -> np.ndarray:
-    """(N, N) eq. (2) distances between the CapSets (N, C, w) uint64 of N models: the minimum
-    Jaccard distance over all pairs of their caps. Intersections come from one float32 matrix
-    product per block of models (exact: counts stay far below 2^24)."""
-    from cgdb_mj.descriptors import unpack_bags
+def capset_distance_matrices(capsets: np.ndarray, n_words: int, priors: tuple[float, ...] = (0.0,),
+                             block: int = 8) -> list[np.ndarray]:
+    """(N, N) eq. (2) distances between the CapSets (N, C, w) uint64 of N models, one matrix per
+    Jaccard prior (``descriptors.jaccard``): the minimum distance over all pairs of their caps.
+    Intersections come from one float32 matrix product per block of models (exact: counts stay
+    far below 2^24), shared by every prior."""
+    from cgdb_mj.descriptors import jaccard_from_counts, unpack_bags
 
     n, c, _ = capsets.shape
     x = unpack_bags(capsets, n_words).astype(np.float32).reshape(n * c, n_words)
     size = x.sum(axis=1)
-    out = np.empty((n, n))
+    out = [np.empty((n, n)) for _ in priors]
     for i in range(0, n, block):
         rows = slice(i * c, min(n, i + block) * c)
         inter = x[rows] @ x.T
         union = size[rows, None] + size[None, :] - inter
-        with np.errstate(invalid="ignore", divide="ignore"):
-            dist = np.where(union > 0, 1.0 - inter / union, 0.0)
-        out[i : i + block] = dist.reshape(-1, c, n, c).min(axis=(1, 3))
+        for d, prior in zip(out, priors):
+            d[i : i + block] = jaccard_from_counts(inter, union, prior).reshape(-1, c, n, c).min(axis=(1, 3))
     return out
 
 
+DEFAULT_PRIOR = 40.0
+"""The Jaccard prior (words) the benchmark reports beside eq. (3)'s (``descriptors`` docstring)."""
+
+
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
-        codebook_path: str | None = None, workers: int = 2, limit: int | None = None, seed: int = 0,
-        codebook_features: int | None = None) -> dict:
-    """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω and 3D Zernike, leave-one-out. Writes
-    ``out/retrieval.json`` and ``out/retrieval.png``; returns the JSON's content."""
+        descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
+        limit: int | None = None, seed: int = 0, codebook_features: int | None = None,
+        prior: float = DEFAULT_PRIOR) -> dict:
+    """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω, each with eq. (3)'s Jaccard distance and
+    with the Jaccard ``prior``, and 3D Zernike, leave-one-out. Writes ``out/retrieval.json`` and
+    ``out/retrieval.png`` (eq. (3)'s curves and Zernike's); returns the JSON's content."""
     import json
     import time
     from pathlib import Path
@@ -215,36 +222,45 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     t = time.perf_counter()
     if codebook_path:
         with np.load(codebook_path) as z:
-            codebook = Codebook(z["words"], str(z["method"]) if "method" in z.files else "given")
+            codebook = Codebook(z["words"], str(z["method"]) if "method" in z.files else "given",
+                                descriptor=str(z["descriptor"]) if "descriptor" in z.files else descriptor)
     else:
         faces = np.concatenate([r["face_descriptors"] for r in results]).astype(np.float32)
         if codebook_features and codebook_features < len(faces):
             # A seeded subsample: affinity propagation's kNN graph and messages grow with n^2 and n*500.
             faces = faces[np.sort(np.random.default_rng(seed).choice(len(faces), codebook_features, replace=False))]
-        codebook = build_codebook(faces, min(n_words, len(faces) // 4), method=method, seed=seed)
+        codebook = build_codebook(faces, min(n_words, len(faces) // 4), method=method, seed=seed,
+                                  descriptor=descriptor)
     t_codebook = time.perf_counter() - t
     directions = viewpoints()
     bags = np.stack([pack_bags(codebook.bags(r["descriptors"].astype(np.float32), r["offsets"])) for r in results])
 
     descriptors = []
+    priors = (0.0, prior) if prior else (0.0,)
     for omega in distinguishable_omegas(directions):
         t = time.perf_counter()
         capsets = np.stack([caps(b, directions, omega) for b in bags])
         if omega >= 4 * np.pi - 1e-9:
             capsets = capsets[:, :1]  # one cap holds the whole sphere
-        stats = psb_statistics(capset_distance_matrix(capsets, codebook.n_words), labels, seed)
-        descriptors.append({"descriptor": f"CapSet_{omega / np.pi:.3g}pi", "omega": float(omega),
-                            "seconds": time.perf_counter() - t, **stats.to_dict()})
+        matrices = capset_distance_matrices(capsets, codebook.n_words, priors)
+        seconds = (time.perf_counter() - t) / len(priors)
+        for p, distances in zip(priors, matrices):
+            stats = psb_statistics(distances, labels, seed)
+            name = f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "")
+            descriptors.append({"descriptor": name, "omega": float(omega), "prior": p, "seconds": seconds,
+                                **stats.to_dict()})
     t = time.perf_counter()
     zstats = psb_statistics(zernike_distances(np.stack([r["zernike"] for r in results])), labels, seed)
-    descriptors.append({"descriptor": "Zernike3D_order20", "omega": None, "seconds": time.perf_counter() - t,
+    descriptors.append({"descriptor": "Zernike3D_order20", "omega": None, "prior": None,
+                        "seconds": time.perf_counter() - t,
                         **zstats.to_dict()})
 
     features_per_view = float(np.mean([len(r["descriptors"]) / 60 for r in results]))
     report = {
         "split": split, "psb": str(psb_root), "models": len(results), "missing_on_disk": len(coll.missing),
         "failed": failed, "codebook": {"words": codebook.n_words, "method": codebook.method,
-                                       "seconds": t_codebook, "given": codebook_path},
+                                       "descriptor": codebook.descriptor, "seconds": t_codebook,
+                                       "given": codebook_path},
         "views": {"seconds": t_views, "features_per_view": features_per_view},
         "config": {"views": views.__dict__, "sift": sift.__dict__, "seed": seed},
         "descriptors": descriptors,
@@ -254,7 +270,8 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
     from cgdb_mj.plots import plot_precision_recall
 
-    plot_precision_recall(descriptors, out_dir / "retrieval.png", title=f"PSB {split}: {len(results)} models")
+    plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
+                          title=f"PSB {split}: {len(results)} models")
     return report
 
 
@@ -271,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="directory for retrieval.json and retrieval.png")
     ap.add_argument("--words", type=int, default=1500)
     ap.add_argument("--method", default="affinity_propagation", choices=("affinity_propagation", "kmeans"))
+    ap.add_argument("--descriptor", default="rootsift", choices=("rootsift", "sift"),
+                    help="the codebook's descriptor space (sift: the paper's raw SIFT)")
+    ap.add_argument("--prior", type=float, default=DEFAULT_PRIOR,
+                    help="also report CapSets with this Jaccard prior (words; 0: eq. (3) only)")
     ap.add_argument("--codebook", default=None, help="an .npz with 'words' (k, 128): use it instead of building one")
     ap.add_argument("--codebook-features", type=int, default=None,
                     help="build the codebook from a seeded subsample of this many face-view features")
@@ -279,17 +300,18 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         report = run(args.psb, args.split, args.out, n_words=args.words, method=args.method,
-                     codebook_path=args.codebook, workers=args.workers, limit=args.limit,
-                     codebook_features=args.codebook_features)
+                     descriptor=args.descriptor, codebook_path=args.codebook, workers=args.workers,
+                     limit=args.limit, codebook_features=args.codebook_features, prior=args.prior)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"{report['models']} models, codebook {report['codebook']['words']} words "
-          f"({report['codebook']['method']}, {report['codebook']['seconds']:.0f} s), "
+          f"({report['codebook']['method']}, {report['codebook']['descriptor']}, "
+          f"{report['codebook']['seconds']:.0f} s), "
           f"{report['views']['features_per_view']:.1f} features per view")
-    print(f"{'descriptor':22s} {'NN':>6s} {'FT':>6s} {'ST':>6s} {'DCG':>6s} {'P@1st':>6s}")
+    print(f"{'descriptor':28s} {'NN':>6s} {'FT':>6s} {'ST':>6s} {'DCG':>6s} {'P@1st':>6s}")
     for d in report["descriptors"]:
-        print(f"{d['descriptor']:22s} {d['nearest_neighbor']:6.3f} {d['first_tier']:6.3f} {d['second_tier']:6.3f} "
+        print(f"{d['descriptor']:28s} {d['nearest_neighbor']:6.3f} {d['first_tier']:6.3f} {d['second_tier']:6.3f} "
               f"{d['dcg']:6.3f} {d['precision_at_first_recall']:6.3f}")
     return 0
 

@@ -202,6 +202,11 @@ def test_full_build_with_views_codebook_and_grasps_resumes_after_a_kill(tmp_path
     db = Database(out)
     assert all(db.has(s) for s in ("objects", "views", "codebook", "grasps"))
     assert db.codebook().n_words == 64 and db.bags().shape[:2] == (7, 60)
+    # The stored bags are the stored codebook's (RootSIFT by default) quantisation of the stored features.
+    from cgdb_mj.descriptors import pack_bags
+
+    assert db.codebook().descriptor == "rootsift"
+    np.testing.assert_array_equal(db.bags()[2], pack_bags(db.codebook().bags(*db.view_features(2))))
     capsets = db.capsets(np.pi)
     assert capsets.shape[:2] == (7, 60)
     from cgdb_mj.descriptors import caps

@@ -16,6 +16,7 @@ from cgdb_mj.codebook import (
     cluster_means,
     knn_graph,
     nearest_rows,
+    root_sift,
 )
 from cgdb_mj.errors import CgdbInputError
 
@@ -93,7 +94,7 @@ def test_preference_search_reaches_the_target_within_tolerance():
     rng = np.random.default_rng(4)
     x, _ = blobs(rng, 300, 5, 128, 60.0, 12.0)
     target = 120
-    cb = build_codebook_ap(x, target, n_neighbors=100, seed=0)
+    cb = build_codebook_ap(x, target, n_neighbors=100, seed=0, descriptor="sift")
     assert cb.method == "affinity_propagation"
     assert abs(cb.n_words - target) <= 0.05 * target
     assert cb.params["n_words"] == cb.n_words
@@ -104,7 +105,7 @@ def test_preference_search_reaches_the_target_within_tolerance():
 def test_ap_words_are_the_means_of_their_clusters_not_exemplars():
     rng = np.random.default_rng(5)
     x, centres = blobs(rng, 20, 15, 128, 100.0, 3.0)
-    cb = build_codebook_ap(x, 20, n_neighbors=50)
+    cb = build_codebook_ap(x, 20, n_neighbors=50, descriptor="sift")
     assert cb.n_words == 20
     p = cb.params
     result = affinity_propagation(
@@ -122,8 +123,8 @@ def test_ap_words_are_the_means_of_their_clusters_not_exemplars():
 def test_kmeans_codebook_is_seeded_and_finds_the_centres():
     rng = np.random.default_rng(6)
     x, centres = blobs(rng, 16, 30, 128, 100.0, 3.0)
-    a = build_codebook_kmeans(x, 16, seed=3)
-    b = build_codebook(x, 16, method="kmeans", seed=3)
+    a = build_codebook_kmeans(x, 16, seed=3, descriptor="sift")
+    b = build_codebook(x, 16, method="kmeans", seed=3, descriptor="sift")
     assert a.method == "kmeans" and a.n_words == 16
     np.testing.assert_array_equal(a.words, b.words)
     assert cdist(a.words, centres).min(axis=1).max() < 12.0
@@ -133,7 +134,7 @@ def test_kmeans_codebook_is_seeded_and_finds_the_centres():
 
 def test_quantize_returns_the_nearest_word():
     rng = np.random.default_rng(7)
-    cb = Codebook(rng.uniform(0, 100, size=(300, 128)), "kmeans")
+    cb = Codebook(rng.uniform(0, 100, size=(300, 128)), "kmeans", descriptor="sift")
     x = rng.uniform(0, 100, size=(2500, 128)).astype(np.float32)  # more rows than one block
     ids = cb.quantize(x)
     assert ids.dtype == np.int32
@@ -157,6 +158,26 @@ def test_bags_mark_the_words_present_in_each_view():
         cb.bags(x, np.array([0, 3, 2, offsets[-1]]))
     with pytest.raises(CgdbInputError, match="offsets"):
         cb.bags(x, offsets[:-1])
+
+
+def test_rootsift_codebooks_quantise_raw_sift_by_hellinger_distance():
+    rng = np.random.default_rng(9)
+    raw = rng.integers(0, 256, size=(3000, 128)).astype(np.float32)
+    raw[:, :64] *= rng.uniform(0, 1, size=(3000, 1))  # histograms of different shapes and masses
+    r = root_sift(raw)
+    np.testing.assert_allclose(np.linalg.norm(r, axis=1), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(root_sift(5.0 * raw), r, rtol=1e-5)  # the descriptor's mass does not matter
+    assert not root_sift(np.zeros((1, 128))).any()
+    cb = build_codebook(raw, 40, method="kmeans", seed=0)
+    assert cb.descriptor == "rootsift"
+    # The word of a raw descriptor is the one nearest in Hellinger distance between the L1-normalised histograms.
+    p = raw / raw.sum(axis=1, keepdims=True)
+    hellinger = cdist(np.sqrt(p), cb.words)
+    np.testing.assert_array_equal(cb.quantize(raw), hellinger.argmin(axis=1))
+    with pytest.raises(CgdbInputError, match="descriptor"):
+        Codebook(cb.words, "kmeans", descriptor="surf")
+    with pytest.raises(CgdbInputError, match="negative"):
+        cb.quantize(-raw[:3])
 
 
 def test_codebook_rejects_bad_words_and_descriptors():

@@ -240,3 +240,31 @@ def test_match_with_an_empty_cap_and_bad_input():
     int32_sizes = cardinality(store).astype(np.int32)  # as a store may keep them
     with_sizes = match(store[2, 3], store, 3, sizes=int32_sizes)
     np.testing.assert_array_equal(with_sizes.models, match(store[2, 3], store, 3).models)
+
+
+def test_the_jaccard_prior_shrinks_small_bags_and_match_ranks_by_it():
+    rng = np.random.default_rng(7)
+    a = random_bags(rng, (50,), k=300, density=0.1)
+    b = random_bags(rng, (50,), k=300, density=0.2)
+    inter = (a & b).sum(axis=1)
+    union = (a | b).sum(axis=1)
+    np.testing.assert_allclose(jaccard(pack_bags(a), pack_bags(b), prior=20), 1 - inter / (union + 20), atol=1e-15)
+    np.testing.assert_array_equal(jaccard(pack_bags(a), pack_bags(b), prior=0), jaccard(pack_bags(a), pack_bags(b)))
+    # Two 3-word bags sharing 2 tie with two 300-word bags sharing 200 under eq. (3), not with a prior.
+    small, big = np.zeros((2, 1500), bool), np.zeros((2, 1500), bool)
+    small[0, [1, 2, 3]] = small[1, [2, 3, 4]] = True
+    big[0, :300] = big[1, 100:400] = True
+    (ds, db) = (jaccard(*pack_bags(x)) for x in (small, big))
+    assert ds == db == 0.5
+    assert jaccard(*pack_bags(small), prior=20) > jaccard(*pack_bags(big), prior=20)
+    # match ranks a store by eq. (1) with the prior, and reports those distances.
+    store = model_store(rng, 400, k=1500)
+    query = pack_bags(random_bags(rng, (), k=1500, density=0.1))
+    exact = capset_cap_distance(store, query, prior=20)
+    order = np.lexsort((np.arange(len(store)), exact))
+    result = match(query, store, 15, prior=20)
+    np.testing.assert_array_equal(result.models, order[:15])
+    np.testing.assert_array_equal(result.distances, exact[order[:15]])
+    assert (capset_distance(store[:5], store[5:10], prior=20) >= capset_distance(store[:5], store[5:10])).all()
+    with pytest.raises(CgdbInputError, match="prior"):
+        match(query, store, 3, prior=-1)

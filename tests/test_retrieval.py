@@ -51,3 +51,18 @@ def test_singleton_classes_are_not_queries_but_still_distractors():
     d = np.array([[0, 2, 1], [2, 0, 1], [1, 1, 0]], float)
     s = psb_statistics(d, labels)
     assert s.queries == 2 and s.nearest_neighbor == 0.0
+
+
+def test_capset_distance_matrices_are_eq2_for_every_prior():
+    from cgdb_mj.descriptors import capset_distance, pack_bags
+    from cgdb_mj.retrieval import capset_distance_matrices
+
+    rng = np.random.default_rng(3)
+    capsets = pack_bags(rng.random((11, 5, 300)) < 0.08)
+    capsets[4, 2] = 0  # an empty cap
+    plain, shrunk = capset_distance_matrices(capsets, 300, (0.0, 40.0), block=4)
+    for prior, got in [(0.0, plain), (40.0, shrunk)]:
+        expected = capset_distance(capsets[:, None], capsets[None, :], prior)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(np.diag(plain), 0.0)
+    assert (shrunk >= plain).all()
