@@ -14,7 +14,10 @@ Everything runs on one core (numpy's elementwise loops are single-threaded; BLAS
 scikit-learn are held to one thread here). Run:
 
     python benchmarks/bench_matching.py [--features 10000 30000] [--words 1500] [--models 10000 100000]
-                                        [--repeats 20] [--skip-ap] [--out DIR]
+                                        [--prior 0] [--repeats 20] [--skip-ap] [--out DIR]
+
+``--prior P`` matches with the Jaccard prior (``descriptors.match(..., prior=P)``, float64 ratios)
+instead of eq. (3).
 
 With ``--out DIR`` the figures go to ``DIR/bench_matching.json``.
 """
@@ -98,15 +101,16 @@ def _timings(f, repeats: int) -> np.ndarray:
     return np.array(out)
 
 
-def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 20, seed: int = 0) -> dict:
+def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 20, seed: int = 0,
+                prior: float = 0.0) -> dict:
     """Seconds for one Cap against a synthetic store (best, median), bytes scanned per second, a plain read's time."""
     store = synthetic_store(n_models, n_words, seed)
     sizes = cardinality(store)
     query = store[n_models // 2, 7].copy()
-    result = match(query, store, k, sizes=sizes)  # warm-up, and a check that the scan finds its own cap
-    assert result.models[0] == n_models // 2 and result.views[0] == 7 and result.distances[0] == 0.0
-    scan = _timings(lambda: match(query, store, k, sizes=sizes), repeats)
-    unsized = _timings(lambda: match(query, store, k), max(3, repeats // 4))
+    result = match(query, store, k, sizes=sizes, prior=prior)  # warm-up; the scan must find its own cap
+    assert result.models[0] == n_models // 2 and result.views[0] == 7
+    scan = _timings(lambda: match(query, store, k, sizes=sizes, prior=prior), repeats)
+    unsized = _timings(lambda: match(query, store, k, prior=prior), max(3, repeats // 4))
     read = _timings(lambda: store.sum(), repeats)
     return {
         "n_models": n_models,
@@ -125,6 +129,7 @@ def main() -> None:
     ap.add_argument("--features", type=int, nargs="*", default=[10000])
     ap.add_argument("--words", type=int, default=1500)
     ap.add_argument("--models", type=int, nargs="*", default=[10000, 100000])
+    ap.add_argument("--prior", type=float, default=0.0, help="Jaccard prior in words (0: eq. (3))")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--skip-ap", action="store_true", help="k-means only (affinity propagation takes minutes)")
     ap.add_argument("--seed", type=int, default=0)
@@ -146,10 +151,11 @@ def main() -> None:
         line += f" k-means {row['kmeans_s']:.1f} s; quantise {row['quantize_per_1e5_s']:.2f} s per 10⁵ features"
         print(line, flush=True)
     for n in args.models:
-        row = bench_match(n, args.words, repeats=args.repeats, seed=args.seed)
+        row = bench_match(n, args.words, repeats=args.repeats, seed=args.seed, prior=args.prior)
         report["match"].append(row)
         print(
-            f"match one Cap against {n} models × 60 caps × {args.words} words ({row['store_bytes'] / 1e6:.0f} MB):"
+            f"match one Cap against {n} models × 60 caps × {args.words} words, prior {args.prior:g}"
+            f" ({row['store_bytes'] / 1e6:.0f} MB):"
             f" best {row['match_best_ms']:.1f} ms, median {row['match_median_ms']:.1f} ms,"
             f" {row['match_gb_per_s']:.2f} GB/s scanned;"
             f" without precomputed sizes {row['match_without_sizes_best_ms']:.1f} ms;"
