@@ -112,6 +112,27 @@ class Codebook:
         x = _check_features(descriptors, "descriptors", allow_empty=True)
         return nearest_rows(to_descriptor_space(x, self.descriptor), self.words)
 
+    def save(self, path) -> None:
+        """Write the codebook to ``path`` (.npz: words, method, descriptor, params as JSON)."""
+        import json
+
+        np.savez(path, words=self.words, method=self.method, descriptor=self.descriptor,
+                 params=json.dumps(dict(self.params), default=str))
+
+    @classmethod
+    def load(cls, path) -> Codebook:
+        """A codebook written by `save`; an .npz with only ``words`` (k, 128) is taken as raw-SIFT words."""
+        import json
+        from pathlib import Path
+
+        if not Path(path).is_file():
+            raise CgdbInputError(f"codebook file {path} does not exist")
+        with np.load(path) as z:
+            if "words" not in z.files:
+                raise CgdbInputError(f"{path} holds no 'words' array: not a codebook")
+            text = lambda key, default: str(z[key]) if key in z.files else default  # noqa: E731
+            return cls(z["words"], text("method", "given"), json.loads(text("params", "{}")), text("descriptor", "sift"))
+
     def bags(self, descriptors: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """(n_views, k) bool binary bags of words: word j is present in view v.
 

@@ -176,6 +176,17 @@ def capset_distance_matrices(capsets: np.ndarray, n_words: int, priors: tuple[fl
     return out
 
 
+def load_codebook(path: str):
+    """The codebook of a cgdb_mj store (a directory) or of an .npz written by ``Codebook.save``
+    (as every benchmark run writes ``DIR/codebook.npz``, so a test split can reuse a train codebook)."""
+    from pathlib import Path
+
+    from cgdb_mj.codebook import Codebook
+    from cgdb_mj.database import Database
+
+    return Database(path).codebook() if Path(path).is_dir() else Codebook.load(path)
+
+
 DEFAULT_PRIOR = 40.0
 """The Jaccard prior (words) the benchmark reports beside eq. (3)'s (``descriptors`` docstring)."""
 
@@ -186,14 +197,15 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         prior: float = DEFAULT_PRIOR) -> dict:
     """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω, each with eq. (3)'s Jaccard distance and
     with the Jaccard ``prior``, and 3D Zernike, leave-one-out. Writes ``out/retrieval.json`` and
-    ``out/retrieval.png`` (eq. (3)'s curves and Zernike's); returns the JSON's content."""
+    ``out/retrieval.png`` (eq. (3)'s curves and Zernike's) and the codebook, ``out/codebook.npz``;
+    returns the JSON's content."""
     import json
     import time
     from pathlib import Path
 
     from tqdm import tqdm
 
-    from cgdb_mj.codebook import Codebook, build_codebook
+    from cgdb_mj.codebook import build_codebook
     from cgdb_mj.collections import Collection, psb
     from cgdb_mj.descriptors import caps, distinguishable_omegas, pack_bags
     from cgdb_mj.features import SiftParams
@@ -221,9 +233,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
 
     t = time.perf_counter()
     if codebook_path:
-        with np.load(codebook_path) as z:
-            codebook = Codebook(z["words"], str(z["method"]) if "method" in z.files else "given",
-                                descriptor=str(z["descriptor"]) if "descriptor" in z.files else descriptor)
+        codebook = load_codebook(codebook_path)
     else:
         faces = np.concatenate([r["face_descriptors"] for r in results]).astype(np.float32)
         if codebook_features and codebook_features < len(faces):
@@ -267,6 +277,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     }
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    codebook.save(out_dir / "codebook.npz")
     (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
     from cgdb_mj.plots import plot_precision_recall
 
@@ -292,7 +303,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="the codebook's descriptor space (sift: the paper's raw SIFT)")
     ap.add_argument("--prior", type=float, default=DEFAULT_PRIOR,
                     help="also report CapSets with this Jaccard prior (words; 0: eq. (3) only)")
-    ap.add_argument("--codebook", default=None, help="an .npz with 'words' (k, 128): use it instead of building one")
+    ap.add_argument("--codebook", default=None,
+                    help="use this codebook instead of building one: a cgdb_mj store, or an .npz such as "
+                         "another run's DIR/codebook.npz")
     ap.add_argument("--codebook-features", type=int, default=None,
                     help="build the codebook from a seeded subsample of this many face-view features")
     ap.add_argument("--workers", type=int, default=2)

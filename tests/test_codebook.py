@@ -180,6 +180,19 @@ def test_rootsift_codebooks_quantise_raw_sift_by_hellinger_distance():
         cb.quantize(-raw[:3])
 
 
+def test_a_saved_codebook_loads_back_the_same(tmp_path):
+    rng = np.random.default_rng(10)
+    cb = build_codebook_kmeans(rng.integers(0, 256, size=(400, 128)).astype(np.float32), 12, seed=1)
+    cb.save(tmp_path / "cb.npz")
+    back = Codebook.load(tmp_path / "cb.npz")
+    np.testing.assert_array_equal(back.words, cb.words)
+    assert (back.method, back.descriptor, dict(back.params)) == (cb.method, cb.descriptor, dict(cb.params))
+    np.savez(tmp_path / "words.npz", words=cb.words)  # words alone: raw SIFT, as before descriptor spaces
+    assert Codebook.load(tmp_path / "words.npz").descriptor == "sift"
+    with pytest.raises(CgdbInputError, match="does not exist"):
+        Codebook.load(tmp_path / "missing.npz")
+
+
 def test_codebook_rejects_bad_words_and_descriptors():
     with pytest.raises(CgdbInputError, match="shape"):
         Codebook(np.zeros((10, 64)), "kmeans")

@@ -66,3 +66,34 @@ def test_capset_distance_matrices_are_eq2_for_every_prior():
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(np.diag(plain), 0.0)
     assert (shrunk >= plain).all()
+
+
+def test_the_benchmark_cli_on_a_psb_subset_writes_its_report_and_reuses_its_codebook(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tests.test_collections import PSB_ROOT, needs_psb
+
+    if needs_psb.args[0]:
+        pytest.skip(needs_psb.kwargs["reason"])
+    base = [sys.executable, "-m", "cgdb_mj.retrieval", "--psb", str(PSB_ROOT), "--split", "train", "--limit", "12",
+            "--method", "kmeans", "--words", "40", "--workers", "1"]
+    first = tmp_path / "first"
+    assert subprocess.run(base + ["--out", str(first)], capture_output=True).returncode == 0
+    report = json.loads((first / "retrieval.json").read_text())
+    assert report["models"] == 12 and report["codebook"]["descriptor"] == "rootsift"
+    names = [d["descriptor"] for d in report["descriptors"]]
+    assert len(names) == 11 and "CapSet_1pi" in names and "CapSet_1pi_prior40" in names and names[-1].startswith("Zernike")
+    for d in report["descriptors"]:
+        assert 0.0 <= d["nearest_neighbor"] <= 1.0 and len(d["precision"]) == 20
+    assert (first / "retrieval.png").stat().st_size > 0
+    # A second run given the first run's codebook scores every descriptor the same.
+    again = tmp_path / "again"
+    cmd = base + ["--out", str(again), "--codebook", str(first / "codebook.npz")]
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    second = json.loads((again / "retrieval.json").read_text())
+    assert [d["nearest_neighbor"] for d in second["descriptors"]] == [d["nearest_neighbor"] for d in report["descriptors"]]
+    bad = subprocess.run(base + ["--out", str(again), "--codebook", str(tmp_path / "none.npz")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
