@@ -37,6 +37,7 @@ import numpy as np
 import trimesh
 import zarr
 
+from cgdb_mj.codebook import Codebook
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import SiftParams
 from cgdb_mj.objects import DEFAULT_DENSITY, CoacdParams, ObjectModel
@@ -167,7 +168,7 @@ def write_views(root: zarr.Group, records: list[dict], directions: np.ndarray, f
     g.attrs["face_views"] = face_counts
 
 
-def write_codebook(root: zarr.Group, codebook) -> None:
+def write_codebook(root: zarr.Group, codebook: Codebook) -> None:
     """The codebook (cgdb_mj.codebook.Codebook): its words, method, descriptor space and params."""
     g = root.require_group("codebook")
     write_array(g, "words", np.asarray(codebook.words, np.float32))
@@ -318,10 +319,8 @@ class Database:
         desc = self.root[f"views/{prefix}features"][off[0] : off[-1]].astype(np.float32)
         return desc, off - off[0]
 
-    def codebook(self):
-        """The store's codebook (cgdb_mj.codebook.Codebook)."""
-        from cgdb_mj.codebook import Codebook
-
+    def codebook(self) -> Codebook:
+        """The store's codebook."""
         self._need("codebook")
         g = self.root["codebook"]
         # Stores written before codebooks had a descriptor space clustered raw SIFT.
