@@ -36,7 +36,7 @@ _FEATURES_VERSION = 1
 
 @dataclass(frozen=True)
 class SiftParams:
-    """OpenCV SIFT settings (``cv2.SIFT_create``'s, OpenCV's defaults) and the background mask.
+    """OpenCV SIFT settings (``cv2.SIFT_create``'s; OpenCV's defaults but the edge threshold) and the background mask.
 
     ``mask_dilation`` (pixels) widens the object mask: silhouette keypoints, whose centres often
     fall a pixel or two outside the object, are kept (0 px gives ~18 features per 256 x 256 view,
@@ -44,13 +44,17 @@ class SiftParams:
     bounding box grown by this much (half the time of the whole image, the same features up to a
     few at coarse scales, where the image border's reflection differs from the empty background).
     The contrast threshold barely matters: depth views have strong edges (0.01 to 0.04 changes
-    the count by 5%).
+    the count by 5%). ``edge_threshold`` is 40, not OpenCV's 10: the edge test drops keypoints
+    on straight edges, and a depth view's structure is its silhouette and depth steps. On the PSB
+    train split 40 keeps 46 features per view instead of 35 and raises the nearest-neighbour
+    precision of CapSet_π from 0.61 to 0.63, of CapSet_4π from 0.60 to 0.62 and of CapSet_0 from
+    0.30 to 0.37 (k-means RootSIFT codebook, 1500 words; 20 and 100 score within 0.02 of 40).
     """
 
     n_features: int = 0  # 0: keep every feature passing the thresholds
     n_octave_layers: int = 3
     contrast_threshold: float = 0.04
-    edge_threshold: float = 10.0
+    edge_threshold: float = 40.0
     sigma: float = 1.6
     mask_dilation: int = 2
     crop_pad: int = 16
