@@ -18,7 +18,7 @@ graph (`knn_graph`) is exact brute force: O(n² · 128) flops, minutes for 10⁵
 Descriptor space: words live in RootSIFT space by default (``descriptor="rootsift"``: each SIFT
 descriptor L1-normalised, then square-rooted, so Euclidean distance between words is the Hellinger
 distance between gradient histograms; Arandjelović & Zisserman 2012). On the PSB train split this
-raises CapSet_π's nearest-neighbour precision from 0.58 to 0.61 with the same 1500 words
+raised CapSet_π's nearest-neighbour precision from 0.58 to 0.61 with the same 1500 words
 (``benchmarks/results``); ``descriptor="sift"`` clusters raw SIFT as the paper did. Features are
 stored raw; the codebook applies its transform when it is built and when it quantises.
 

@@ -24,8 +24,9 @@ Conventions, used by every function here:
   viewpoints, whose largest |z| is 0.963), +y is used instead, so there is no degeneracy.
 - **Resolution**: 256 x 256 pixels, fovy 30 degrees by default (the paper does not say; Ohbuchi
   et al., whose depth-image SIFT the paper builds on, used 256 x 256). With the SIFT settings of
-  ``cgdb_mj.features`` this gives 23.7 features per view on 60 PSB models and 18.5 on 20 YCB
-  objects (the paper: 24 on average; ``benchmarks/bench_views.py`` measures it).
+  ``cgdb_mj.features`` this gives 46 features per view on the PSB train split (35 with
+  OpenCV's edge threshold) and 25.6 on the graspable YCB objects (the paper: 24 on average;
+  ``benchmarks/bench_views.py`` measures it).
 
 Rendering backend: MuJoCo's classic OpenGL renderer in an offscreen context, EGL when it works
 (Mesa's software EGL on a CPU-only machine, the GPU's where there is one), OSMesa otherwise,
