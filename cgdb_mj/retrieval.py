@@ -20,8 +20,12 @@ first recall level.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from cgdb_mj.codebook import Codebook
 
 RECALL_LEVELS = np.arange(1, 21) / 20.0
 
@@ -176,7 +180,7 @@ def capset_distance_matrices(capsets: np.ndarray, n_words: int, priors: tuple[fl
     return out
 
 
-def load_codebook(path: str):
+def load_codebook(path: str) -> Codebook:
     """The codebook of a cgdb_mj store (a directory) or of an .npz written by ``Codebook.save``
     (as every benchmark run writes ``DIR/codebook.npz``, so a test split can reuse a train codebook)."""
     from pathlib import Path
