@@ -130,8 +130,9 @@ class Codebook:
         with np.load(path) as z:
             if "words" not in z.files:
                 raise CgdbInputError(f"{path} holds no 'words' array: not a codebook")
-            text = lambda key, default: str(z[key]) if key in z.files else default  # noqa: E731
-            return cls(z["words"], text("method", "given"), json.loads(text("params", "{}")), text("descriptor", "sift"))
+            meta = {key: str(z[key]) for key in ("method", "params", "descriptor") if key in z.files}
+            return cls(z["words"], meta.get("method", "given"), json.loads(meta.get("params", "{}")),
+                       meta.get("descriptor", "sift"))
 
     def bags(self, descriptors: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """(n_views, k) bool binary bags of words: word j is present in view v.
