@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import math
 import operator
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -112,7 +113,7 @@ class Codebook:
         x = _check_features(descriptors, "descriptors", allow_empty=True)
         return nearest_rows(to_descriptor_space(x, self.descriptor), self.words)
 
-    def save(self, path) -> None:
+    def save(self, path: str | os.PathLike) -> None:
         """Write the codebook to ``path`` (.npz: words, method, descriptor, params as JSON)."""
         import json
 
@@ -120,12 +121,11 @@ class Codebook:
                  params=json.dumps(dict(self.params), default=str))
 
     @classmethod
-    def load(cls, path) -> Codebook:
+    def load(cls, path: str | os.PathLike) -> Codebook:
         """A codebook written by `save`; an .npz with only ``words`` (k, 128) is taken as raw-SIFT words."""
         import json
-        from pathlib import Path
 
-        if not Path(path).is_file():
+        if not os.path.isfile(path):
             raise CgdbInputError(f"codebook file {path} does not exist")
         with np.load(path) as z:
             if "words" not in z.files:
@@ -471,9 +471,10 @@ def build_codebook_ap(
 ) -> Codebook:
     """The paper's codebook: affinity propagation on the features' kNN graph, words = cluster means.
 
-    features: (n, 128) raw SIFT descriptors, clustered in the space ``descriptor``. The preference is p = q · median(edge similarities)
-    (negative), and q is searched (bracketing by factors of 4, then regula falsi on the cluster
-    count against log q) until the number of clusters is within `tolerance` of n_words, or
+    features: (n, 128) raw SIFT descriptors, clustered in the space ``descriptor``. The preference
+    is p = q · median(edge similarities) (negative), and q is searched (bracketing by factors of
+    4, then regula falsi on the cluster count against log q) until the number of clusters is
+    within `tolerance` of n_words, or
     `max_searches` affinity propagation runs have been made (then the closest count is kept,
     with a warning). Points the graph leaves without an exemplar join
     the nearest exemplar. params records the preference, the cluster count, iterations and the

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cgdb_mj.retrieval import psb_statistics
+from tests.test_collections import PSB_ROOT, needs_psb
 
 
 def test_a_perfect_descriptor_scores_one():
@@ -68,15 +69,12 @@ def test_capset_distance_matrices_are_eq2_for_every_prior():
     assert (shrunk >= plain).all()
 
 
+@needs_psb
 def test_the_benchmark_cli_on_a_psb_subset_writes_its_report_and_reuses_its_codebook(tmp_path):
     import json
     import subprocess
     import sys
 
-    from tests.test_collections import PSB_ROOT, needs_psb
-
-    if needs_psb.args[0]:
-        pytest.skip(needs_psb.kwargs["reason"])
     base = [sys.executable, "-m", "cgdb_mj.retrieval", "--psb", str(PSB_ROOT), "--split", "train", "--limit", "12",
             "--method", "kmeans", "--words", "40", "--workers", "1"]
     first = tmp_path / "first"
