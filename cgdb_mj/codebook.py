@@ -254,8 +254,15 @@ _BLOCK_EDGES = 1 << 15
 class _Messages:
     """Responsibilities r and availabilities a on the edges of a CSR graph whose rows end with their self-loop."""
 
-    def __init__(self, ptr: np.ndarray, cols: np.ndarray, s: np.ndarray, damping: float) -> None:
+    def __init__(self, ptr: np.ndarray, cols: np.ndarray, s: np.ndarray, damping: float, seed: int) -> None:
         n = len(ptr) - 1
+        # As in Frey's reference code (and scikit-learn) a seeded tiny noise breaks ties; the
+        # self-loops' share is kept so that set_preference can redraw it for another preference.
+        finfo = np.finfo(s.dtype)
+        z = np.random.default_rng(seed).standard_normal(len(s), dtype=s.dtype)
+        s += (finfo.eps * s + finfo.tiny * 100) * z
+        self._eps, self._tiny = finfo.eps, finfo.tiny
+        self._z_diag = z[ptr[1:] - 1]
         self.s = s
         self.r = np.zeros_like(s)
         self.a = np.zeros_like(s)
@@ -272,6 +279,34 @@ class _Messages:
         widest = int(np.max(ptr[self.blocks[1:]] - ptr[self.blocks[:-1]]))
         self._v = np.empty(widest, dtype=s.dtype)
         self._new = np.empty(widest, dtype=s.dtype)
+
+    def set_preference(self, preference: np.ndarray) -> None:
+        """Give the self-loops the self-similarity preference (n,), with the same tie-breaking noise."""
+        p = np.asarray(preference, dtype=self.s.dtype)
+        self.s[self.diag] = p + (self._eps * p + self._tiny * 100) * self._z_diag
+
+    def run(self, max_iter: int, convergence_iter: int, count_window: float | None = None) -> tuple[np.ndarray, int, bool]:
+        """Iterate until the exemplar set has not changed for convergence_iter iterations, or, with
+        count_window, until the number of exemplars has stayed within count_window (a fraction of
+        it) for as long; at most max_iter iterations. Returns (exemplars (n,) bool, iterations,
+        converged)."""
+        exemplar = self.exemplars()
+        streak = 0
+        counts: list[int] = []
+        for it in range(max_iter):
+            self.update()
+            now = self.exemplars()
+            streak = streak + 1 if np.array_equal(now, exemplar) else 1
+            exemplar = now
+            counts.append(int(now.sum()))
+            if it + 1 < convergence_iter or not exemplar.any():
+                continue
+            if streak >= convergence_iter:
+                return exemplar, it + 1, True
+            recent = counts[-convergence_iter:]
+            if count_window is not None and max(recent) - min(recent) <= count_window * recent[-1]:
+                return exemplar, it + 1, True
+        return exemplar, max_iter, False
 
     def update(self) -> None:
         """One damped iteration: all responsibilities, then all availabilities."""
@@ -369,33 +404,28 @@ def affinity_propagation(
     rows_in = np.repeat(np.arange(n, dtype=np.int32 if n < 2**31 else np.int64), np.diff(indptr))
     if (indices == rows_in).any():
         raise CgdbInputError("the graph has self edges: leave them out, the preference is the self-similarity")
-    if not 0.5 <= damping < 1.0:
-        raise CgdbInputError(f"damping={damping}: give a value in [0.5, 1)")
+    _check_damping(damping)
     pref = np.broadcast_to(np.asarray(preference, dtype=dtype), (n,))
     if not (np.isfinite(s_in).all() and np.isfinite(pref).all()):
         raise CgdbInputError("similarities and preference must be finite")
 
-    ptr, rows, cols, s, diag, is_diag = _with_self_loops(indptr, indices, s_in.astype(dtype), pref)
-    finfo = np.finfo(dtype)
-    rng = np.random.default_rng(seed)
-    s += (finfo.eps * s + finfo.tiny * 100) * rng.standard_normal(len(s), dtype=dtype)
-
-    messages = _Messages(ptr, cols, s, damping)
-    exemplar = np.zeros(n, dtype=bool)
-    streak = 0
-    converged = False
-    for it in range(max_iter):
-        messages.update()
-        now = messages.exemplars()
-        streak = streak + 1 if np.array_equal(now, exemplar) else 1
-        exemplar = now
-        if it >= convergence_iter and streak >= convergence_iter and exemplar.any():
-            converged = True
-            break
-    n_iter = it + 1
+    ptr, rows, cols, s, _, is_diag = _with_self_loops(indptr, indices, s_in.astype(dtype), pref)
+    messages = _Messages(ptr, cols, s, damping, seed)
+    exemplar, n_iter, converged = messages.run(max_iter, convergence_iter)
     if not converged:
         log.warning("affinity propagation did not converge in %d iterations (%d exemplars)", n_iter, exemplar.sum())
+    return _clusters(messages, rows, is_diag, exemplar, n_iter, converged)
 
+
+def _check_damping(damping: float) -> None:
+    if not 0.5 <= damping < 1.0:
+        raise CgdbInputError(f"damping={damping}: give a value in [0.5, 1)")
+
+
+def _clusters(messages: _Messages, rows, is_diag, exemplar, n_iter: int, converged: bool) -> APResult:
+    """APResult of an exemplar set: each point's most similar exemplar, exemplars refined once."""
+    ptr, cols, s = messages.ptr, messages.cols, messages.s
+    n = len(ptr) - 1
     centres = np.flatnonzero(exemplar)
     if centres.size == 0:
         return APResult(np.zeros(0, np.int64), np.full(n, -1, np.int64), n_iter, converged)
@@ -462,7 +492,7 @@ def build_codebook_ap(
     *,
     n_neighbors: int = 500,
     tolerance: float = 0.05,
-    damping: float = 0.7,
+    damping: float = 0.9,
     max_iter: int = 300,
     convergence_iter: int = 15,
     max_searches: int = 16,
@@ -473,12 +503,19 @@ def build_codebook_ap(
 
     features: (n, 128) raw SIFT descriptors, clustered in the space ``descriptor``. The preference
     is p = q · median(edge similarities) (negative), and q is searched (bracketing by factors of
-    4, then regula falsi on the cluster count against log q) until the number of clusters is
-    within `tolerance` of n_words, or
-    `max_searches` affinity propagation runs have been made (then the closest count is kept,
-    with a warning). Points the graph leaves without an exemplar join
-    the nearest exemplar. params records the preference, the cluster count, iterations and the
-    search's history.
+    4, then regula falsi on the cluster count against log q) until the number of clusters of a
+    converged run is within `tolerance` of n_words, or `max_searches` steps have been made (then
+    the closest count is kept, with a warning).
+
+    The search is one continuation: each step starts from the messages the previous one left. A
+    step stops once the number of exemplars has stayed within a tenth of `tolerance` for
+    `convergence_iter` iterations, since only that number steers the search; a step that lands
+    within `tolerance` goes on to convergence (the exemplar set unchanged for `convergence_iter`
+    iterations), and the search resumes if the count drifted out on the way. Damping 0.9: at 0.7
+    a few dozen exemplars of a 10⁵-feature graph keep flipping periodically. Points the graph
+    leaves without an exemplar join the nearest exemplar. params records the preference, the
+    cluster count, the last run's iterations and the search's history ([q, clusters, iterations]
+    per step).
     """
     x = to_descriptor_space(_check_features(features, "features"), descriptor)
     target = operator.index(n_words)
@@ -486,31 +523,44 @@ def build_codebook_ap(
         raise CgdbInputError(f"n_words={n_words}: give between 1 and the number of features ({len(x)})")
     if not 0 < tolerance < 1:
         raise CgdbInputError(f"tolerance={tolerance}: give a fraction in (0, 1), e.g. 0.05")
+    _check_damping(damping)
     graph = knn_graph(x, n_neighbors)
     median = float(np.median(graph[2]))
     scale = median if median < 0 else -1.0  # all-duplicate features: any negative scale will do
+    neighbours = int(graph[0][1] - graph[0][0])
+    ptr, rows, cols, s, _, is_diag = _with_self_loops(*graph, scale)
+    del graph
+    messages = _Messages(ptr, cols, s, damping, seed)
+    history: list[tuple[float, int, int]] = []
+    state: tuple[np.ndarray, int, bool] | None = None
 
-    def run(q: float) -> APResult:
-        return affinity_propagation(
-            *graph, q * scale, damping=damping, max_iter=max_iter, convergence_iter=convergence_iter, seed=seed
-        )
+    def count(q: float, exact: bool) -> int:
+        nonlocal state
+        messages.set_preference(np.full(len(x), q * scale))
+        state = messages.run(max_iter, convergence_iter, None if exact else tolerance / 10)
+        history.append((q, int(state[0].sum()), state[1]))
+        log.info("preference %.4g × median similarity: %d clusters (%d iterations%s)",
+                 q, history[-1][1], state[1], ", to convergence" if exact else "")
+        return history[-1][1]
 
-    history: list[tuple[float, int]] = []
-    results: dict[float, APResult] = {}
-
-    def count(q: float) -> int:
-        res = results[q] = run(q)
-        history.append((q, len(res.exemplars)))
-        log.info("preference %.4g × median similarity: %d clusters", q, len(res.exemplars))
-        return len(res.exemplars)
+    def close(k: int) -> bool:
+        return abs(k - target) <= tolerance * target
 
     # A more negative preference (larger q) gives fewer clusters. `many` is the largest q seen
     # with too many clusters, `few` the smallest with too few.
     q = 1.0
-    k = count(q)
     many: tuple[float, int] | None = None
     few: tuple[float, int] | None = None
-    while abs(k - target) > tolerance * target and len(history) < max_searches:
+    while True:
+        k = count(q, exact=False)
+        if close(k):
+            k = count(q, exact=True)  # the count can drift on the way to convergence
+            if close(k):
+                break
+        if len(history) >= max_searches:
+            q_best = min(history, key=lambda h: (abs(h[1] - target), h[0]))[0]
+            count(q_best, exact=True)
+            break
         if k > target:
             many = (q, k) if many is None or q > many[0] else many
         else:
@@ -524,13 +574,16 @@ def build_codebook_ap(
             frac = (many[1] - target) / (many[1] - few[1])
             t_many, t_few = math.log(many[0]), math.log(few[0])
             q = math.exp(t_many + min(max(frac, 0.1), 0.9) * (t_few - t_many))
-        k = count(q)
-    q_best, k_best = min(history, key=lambda h: (abs(h[1] - target), h[0]))
+    exemplar, n_iter, converged = state
+    q_best = history[-1][0]
+    if not converged:
+        log.warning("affinity propagation did not converge in %d iterations (%d exemplars)", n_iter, exemplar.sum())
+    res = _clusters(messages, rows, is_diag, exemplar, n_iter, converged)
+    k_best = len(res.exemplars)
     if abs(k_best - target) > tolerance * target:
         log.warning(
-            "codebook: %d clusters after %d runs, target %d ± %.0f%%", k_best, len(history), target, 100 * tolerance
+            "codebook: %d clusters after %d searches, target %d ± %.0f%%", k_best, len(history), target, 100 * tolerance
         )
-    res = results[q_best]
     if k_best == 0:
         raise CgdbInputError(
             "affinity propagation found no exemplar: raise max_iter or damping, or use build_codebook_kmeans"
@@ -544,7 +597,7 @@ def build_codebook_ap(
         "n_words_target": target,
         "n_words": len(res.exemplars),
         "n_features": len(x),
-        "n_neighbors": int(np.diff(graph[0])[0]),
+        "n_neighbors": neighbours,
         "tolerance": tolerance,
         "preference": q_best * scale,
         "preference_over_median": q_best,
@@ -553,7 +606,7 @@ def build_codebook_ap(
         "convergence_iter": convergence_iter,
         "n_iter": res.n_iter,
         "converged": res.converged,
-        "search": [[q, c] for q, c in history],
+        "search": [list(h) for h in history],
         "seed": seed,
     }
     return Codebook(words, "affinity_propagation", params, descriptor)

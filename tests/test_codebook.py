@@ -202,3 +202,13 @@ def test_codebook_rejects_bad_words_and_descriptors():
         cb.quantize(np.zeros((5, 127)))
     with pytest.raises(CgdbInputError, match="n_words"):
         build_codebook_kmeans(np.zeros((5, 128)), 6)
+
+
+def test_ap_codebook_is_deterministic_for_a_seed():
+    rng = np.random.default_rng(8)
+    x, _ = blobs(rng, 200, 4, 128, 60.0, 12.0)
+    a = build_codebook_ap(x, 60, n_neighbors=80, seed=2, descriptor="sift")
+    b = build_codebook_ap(x, 60, n_neighbors=80, seed=2, descriptor="sift")
+    np.testing.assert_array_equal(a.words, b.words)
+    assert a.params == b.params
+    assert all(steps >= 1 for _, _, steps in a.params["search"])
