@@ -46,6 +46,13 @@ _EXPORTS = {
     "jaccard": "cgdb_mj.descriptors",
     "match": "cgdb_mj.descriptors",
     "zernike_descriptor": "cgdb_mj.zernike",
+    # a partial scan's neighbours
+    "simulated_scan": "cgdb_mj.views",
+    "nearby_directions": "cgdb_mj.views",
+    "Neighbours": "cgdb_mj.neighbours",
+    "nearest_models": "cgdb_mj.neighbours",
+    "sensed_cap": "cgdb_mj.neighbours",
+    "sensed_omega": "cgdb_mj.neighbours",
 }
 
 __all__ = sorted(_EXPORTS)

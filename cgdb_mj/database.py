@@ -332,15 +332,36 @@ class Database:
         self._need("codebook")
         return self.root["bags/packed"][:]
 
+    @property
+    def cap_omegas(self) -> tuple[float, ...]:
+        """Solid angles (sr) whose CapSets the store keeps (the 5 distinguishable Ω), increasing."""
+        self._need("codebook")
+        return tuple(float(x) for x in self.root["caps"].attrs.get("omegas", [])) if "caps" in self.root else ()
+
+    def _stored_cap(self, omega: float) -> int | None:
+        for i, stored in enumerate(self.cap_omegas):
+            if abs(stored - omega) < 1e-9:
+                return i
+        return None
+
     def capsets(self, omega: float) -> np.ndarray:
         """CapSet_Ω of every model, (N, 60, w) uint64: Cap_Ω(v) = OR of the bags of the views within
-        the cap of solid angle ``omega`` around view v (stored for the 5 distinguishable Ω)."""
+        the cap of solid angle ``omega`` (sr) around view v (stored for the 5 distinguishable Ω)."""
         from cgdb_mj.descriptors import caps
 
-        for i, stored in enumerate(self.root["caps"].attrs.get("omegas", []) if "caps" in self.root else []):
-            if abs(stored - omega) < 1e-9:
-                return self.root[f"caps/{i}/packed"][:]
+        i = self._stored_cap(omega)
+        if i is not None:
+            return self.root[f"caps/{i}/packed"][:]
         return caps(self.bags(), self.root["views/directions"][:], omega)
+
+    def capset_sizes(self, omega: float) -> np.ndarray:
+        """(N, 60) number of words in each cap of ``capsets(omega)`` (what `descriptors.match` takes as sizes)."""
+        from cgdb_mj.descriptors import cardinality
+
+        i = self._stored_cap(omega)
+        if i is not None:
+            return self.root[f"caps/{i}/sizes"][:]
+        return cardinality(self.capsets(omega))
 
     def grasps(self, model: str | int, scale: float = 1.0) -> dict[str, np.ndarray | str]:
         """The planned grasps of a model at a scale, best ε first: arrays ``T_object_palm`` (n, 4, 4)

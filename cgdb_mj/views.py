@@ -456,6 +456,54 @@ def normalize_sensor_views(
     )
 
 
+SENSOR = ViewParams(width=320, height=240, fovy=math.radians(45.0))
+"""A depth camera's geometry for simulated scans: 320 x 240 pixels, 45 degrees vertical field."""
+
+
+def nearby_directions(k: int, spread: float = 0.4, seed: int = 0) -> np.ndarray:
+    """(k, 3) unit directions for a simulated scan: a uniformly random first one, the others it
+    perturbed by isotropic Gaussian noise of standard deviation ``spread`` (about that many
+    radians away for small spreads) and renormalised."""
+    if k < 1 or not spread >= 0:
+        raise CgdbInputError(f"nearby_directions: need k >= 1 and spread >= 0, got k={k}, spread={spread}")
+    rng = np.random.default_rng(seed)
+    first = rng.normal(size=3)
+    first /= np.linalg.norm(first)
+    d = first + spread * rng.normal(size=(k, 3))
+    d[0] = first
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def simulated_scan(
+    obj: ObjectModel,
+    directions: np.ndarray,
+    *,
+    sensor: ViewParams = SENSOR,
+    distance: float = 4.0,
+    noise: bool = True,
+    seed: int = 0,
+    params: ViewParams = ViewParams(),
+) -> SensorViews:
+    """What a robot's depth camera would see of ``obj``: one depth image per direction (k, 3)
+    (object frame, from the centre of mass towards the camera), taken ``distance`` bounding-sphere
+    radii from the centre with the ``sensor`` camera, with `add_depth_noise` (seeded, image i with
+    seed + i) when ``noise``, then brought to the geometry ``params`` by `normalize_sensor_views`
+    (whose frame is the object frame here)."""
+    d = np.atleast_2d(np.asarray(directions, dtype=float))
+    if d.ndim != 2 or d.shape[1] != 3 or not np.isfinite(d).all() or (np.linalg.norm(d, axis=1) == 0).any():
+        raise CgdbInputError(f"simulated_scan: directions must be finite non-zero (k, 3) vectors, got shape {d.shape}")
+    if not distance > 1.0:
+        raise CgdbInputError(f"simulated_scan: distance={distance} radii puts the camera inside the bounding sphere")
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    centre = np.asarray(obj.center_of_mass, dtype=float)
+    poses = np.stack([look_at(centre + distance * obj.max_radius * u, centre) for u in d])
+    with DepthRenderer(obj, params=sensor) as r:
+        depths = np.stack([r.render(T) for T in poses])
+    if noise:
+        depths = np.stack([add_depth_noise(z, seed=seed + i) for i, z in enumerate(depths)])
+    return normalize_sensor_views(depths, sensor.K, poses, params=params)
+
+
 # ---------------------------------------------------------------------------------------------
 # The GL backend
 

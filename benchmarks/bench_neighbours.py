@@ -1,0 +1,91 @@
+"""Neighbours of simulated partial scans on a database (``cgdb_mj.neighbours``): how often a scanned
+model is found first / among the 3 nearest, by the solid angle its CapSets are matched at, and the
+seconds per scan.
+
+Each scan: ``--views`` noisy depth images of a database model (scale 1.0) from random nearby
+directions (``views.nearby_directions``, ``--spread``) through a 320 x 240, 45-degree camera at 4
+bounding-sphere radii (``views.simulated_scan``), normalised to the database's view geometry. The
+sensed Cap is matched against every model's CapSet at each stored Ω, at the Ω `nearest_models`
+picks (the smallest stored Ω at least the sensed one) and at the stored Ω nearest the sensed one.
+
+    python benchmarks/bench_neighbours.py [--db assets/cgdb_models/ycb.zarr] [--seeds 2] [--views 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cgdb_mj.database import Database  # noqa: E402
+from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
+from cgdb_mj.descriptors import match  # noqa: E402
+from cgdb_mj.neighbours import sensed_cap, sensed_omega  # noqa: E402
+from cgdb_mj.views import nearby_directions, simulated_scan  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--db", default=str(DEFAULT_DATABASE))
+    ap.add_argument("--seeds", type=int, default=2, help="scans per model")
+    ap.add_argument("--views", type=int, default=3, help="depth images per scan")
+    ap.add_argument("--spread", type=float, default=0.4, help="direction spread (radians, about)")
+    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "neighbours.json")
+    args = ap.parse_args()
+
+    db = Database(args.db)
+    codebook = db.codebook()
+    omegas = db.cap_omegas
+    stores = {o: (db.capsets(o), db.capset_sizes(o)) for o in omegas}
+    rules = [f"{o / np.pi:.3g}pi" for o in omegas] + ["nearest_models (smallest stored >= sensed)", "nearest stored"]
+    first = dict.fromkeys(rules, 0)
+    top3 = dict.fromkeys(rules, 0)
+    sensed, t_scan, t_cap, t_match = [], [], [], []
+    jobs = [(name, seed) for seed in range(args.seeds) for name in db.names]
+    for name, seed in tqdm(jobs, desc="scans", unit="scan"):
+        i = db.index(name)
+        t = time.perf_counter()
+        sensor = simulated_scan(db.object_model(name, 1.0), nearby_directions(args.views, args.spread, 1000 * seed + i),
+                                seed=1000 * seed + i, params=db.config.views)
+        t_scan.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        cap = sensed_cap(sensor, codebook, db.config.sift)
+        t_cap.append(time.perf_counter() - t)
+        omega = sensed_omega(sensor)
+        sensed.append(omega)
+        above = min((o for o in omegas if o >= omega - 1e-9), default=omegas[-1])
+        nearest = min(omegas, key=lambda o: abs(o - omega))
+        for o, rule in zip(omegas, rules):
+            t = time.perf_counter()
+            found = match(cap, stores[o][0], 3, sizes=stores[o][1]).models
+            t_match.append(time.perf_counter() - t)
+            hit = (i == found[0], i in found)
+            for r in [rule] + ([rules[-2]] if o == above else []) + ([rules[-1]] if o == nearest else []):
+                first[r] += hit[0]
+                top3[r] += hit[1]
+    n = len(jobs)
+    report = {
+        "db": args.db, "models": len(db), "scans": n, "views_per_scan": args.views, "spread": args.spread,
+        "sensed_omega_sr_p10_p50_p90": [float(x) for x in np.percentile(sensed, [10, 50, 90])],
+        "found_first": {r: first[r] / n for r in rules}, "in_top3": {r: top3[r] / n for r in rules},
+        "seconds_per_scan": {"simulated_scan": float(np.median(t_scan)), "sensed_cap": float(np.median(t_cap)),
+                             "match_one_omega": float(np.median(t_match))},
+    }
+    print(f"{n} scans of {len(db)} models, {args.views} views each; sensed Ω p10/p50/p90 "
+          + " / ".join(f"{x:.2f}" for x in report["sensed_omega_sr_p10_p50_p90"]) + " sr")
+    for r in rules:
+        print(f"  {r:45s} first {first[r] / n:.3f}   top 3 {top3[r] / n:.3f}")
+    print("median seconds per scan: " + ", ".join(f"{k} {v:.4f}" for k, v in report["seconds_per_scan"].items()))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""Neighbours of a partial scan: real renders of default-database models from sensor poses off the
+database's viewpoints, through another camera, with depth noise, matched against the whole store."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cgdb_mj import views
+from cgdb_mj.database import Database
+from cgdb_mj.demo import DEFAULT_DATABASE
+from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.neighbours import nearest_models, sensed_cap, sensed_omega
+from cgdb_mj.views import SensorViews
+
+
+@pytest.fixture(scope="module")
+def db():
+    return Database(DEFAULT_DATABASE)
+
+
+def scan(db: Database, name: str, seed: int) -> SensorViews:
+    """Three noisy depth images of a model from random nearby directions (about 25 degrees apart)."""
+    dirs = views.nearby_directions(3, 0.4, seed)
+    return views.simulated_scan(db.object_model(name, 1.0), dirs, seed=seed, params=db.config.views)
+
+
+def fake_sensor(directions: np.ndarray) -> SensorViews:
+    """Sensor views with only cameras (the solid angle needs nothing else)."""
+    n = len(directions)
+    poses = np.stack([views.look_at(3.0 * d, np.zeros(3)) for d in directions])
+    blank = np.zeros((n, 8, 8))
+    return SensorViews(blank, blank.astype(np.uint8), poses, np.eye(3), np.zeros(3), 1.0, 1.0, 2.0, np.zeros((0, 3)))
+
+
+def test_sensed_omega_is_the_smallest_cap_around_the_mean_direction():
+    assert sensed_omega(fake_sensor(np.array([[0.0, 0.0, 1.0]]))) == pytest.approx(0.0, abs=1e-12)
+    theta = math.radians(30)
+    ring = np.array([[math.sin(theta) * math.cos(a), math.sin(theta) * math.sin(a), math.cos(theta)]
+                     for a in np.linspace(0, 2 * math.pi, 5, endpoint=False)])
+    assert sensed_omega(fake_sensor(ring)) == pytest.approx(2 * math.pi * (1 - math.cos(theta)))
+    assert sensed_omega(fake_sensor(np.array([[0, 0, 1.0], [0, 0, -1.0]]))) == pytest.approx(4 * math.pi)
+
+
+def test_scanned_models_are_mostly_among_their_three_nearest(db):
+    names = db.names[::2]
+    hits = 0
+    for name in names:
+        sensor = scan(db, name, seed=db.index(name))
+        found = nearest_models(db, sensor, k=3)
+        hits += name in found.names
+        assert found.omega == min(o for o in db.cap_omegas if o >= found.sensed_omega - 1e-9)
+        assert np.all(np.diff(found.distances) >= 0) and ((found.views >= 0) & (found.views < 60)).all()
+    # benchmarks/bench_neighbours.py measures 61% over 138 scans of the 69 models; chance is 3 in 69.
+    assert hits >= 0.4 * len(names), f"{hits} of {len(names)}"
+
+
+def test_leaving_the_scanned_model_out_keeps_the_others_order(db):
+    sensor = scan(db, "002_master_chef_can", seed=5)
+    found = nearest_models(db, sensor, k=4)
+    others = nearest_models(db, sensor, k=3, exclude=("002_master_chef_can",))
+    assert "002_master_chef_can" not in others.names
+    assert others.names == tuple(n for n in found.names if n != "002_master_chef_can")[:3]
+    np.testing.assert_array_equal(others.cap, found.cap)
+
+
+def test_a_cup_scan_finds_cups_when_the_cup_itself_is_left_out(db):
+    sensor = scan(db, "065-a_cups", seed=3)
+    found = nearest_models(db, sensor, k=3, exclude=("065-a_cups",))
+    assert all(n.endswith("_cups") or n == "025_mug" for n in found.names), found.names
+
+
+def test_sensed_cap_is_the_or_of_the_views_bags(db):
+    sensor = scan(db, "025_mug", seed=1)
+    cap = sensed_cap(sensor, db.codebook(), db.config.sift)
+    singles = [sensed_cap(SensorViews(sensor.depth[i:i + 1], sensor.gray[i:i + 1], sensor.T_frame_camera[i:i + 1],
+                                      sensor.K, sensor.center, sensor.radius, sensor.near, sensor.far, sensor.points),
+                          db.codebook(), db.config.sift) for i in range(3)]
+    np.testing.assert_array_equal(cap, np.bitwise_or.reduce(np.stack(singles)))
+    assert cap.any()
+
+
+def test_nearest_models_rejects_other_view_geometry_and_unknown_models(db):
+    sensor = scan(db, "025_mug", seed=2)
+    raw = SensorViews(sensor.depth[:, ::2, ::2], sensor.gray[:, ::2, ::2], sensor.T_frame_camera, sensor.K,
+                      sensor.center, sensor.radius, sensor.near, sensor.far, sensor.points)
+    with pytest.raises(CgdbInputError, match="view geometry"):
+        nearest_models(db, raw)
+    with pytest.raises(CgdbInputError, match="cannot exclude"):
+        nearest_models(db, sensor, exclude=("no_such_model",))
+    obj = db.object_model("025_mug", 1.0)
+    with pytest.raises(CgdbInputError, match="non-zero"):
+        views.simulated_scan(obj, np.zeros((1, 3)))
+    with pytest.raises(CgdbInputError, match="inside the bounding sphere"):
+        views.simulated_scan(obj, np.eye(3), distance=0.5)
