@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cgdb_mj.database import Database  # noqa: E402
 from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
 from cgdb_mj.descriptors import match  # noqa: E402
-from cgdb_mj.neighbours import sensed_cap, sensed_omega  # noqa: E402
+from cgdb_mj.neighbours import matching_omega, sensed_cap, sensed_omega  # noqa: E402
 from cgdb_mj.views import nearby_directions, simulated_scan  # noqa: E402
 
 
@@ -60,7 +60,7 @@ def main() -> None:
         t_cap.append(time.perf_counter() - t)
         omega = sensed_omega(sensor)
         sensed.append(omega)
-        above = min((o for o in omegas if o >= omega - 1e-9), default=omegas[-1])
+        above = matching_omega(omegas, omega)
         nearest = min(omegas, key=lambda o: abs(o - omega))
         for o, rule in zip(omegas, rules):
             t = time.perf_counter()

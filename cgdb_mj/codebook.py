@@ -257,7 +257,7 @@ class _Messages:
     def __init__(self, ptr: np.ndarray, cols: np.ndarray, s: np.ndarray, damping: float, seed: int) -> None:
         n = len(ptr) - 1
         # As in Frey's reference code (and scikit-learn) a seeded tiny noise breaks ties; the
-        # self-loops' share is kept so that set_preference can redraw it for another preference.
+        # self-loops' draws are kept so that set_preference applies the same ones to another preference.
         finfo = np.finfo(s.dtype)
         z = np.random.default_rng(seed).standard_normal(len(s), dtype=s.dtype)
         s += (finfo.eps * s + finfo.tiny * 100) * z
@@ -286,10 +286,10 @@ class _Messages:
         self.s[self.diag] = p + (self._eps * p + self._tiny * 100) * self._z_diag
 
     def run(self, max_iter: int, convergence_iter: int, count_window: float | None = None) -> tuple[np.ndarray, int, bool]:
-        """Iterate until the exemplar set has not changed for convergence_iter iterations, or, with
-        count_window, until the number of exemplars has stayed within count_window (a fraction of
-        it) for as long; at most max_iter iterations. Returns (exemplars (n,) bool, iterations,
-        converged)."""
+        """Iterate until the exemplar set has been the same for convergence_iter consecutive
+        iterations (converged), or, with count_window, until the number of exemplars has stayed
+        within count_window (a fraction of it) for as long (stopped, not converged); at most
+        max_iter iterations. Returns (exemplars (n,) bool, iterations, converged)."""
         exemplar = self.exemplars()
         streak = 0
         counts: list[int] = []
@@ -299,13 +299,13 @@ class _Messages:
             streak = streak + 1 if np.array_equal(now, exemplar) else 1
             exemplar = now
             counts.append(int(now.sum()))
-            if it + 1 < convergence_iter or not exemplar.any():
+            if it < convergence_iter or not exemplar.any():  # scikit-learn's rule
                 continue
             if streak >= convergence_iter:
                 return exemplar, it + 1, True
             recent = counts[-convergence_iter:]
             if count_window is not None and max(recent) - min(recent) <= count_window * recent[-1]:
-                return exemplar, it + 1, True
+                return exemplar, it + 1, False
         return exemplar, max_iter, False
 
     def update(self) -> None:
@@ -422,7 +422,9 @@ def _check_damping(damping: float) -> None:
         raise CgdbInputError(f"damping={damping}: give a value in [0.5, 1)")
 
 
-def _clusters(messages: _Messages, rows, is_diag, exemplar, n_iter: int, converged: bool) -> APResult:
+def _clusters(
+    messages: _Messages, rows: np.ndarray, is_diag: np.ndarray, exemplar: np.ndarray, n_iter: int, converged: bool
+) -> APResult:
     """APResult of an exemplar set: each point's most similar exemplar, exemplars refined once."""
     ptr, cols, s = messages.ptr, messages.cols, messages.s
     n = len(ptr) - 1
@@ -503,19 +505,22 @@ def build_codebook_ap(
 
     features: (n, 128) raw SIFT descriptors, clustered in the space ``descriptor``. The preference
     is p = q · median(edge similarities) (negative), and q is searched (bracketing by factors of
-    4, then regula falsi on the cluster count against log q) until the number of clusters of a
-    converged run is within `tolerance` of n_words, or `max_searches` steps have been made (then
-    the closest count is kept, with a warning).
+    4, then regula falsi on the cluster count against log q) until a run to convergence (or to
+    max_iter) ends within `tolerance` of n_words. After `max_searches` steps (at most two more
+    runs follow) the q whose count came closest is run to convergence from the messages at hand
+    and kept, with a warning if its count is out of tolerance.
 
     The search is one continuation: each step starts from the messages the previous one left. A
     step stops once the number of exemplars has stayed within a tenth of `tolerance` for
     `convergence_iter` iterations, since only that number steers the search; a step that lands
-    within `tolerance` goes on to convergence (the exemplar set unchanged for `convergence_iter`
-    iterations), and the search resumes if the count drifted out on the way. Damping 0.9: at 0.7
-    a few dozen exemplars of a 10⁵-feature graph keep flipping periodically. Points the graph
-    leaves without an exemplar join the nearest exemplar. params records the preference, the
-    cluster count, the last run's iterations and the search's history ([q, clusters, iterations]
-    per step).
+    within `tolerance` goes on to convergence (the same exemplar set for `convergence_iter`
+    iterations), and the search resumes if the count drifted out on the way. The result is
+    therefore that of the whole search (params["search"] and the seed reproduce it), not of a
+    cold `affinity_propagation` run at the preference found. Damping 0.9: at 0.7 a few dozen
+    exemplars of a 10⁵-feature graph keep flipping periodically. Points the graph leaves without
+    an exemplar join the nearest exemplar. params records the preference, the cluster count, the
+    last run's iterations and whether it converged, and the search's history ([q, clusters,
+    iterations] per step).
     """
     x = to_descriptor_space(_check_features(features, "features"), descriptor)
     target = operator.index(n_words)
@@ -527,7 +532,7 @@ def build_codebook_ap(
     graph = knn_graph(x, n_neighbors)
     median = float(np.median(graph[2]))
     scale = median if median < 0 else -1.0  # all-duplicate features: any negative scale will do
-    neighbours = int(graph[0][1] - graph[0][0])
+    n_neighbours = int(graph[0][1] - graph[0][0])
     ptr, rows, cols, s, _, is_diag = _with_self_loops(*graph, scale)
     del graph
     messages = _Messages(ptr, cols, s, damping, seed)
@@ -553,13 +558,16 @@ def build_codebook_ap(
     few: tuple[float, int] | None = None
     while True:
         k = count(q, exact=False)
+        exact_last = False
         if close(k):
             k = count(q, exact=True)  # the count can drift on the way to convergence
+            exact_last = True
             if close(k):
                 break
         if len(history) >= max_searches:
-            q_best = min(history, key=lambda h: (abs(h[1] - target), h[0]))[0]
-            count(q_best, exact=True)
+            q_closest = min(history, key=lambda h: (abs(h[1] - target), h[0]))[0]
+            if not (q_closest == q and exact_last):
+                count(q_closest, exact=True)
             break
         if k > target:
             many = (q, k) if many is None or q > many[0] else many
@@ -597,7 +605,7 @@ def build_codebook_ap(
         "n_words_target": target,
         "n_words": len(res.exemplars),
         "n_features": len(x),
-        "n_neighbors": neighbours,
+        "n_neighbors": n_neighbours,
         "tolerance": tolerance,
         "preference": q_best * scale,
         "preference_over_median": q_best,

@@ -243,6 +243,7 @@ class Database:
         self._part_mo = self.root["parts/model_offsets"][:]
         self._part_vo = self.root["parts/vertex_offsets"][:]
         self._part_fo = self.root["parts/face_offsets"][:]
+        self._memo: dict[tuple, object] = {}  # codebook and stored CapSets, read once
 
     def __len__(self) -> int:
         return len(self.names)
@@ -322,10 +323,12 @@ class Database:
     def codebook(self) -> Codebook:
         """The store's codebook."""
         self._need("codebook")
-        g = self.root["codebook"]
-        # Stores written before codebooks had a descriptor space clustered raw SIFT.
-        return Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]),
-                        str(g.attrs.get("descriptor", "sift")))
+        if ("codebook",) not in self._memo:
+            g = self.root["codebook"]
+            # Stores written before codebooks had a descriptor space clustered raw SIFT.
+            self._memo[("codebook",)] = Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]),
+                                                 str(g.attrs.get("descriptor", "sift")))
+        return self._memo[("codebook",)]
 
     def bags(self) -> np.ndarray:
         """Packed binary bags of words of every model's 60 views, (N, 60, w) uint64."""
@@ -351,17 +354,26 @@ class Database:
 
         i = self._stored_cap(omega)
         if i is not None:
-            return self.root[f"caps/{i}/packed"][:]
+            return self._stored_array(f"caps/{i}/packed")
         return caps(self.bags(), self.root["views/directions"][:], omega)
 
     def capset_sizes(self, omega: float) -> np.ndarray:
-        """(N, 60) number of words in each cap of ``capsets(omega)`` (what `descriptors.match` takes as sizes)."""
+        """(N, 60) integers, the number of words in each cap of ``capsets(omega)`` (what
+        `descriptors.match` takes as sizes)."""
         from cgdb_mj.descriptors import cardinality
 
         i = self._stored_cap(omega)
         if i is not None:
-            return self.root[f"caps/{i}/sizes"][:]
+            return self._stored_array(f"caps/{i}/sizes")
         return cardinality(self.capsets(omega))
+
+    def _stored_array(self, key: str) -> np.ndarray:
+        """A stored array, read once and then kept (read-only) for the next call."""
+        if (key,) not in self._memo:
+            a = self.root[key][:]
+            a.flags.writeable = False
+            self._memo[(key,)] = a
+        return self._memo[(key,)]
 
     def grasps(self, model: str | int, scale: float = 1.0) -> dict[str, np.ndarray | str]:
         """The planned grasps of a model at a scale, best ε first: arrays ``T_object_palm`` (n, 4, 4)

@@ -29,7 +29,7 @@ from cgdb_mj.database import Database
 from cgdb_mj.descriptors import match, pack_bags
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import SiftParams, views_features
-from cgdb_mj.views import SensorViews
+from cgdb_mj.views import SensorViews, depth_range
 
 
 @dataclass(frozen=True)
@@ -53,15 +53,27 @@ class Neighbours:
 
 def sensed_omega(sensor: SensorViews) -> float:
     """Solid angle (sr) of the smallest cap around the mean sensor direction that holds every sensor
-    direction (directions from ``sensor.center`` to its cameras); 0 for one image."""
-    u = np.asarray(sensor.T_frame_camera, dtype=float)[:, :3, 3] - np.asarray(sensor.center, dtype=float)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    direction (directions from ``sensor.center`` to its cameras); 0 for one image, 4π when the
+    directions cancel out (cameras all round)."""
+    u = np.asarray(sensor.T_frame_camera, dtype=float).reshape(-1, 4, 4)[:, :3, 3] - np.asarray(sensor.center, dtype=float)
+    norms = np.linalg.norm(u, axis=1, keepdims=True)
+    if len(u) == 0 or not (norms > 1e-12).all():
+        raise CgdbInputError("sensed_omega: need at least one camera, none at the object's centre")
+    u /= norms
     v = u.sum(axis=0)
     norm = np.linalg.norm(v)
     if norm < 1e-9:
-        return 4.0 * np.pi  # views from all round (opposite cameras): the whole sphere
+        return 4.0 * np.pi
     cos_max = float(np.clip(u @ (v / norm), -1.0, 1.0).min())
     return 2.0 * np.pi * (1.0 - cos_max)
+
+
+def matching_omega(stored: tuple[float, ...], sensed: float) -> float:
+    """The stored solid angle (sr) to match a Cap of solid angle ``sensed`` at: the smallest one at
+    least ``sensed`` (a database cap that sees as much as the sensor did), else the largest."""
+    if not stored:
+        raise CgdbInputError("no stored solid angles to match at")
+    return min((o for o in stored if o >= sensed - 1e-9), default=max(stored))
 
 
 def sensed_cap(sensor: SensorViews, codebook: Codebook, sift: SiftParams = SiftParams()) -> np.ndarray:
@@ -73,29 +85,35 @@ def sensed_cap(sensor: SensorViews, codebook: Codebook, sift: SiftParams = SiftP
 
 def nearest_models(
     db: Database, sensor: SensorViews, k: int = 5, *, omega: float | None = None, prior: float = 0.0,
-    exclude: tuple[str, ...] = (),
+    exclude: str | tuple[str, ...] = (),
 ) -> Neighbours:
     """The k models of ``db`` nearest to what ``sensor`` saw (eq. (1)), with their best views (eq. (4)).
 
     The sensor views must have the store's view geometry (`views.normalize_sensor_views` with the
     store's ``config.views``). omega (sr): the solid angle to match at, by default the scan's
-    `sensed_omega`; the store's CapSets at the smallest stored Ω at least that are used. prior: the Jaccard
+    `sensed_omega`; the store's CapSets at `matching_omega` of it are used. prior: the Jaccard
     prior in words (`descriptors`; 0 is eq. (3)). exclude: model names left out (e.g. the scanned
-    model itself, for a leave-one-out test).
+    model itself, for a leave-one-out test). The store's codebook and CapSets are read once per
+    `Database` and kept in memory.
     """
     views = db.config.views
     gray = np.asarray(sensor.gray)
-    if gray.ndim != 3 or gray.shape[1:] != (views.height, views.width) or not np.allclose(sensor.K, views.K):
+    same_geometry = (
+        gray.ndim == 3 and gray.shape[1:] == (views.height, views.width) and np.allclose(sensor.K, views.K)
+        and np.allclose((sensor.near, sensor.far), depth_range(sensor.radius, views))
+    )
+    if not same_geometry:
         raise CgdbInputError(
             f"sensor views of shape {gray.shape} do not have the store's view geometry ({views}): "
             "normalise them with views.normalize_sensor_views(..., params=db.config.views)"
         )
-    stored = db.cap_omegas
-    if not stored:
+    if not db.cap_omegas:
         raise CgdbInputError(f"{db.path} keeps no CapSets: rebuild it with `python -m cgdb_mj.build --steps codebook`")
     estimate = sensed_omega(sensor)
-    target = estimate if omega is None else float(omega)
-    at = min((o for o in stored if o >= target - 1e-9), default=stored[-1])
+    if omega is not None and not 0.0 <= omega <= 4.0 * np.pi:
+        raise CgdbInputError(f"omega={omega}: a cap's solid angle lies in [0, 4π] steradians")
+    at = matching_omega(db.cap_omegas, estimate if omega is None else float(omega))
+    exclude = (exclude,) if isinstance(exclude, str) else tuple(exclude)
     unknown = [n for n in exclude if n not in db.names]
     if unknown:
         raise CgdbInputError(f"cannot exclude {unknown}: no such models in {db.path}")

@@ -44,6 +44,7 @@ import ctypes
 import ctypes.util
 import logging
 import math
+import operator
 import os
 import sys
 import weakref
@@ -462,8 +463,9 @@ SENSOR = ViewParams(width=320, height=240, fovy=math.radians(45.0))
 
 def nearby_directions(k: int, spread: float = 0.4, seed: int = 0) -> np.ndarray:
     """(k, 3) unit directions for a simulated scan: a uniformly random first one, the others it
-    perturbed by isotropic Gaussian noise of standard deviation ``spread`` (about that many
-    radians away for small spreads) and renormalised."""
+    perturbed by isotropic Gaussian noise of standard deviation ``spread`` and renormalised
+    (0.4: a median 26 degrees from the first)."""
+    k = operator.index(k)
     if k < 1 or not spread >= 0:
         raise CgdbInputError(f"nearby_directions: need k >= 1 and spread >= 0, got k={k}, spread={spread}")
     rng = np.random.default_rng(seed)
@@ -490,7 +492,7 @@ def simulated_scan(
     seed + i) when ``noise``, then brought to the geometry ``params`` by `normalize_sensor_views`
     (whose frame is the object frame here)."""
     d = np.atleast_2d(np.asarray(directions, dtype=float))
-    if d.ndim != 2 or d.shape[1] != 3 or not np.isfinite(d).all() or (np.linalg.norm(d, axis=1) == 0).any():
+    if d.ndim != 2 or d.shape[1] != 3 or len(d) == 0 or not np.isfinite(d).all() or (np.linalg.norm(d, axis=1) == 0).any():
         raise CgdbInputError(f"simulated_scan: directions must be finite non-zero (k, 3) vectors, got shape {d.shape}")
     if not distance > 1.0:
         raise CgdbInputError(f"simulated_scan: distance={distance} radii puts the camera inside the bounding sphere")

@@ -108,6 +108,8 @@ def test_ap_words_are_the_means_of_their_clusters_not_exemplars():
     cb = build_codebook_ap(x, 20, n_neighbors=50, descriptor="sift")
     assert cb.n_words == 20
     p = cb.params
+    # The codebook comes from a warm-started search; on separated blobs every run finds the same
+    # clusters, so a cold run at the preference found reproduces them.
     result = affinity_propagation(
         *knn_graph(x, 50), p["preference"], damping=p["damping"], max_iter=p["max_iter"], seed=p["seed"]
     )

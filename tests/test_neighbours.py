@@ -12,7 +12,7 @@ from cgdb_mj import views
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.neighbours import nearest_models, sensed_cap, sensed_omega
+from cgdb_mj.neighbours import matching_omega, nearest_models, sensed_cap, sensed_omega
 from cgdb_mj.views import SensorViews
 
 
@@ -44,6 +44,18 @@ def test_sensed_omega_is_the_smallest_cap_around_the_mean_direction():
     assert sensed_omega(fake_sensor(np.array([[0, 0, 1.0], [0, 0, -1.0]]))) == pytest.approx(4 * math.pi)
 
 
+def test_the_matching_omega_is_the_smallest_stored_one_covering_the_scan():
+    stored = (0.0, math.pi / 3, math.pi, 2 * math.pi, 4 * math.pi)
+    assert matching_omega(stored, 0.0) == 0.0
+    assert matching_omega(stored, 0.5) == math.pi / 3
+    assert matching_omega(stored, math.pi) == math.pi
+    assert matching_omega(stored, 3.5) == 2 * math.pi
+    assert matching_omega((0.0, 1.0), 2.0) == 1.0
+    with pytest.raises(CgdbInputError):
+        matching_omega((), 1.0)
+
+
+@pytest.mark.slow
 def test_scanned_models_are_mostly_among_their_three_nearest(db):
     names = db.names[::2]
     hits = 0
@@ -51,7 +63,7 @@ def test_scanned_models_are_mostly_among_their_three_nearest(db):
         sensor = scan(db, name, seed=db.index(name))
         found = nearest_models(db, sensor, k=3)
         hits += name in found.names
-        assert found.omega == min(o for o in db.cap_omegas if o >= found.sensed_omega - 1e-9)
+        assert found.omega == matching_omega(db.cap_omegas, found.sensed_omega)
         assert np.all(np.diff(found.distances) >= 0) and ((found.views >= 0) & (found.views < 60)).all()
     # benchmarks/bench_neighbours.py measures 61% over 138 scans of the 69 models; chance is 3 in 69.
     assert hits >= 0.4 * len(names), f"{hits} of {len(names)}"
@@ -90,8 +102,12 @@ def test_nearest_models_rejects_other_view_geometry_and_unknown_models(db):
         nearest_models(db, raw)
     with pytest.raises(CgdbInputError, match="cannot exclude"):
         nearest_models(db, sensor, exclude=("no_such_model",))
+    with pytest.raises(CgdbInputError, match="solid angle"):
+        nearest_models(db, sensor, omega=20.0)
+    assert "025_mug" not in nearest_models(db, sensor, k=3, exclude="025_mug").names
     obj = db.object_model("025_mug", 1.0)
-    with pytest.raises(CgdbInputError, match="non-zero"):
-        views.simulated_scan(obj, np.zeros((1, 3)))
+    for bad in (np.zeros((1, 3)), np.zeros((0, 3))):
+        with pytest.raises(CgdbInputError, match="non-zero"):
+            views.simulated_scan(obj, bad)
     with pytest.raises(CgdbInputError, match="inside the bounding sphere"):
         views.simulated_scan(obj, np.eye(3), distance=0.5)

@@ -21,5 +21,10 @@ def test_notebook_runs(path, monkeypatch):
     monkeypatch.chdir(path.parent)  # notebooks open files relative to their folder
     cells = [c for c in json.loads(path.read_text())["cells"] if c["cell_type"] == "code"]
     namespace: dict = {"__name__": "__main__"}
-    for i, cell in enumerate(cells):
-        exec(compile("".join(cell["source"]), f"{path.name} cell {i}", "exec"), namespace)
+    try:
+        for i, cell in enumerate(cells):
+            exec(compile("".join(cell["source"]), f"{path.name} cell {i}", "exec"), namespace)
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close("all")
