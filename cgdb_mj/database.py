@@ -322,8 +322,8 @@ class Database:
 
     def codebook(self) -> Codebook:
         """The store's codebook."""
-        self._need("codebook")
         if ("codebook",) not in self._memo:
+            self._need("codebook")
             g = self.root["codebook"]
             # Stores written before codebooks had a descriptor space clustered raw SIFT.
             self._memo[("codebook",)] = Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]),
@@ -338,8 +338,11 @@ class Database:
     @property
     def cap_omegas(self) -> tuple[float, ...]:
         """Solid angles (sr) whose CapSets the store keeps (the 5 distinguishable Ω), increasing."""
-        self._need("codebook")
-        return tuple(float(x) for x in self.root["caps"].attrs.get("omegas", [])) if "caps" in self.root else ()
+        if ("cap_omegas",) not in self._memo:
+            self._need("codebook")
+            omegas = self.root["caps"].attrs.get("omegas", []) if "caps" in self.root else []
+            self._memo[("cap_omegas",)] = tuple(float(x) for x in omegas)
+        return self._memo[("cap_omegas",)]
 
     def _stored_cap(self, omega: float) -> int | None:
         for i, stored in enumerate(self.cap_omegas):
