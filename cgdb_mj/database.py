@@ -243,7 +243,7 @@ class Database:
         self._part_mo = self.root["parts/model_offsets"][:]
         self._part_vo = self.root["parts/vertex_offsets"][:]
         self._part_fo = self.root["parts/face_offsets"][:]
-        self._memo: dict[tuple, object] = {}  # codebook and stored CapSets, read once
+        self._memo: dict[str, object] = {}  # codebook and stored CapSets, read once
 
     def __len__(self) -> int:
         return len(self.names)
@@ -322,13 +322,13 @@ class Database:
 
     def codebook(self) -> Codebook:
         """The store's codebook."""
-        if ("codebook",) not in self._memo:
+        if "codebook" not in self._memo:
             self._need("codebook")
             g = self.root["codebook"]
             # Stores written before codebooks had a descriptor space clustered raw SIFT.
-            self._memo[("codebook",)] = Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]),
+            self._memo["codebook"] = Codebook(g["words"][:], str(g.attrs["method"]), dict(g.attrs["params"]),
                                                  str(g.attrs.get("descriptor", "sift")))
-        return self._memo[("codebook",)]
+        return self._memo["codebook"]
 
     def bags(self) -> np.ndarray:
         """Packed binary bags of words of every model's 60 views, (N, 60, w) uint64."""
@@ -338,11 +338,11 @@ class Database:
     @property
     def cap_omegas(self) -> tuple[float, ...]:
         """Solid angles (sr) whose CapSets the store keeps (the 5 distinguishable Ω), increasing."""
-        if ("cap_omegas",) not in self._memo:
+        if "cap_omegas" not in self._memo:
             self._need("codebook")
             omegas = self.root["caps"].attrs.get("omegas", []) if "caps" in self.root else []
-            self._memo[("cap_omegas",)] = tuple(float(x) for x in omegas)
-        return self._memo[("cap_omegas",)]
+            self._memo["cap_omegas"] = tuple(float(x) for x in omegas)
+        return self._memo["cap_omegas"]
 
     def _stored_cap(self, omega: float) -> int | None:
         for i, stored in enumerate(self.cap_omegas):
@@ -372,11 +372,11 @@ class Database:
 
     def _stored_array(self, key: str) -> np.ndarray:
         """A stored array, read once and then kept (read-only) for the next call."""
-        if (key,) not in self._memo:
+        if key not in self._memo:
             a = self.root[key][:]
             a.flags.writeable = False
-            self._memo[(key,)] = a
-        return self._memo[(key,)]
+            self._memo[key] = a
+        return self._memo[key]
 
     def grasps(self, model: str | int, scale: float = 1.0) -> dict[str, np.ndarray | str]:
         """The planned grasps of a model at a scale, best ε first: arrays ``T_object_palm`` (n, 4, 4)

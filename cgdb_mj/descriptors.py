@@ -107,21 +107,27 @@ def _check_packed(x: np.ndarray, what: str) -> np.ndarray:
     return x
 
 
-def _check_directions(directions: np.ndarray) -> np.ndarray:
+def unit_directions(directions: np.ndarray) -> np.ndarray:
+    """(n, 3) float64 unit vectors of (n >= 1, 3) directions, or CgdbInputError unless they are finite and non-zero."""
     d = np.asarray(directions, dtype=np.float64)
     if d.ndim != 2 or d.shape[1] != 3 or len(d) < 1:
-        raise CgdbInputError(f"directions have shape {d.shape}: give (n_views, 3) view directions")
+        raise CgdbInputError(f"directions have shape {d.shape}: give (n, 3) finite non-zero directions, n >= 1")
     norm = np.linalg.norm(d, axis=1, keepdims=True)
     if not (np.isfinite(d).all() and (norm > 0).all()):
-        raise CgdbInputError("view directions must be finite and non-zero")
+        raise CgdbInputError("directions must be finite and non-zero")
     return d / norm
 
 
-def _cos_half_angle(omega: float) -> float:
+def check_omega(omega: float) -> float:
+    """The solid angle as a float, or CgdbInputError unless it lies in [0, 4π] (sr)."""
     omega = float(omega)
     if not 0.0 <= omega <= FULL_SPHERE:
         raise CgdbInputError(f"omega={omega}: a cap's solid angle lies in [0, 4π] steradians")
-    return 1.0 - omega / (2.0 * math.pi)
+    return omega
+
+
+def _cos_half_angle(omega: float) -> float:
+    return 1.0 - check_omega(omega) / (2.0 * math.pi)
 
 
 def cap_members(directions: np.ndarray, omega: float) -> np.ndarray:
@@ -130,7 +136,7 @@ def cap_members(directions: np.ndarray, omega: float) -> np.ndarray:
     directions: (n, 3) view directions (normalised here). A view on the cap's boundary is inside;
     every view is in its own cap.
     """
-    d = _check_directions(directions)
+    d = unit_directions(directions)
     members = d @ d.T >= _cos_half_angle(omega) - _COS_TOL
     np.fill_diagonal(members, True)
     return members
@@ -157,7 +163,7 @@ def cap(packed_bags: np.ndarray, directions: np.ndarray, v: int | np.ndarray, om
     when none is, the cap is empty).
     """
     p = _check_packed(packed_bags, "packed bags")
-    d = _check_directions(directions)
+    d = unit_directions(directions)
     if p.ndim < 2 or p.shape[-2] != len(d):
         raise CgdbInputError(f"packed bags have shape {p.shape} for {len(d)} view directions: give (..., n_views, w)")
     if np.ndim(v) == 0:
@@ -166,7 +172,7 @@ def cap(packed_bags: np.ndarray, directions: np.ndarray, v: int | np.ndarray, om
             raise CgdbInputError(f"view {v} does not exist: give an index in [0, {len(d)})")
         centre = d[i]
     else:
-        centre = _check_directions(np.reshape(v, (1, 3)))[0]
+        centre = unit_directions(np.reshape(v, (1, 3)))[0]
     row = d @ centre >= _cos_half_angle(omega) - _COS_TOL
     if np.ndim(v) == 0:
         row[i] = True
@@ -184,7 +190,7 @@ def distinguishable_omegas(directions: np.ndarray, nominal: tuple[float, ...] = 
     truncated-icosahedron viewpoints the paper's values 0, π/3, π, 2π, 4π are kept as they are
     (1, 4, 12, 30 and 60 views per cap).
     """
-    d = _check_directions(directions)
+    d = unit_directions(directions)
     values = sorted(float(x) for x in nominal)
     # Ω at which view u joins the cap of view v, and the distinct such thresholds.
     joins = np.unique(np.round(2.0 * math.pi * (1.0 - np.clip(d @ d.T, -1.0, 1.0)), 12))

@@ -26,7 +26,7 @@ import numpy as np
 
 from cgdb_mj.codebook import Codebook
 from cgdb_mj.database import Database
-from cgdb_mj.descriptors import match, pack_bags
+from cgdb_mj.descriptors import check_omega, match, pack_bags
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import SiftParams, views_features
 from cgdb_mj.views import SensorViews, depth_range
@@ -110,24 +110,20 @@ def nearest_models(
     if not db.cap_omegas:
         raise CgdbInputError(f"{db.path} keeps no CapSets: rebuild it with `python -m cgdb_mj.build --steps codebook`")
     estimate = sensed_omega(sensor)
-    if omega is not None and not 0.0 <= omega <= 4.0 * np.pi:
-        raise CgdbInputError(f"omega={omega}: a cap's solid angle lies in [0, 4π] steradians")
-    at = matching_omega(db.cap_omegas, estimate if omega is None else float(omega))
-    exclude = (exclude,) if isinstance(exclude, str) else tuple(exclude)
-    unknown = [n for n in exclude if n not in db.names]
+    at = matching_omega(db.cap_omegas, estimate if omega is None else check_omega(omega))
+    exclude = {exclude} if isinstance(exclude, str) else set(exclude)
+    unknown = sorted(exclude - set(db.names))
     if unknown:
         raise CgdbInputError(f"cannot exclude {unknown}: no such models in {db.path}")
-    keep = np.array([n not in exclude for n in db.names])
-    if not keep.any():
+    if len(exclude) >= len(db):
         raise CgdbInputError("every model is excluded: nothing to match against")
-    kept = np.flatnonzero(keep)
     cap = sensed_cap(sensor, db.codebook(), db.config.sift)
-    capsets, sizes = db.capsets(at), db.capset_sizes(at)
-    if not keep.all():
-        capsets, sizes = capsets[kept], sizes[kept]
-    found = match(cap, capsets, k, sizes=sizes, prior=prior)
-    models = kept[found.models]
+    # The excluded models are dropped from a longer list rather than from the store: no copy of it.
+    found = match(cap, db.capsets(at), k + len(exclude), sizes=db.capset_sizes(at), prior=prior)
+    keep = np.array([db.names[i] not in exclude for i in found.models])
+    keep &= np.cumsum(keep) <= k
+    models = found.models[keep]
     return Neighbours(
-        names=tuple(db.names[i] for i in models), models=models.astype(np.int64), distances=found.distances,
-        views=found.views, omega=at, sensed_omega=estimate, cap=cap,
+        names=tuple(db.names[i] for i in models), models=models, distances=found.distances[keep],
+        views=found.views[keep], omega=at, sensed_omega=estimate, cap=cap,
     )

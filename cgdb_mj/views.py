@@ -491,12 +491,11 @@ def simulated_scan(
     radii from the centre with the ``sensor`` camera, with `add_depth_noise` (seeded, image i with
     seed + i) when ``noise``, then brought to the geometry ``params`` by `normalize_sensor_views`
     (whose frame is the object frame here)."""
-    d = np.atleast_2d(np.asarray(directions, dtype=float))
-    if d.ndim != 2 or d.shape[1] != 3 or len(d) == 0 or not np.isfinite(d).all() or (np.linalg.norm(d, axis=1) == 0).any():
-        raise CgdbInputError(f"simulated_scan: directions must be finite non-zero (k, 3) vectors, got shape {d.shape}")
+    from cgdb_mj.descriptors import unit_directions
+
+    d = unit_directions(np.atleast_2d(directions))
     if not distance > 1.0:
         raise CgdbInputError(f"simulated_scan: distance={distance} radii puts the camera inside the bounding sphere")
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
     centre = np.asarray(obj.center_of_mass, dtype=float)
     poses = np.stack([look_at(centre + distance * obj.max_radius * u, centre) for u in d])
     with DepthRenderer(obj, params=sensor) as r:
