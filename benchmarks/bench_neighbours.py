@@ -8,7 +8,13 @@ bounding-sphere radii (``views.simulated_scan``), normalised to the database's v
 sensed Cap is matched against every model's CapSet at each stored Ω, at the Ω `nearest_models`
 picks (the smallest stored Ω at least the sensed one) and at the stored Ω nearest the sensed one.
 
+With ``--leave-out`` the scanned model is left out of the store it is matched against (the paper's
+grasping protocol) and a hit is a neighbour of the scanned model's class (its most specific label):
+how well a scan of an unseen object finds models of its kind. ``--limit N`` scans every
+(len / N)-th model only.
+
     python benchmarks/bench_neighbours.py [--db assets/cgdb_models/ycb.zarr] [--seeds 2] [--views 3]
+                                          [--leave-out] [--limit N] [--out FILE]
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2, help="scans per model")
     ap.add_argument("--views", type=int, default=3, help="depth images per scan")
     ap.add_argument("--spread", type=float, default=0.4, help="direction spread (radians, about)")
+    ap.add_argument("--leave-out", action="store_true", help="match against the store without the scanned model")
+    ap.add_argument("--limit", type=int, default=0, help="scan only about this many models, evenly spaced")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "neighbours.json")
     args = ap.parse_args()
 
@@ -48,7 +56,9 @@ def main() -> None:
     first = dict.fromkeys(rules, 0)
     top3 = dict.fromkeys(rules, 0)
     sensed, t_scan, t_cap, t_match = [], [], [], []
-    jobs = [(name, seed) for seed in range(args.seeds) for name in db.names]
+    scanned = db.names[:: max(1, len(db) // args.limit)] if args.limit else db.names
+    jobs = [(name, seed) for seed in range(args.seeds) for name in scanned]
+    kind = [labels[0] if labels else name for name, labels in zip(db.names, db.labels)]
     for name, seed in tqdm(jobs, desc="scans", unit="scan"):
         i = db.index(name)
         t = time.perf_counter()
@@ -64,21 +74,25 @@ def main() -> None:
         nearest = min(omegas, key=lambda o: abs(o - omega))
         for o, rule in zip(omegas, rules):
             t = time.perf_counter()
-            found = match(cap, stores[o][0], 3, sizes=stores[o][1]).models
+            found = match(cap, stores[o][0], 3 + args.leave_out, sizes=stores[o][1]).models
             t_match.append(time.perf_counter() - t)
-            hit = (i == found[0], i in found)
+            if args.leave_out:
+                found = [kind[j] for j in found if j != i][:3]
+                hit = (kind[i] == found[0], kind[i] in found)
+            else:
+                hit = (i == found[0], i in found)
             for r in [rule] + ([rules[-2]] if o == above else []) + ([rules[-1]] if o == nearest else []):
                 first[r] += hit[0]
                 top3[r] += hit[1]
     n = len(jobs)
     report = {
-        "db": args.db, "models": len(db), "scans": n, "views_per_scan": args.views, "spread": args.spread,
+        "db": args.db, "models": len(db), "leave_out": args.leave_out, "scans": n, "views_per_scan": args.views, "spread": args.spread,
         "sensed_omega_sr_p10_p50_p90": [float(x) for x in np.percentile(sensed, [10, 50, 90])],
         "found_first": {r: first[r] / n for r in rules}, "in_top3": {r: top3[r] / n for r in rules},
         "seconds_per_scan": {"simulated_scan": float(np.median(t_scan)), "sensed_cap": float(np.median(t_cap)),
                              "match_one_omega": float(np.median(t_match))},
     }
-    print(f"{n} scans of {len(db)} models, {args.views} views each; sensed Ω p10/p50/p90 "
+    print(f"{n} scans of {len(db)} models{' (scanned model left out, hit = its class)' if args.leave_out else ''}, {args.views} views each; sensed Ω p10/p50/p90 "
           + " / ".join(f"{x:.2f}" for x in report["sensed_omega_sr_p10_p50_p90"]) + " sr")
     for r in rules:
         print(f"  {r:45s} first {first[r] / n:.3f}   top 3 {top3[r] / n:.3f}")

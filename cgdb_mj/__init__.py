@@ -53,6 +53,7 @@ _EXPORTS = {
     "nearest_models": "cgdb_mj.neighbours",
     "sensed_cap": "cgdb_mj.neighbours",
     "sensed_omega": "cgdb_mj.neighbours",
+    "smallest_cap": "cgdb_mj.neighbours",
 }
 
 __all__ = sorted(_EXPORTS)

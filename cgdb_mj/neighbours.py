@@ -4,15 +4,18 @@ A robot's depth images of an unknown object, brought to the database's view geom
 `views.normalize_sensor_views`, make one Cap: SIFT on each normalised grey image, each feature
 quantised by the store's codebook, and the OR of the images' binary bags. The paper forms
 Cap_Ω(v) with v "the most central viewpoint for which we have data" and Ω "an estimate of the
-solid angle that we have collected data for": here v is the mean of the sensor directions (unit
-vectors from the estimated centre to the cameras) and Ω that of the smallest cap around v holding
-every one of them, 2π(1 − cos θ) for θ the largest angle from v (0 for a single image). The Cap is
+solid angle that we have collected data for": here v is the centre of the smallest cap holding
+every sensor direction (unit vectors from the estimated centre to the cameras) and Ω that cap's
+solid angle, 2π(1 − cos θ) for θ its half-angle (0 for a single image, 2π for two opposite
+cameras; it varies continuously as cameras move, up to 4π as they surround the object). The Cap is
 matched by eq. (1) against the store's CapSets at the smallest stored Ω at least that estimate
 (a database cap that sees as much as the sensor did), and eq. (4) gives each neighbour's best
 view, the start of the alignment that comes next. On the default database, three noisy views of
-a model (``benchmarks/bench_neighbours.py``: 3 views about 25 degrees apart, sensed Ω 0.58 sr
-median) find it first in 36% of 138 scans and among its 3 nearest in 61%; matching at the stored
-Ω nearest the estimate instead gives 31% and 57%, and at 4π 15% and 33%.
+a model (``benchmarks/bench_neighbours.py``: 3 views about 25 degrees apart, sensed Ω 0.44 sr
+median) find it first in 34% of 138 scans and among its 3 nearest in 61%; matching at the stored
+Ω nearest the estimate instead gives 33% and 56%, and at 4π 15% and 33%. On a store of the PSB
+train split, such a scan of a model left out of the store has a neighbour of its class first in
+38% of 644 scans and among its 3 nearest in 56% (``--leave-out``; 67 classes, chance 2%).
 
 Frames: the sensor views' poses and centre are in the sensor's frame (``SensorViews``); view
 indices refer to the store's 60 viewpoints (``views/directions``, object frame of each model).
@@ -21,12 +24,14 @@ indices refer to the store's 60 viewpoints (``views/directions``, object frame o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 from cgdb_mj.codebook import Codebook
 from cgdb_mj.database import Database
-from cgdb_mj.descriptors import check_omega, match, pack_bags
+from cgdb_mj.descriptors import check_omega, match, pack_bags, unit_directions
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import SiftParams, views_features
 from cgdb_mj.views import SensorViews, depth_range
@@ -51,21 +56,68 @@ class Neighbours:
     cap: np.ndarray
 
 
+def smallest_cap(directions: np.ndarray) -> tuple[np.ndarray, float]:
+    """The smallest spherical cap holding every one of (n >= 1, 3) directions: its centre (3,) unit
+    vector and the cosine of its half-angle (1 for one direction, 0 for two opposite ones, negative
+    beyond a hemisphere).
+
+    Exact. Directions all round the centre (the origin strictly inside their convex hull): the cap
+    is the complement of the largest empty one, the circumcap of the hull facet nearest the
+    origin. Otherwise the cap is at most a hemisphere, and the cap of a subset that already holds
+    every direction is the answer (no cap holding them all is smaller): the subset starts with one
+    direction and takes in the one farthest outside until none is, a few rounds on a handful of
+    directions even for hundreds of images.
+    """
+    u = unit_directions(directions)
+    if len(u) >= 4:
+        try:
+            hull = ConvexHull(u)
+        except QhullError:  # all in one plane
+            hull = None
+        # Facets n·x + offset <= 0 with n outward: the origin is inside when every offset < 0.
+        if hull is not None and (hull.equations[:, 3] < -1e-9).all():
+            f = int(np.argmax(hull.equations[:, 3]))
+            return -hull.equations[f, :3], float(hull.equations[f, 3])
+    core = [0]
+    while True:
+        centre, cos_half = _smallest_cap_of_few(u[core])
+        cos = u @ centre
+        far = int(np.argmin(cos))
+        if cos[far] >= cos_half - 1e-12 or far in core:
+            return centre, cos_half
+        core.append(far)
+
+
+def _smallest_cap_of_few(u: np.ndarray) -> tuple[np.ndarray, float]:
+    """`smallest_cap` of a few (n, 3) unit vectors by trying every candidate centre: like the
+    smallest enclosing circle, the cap is fixed by two directions on its rim (centre on their
+    bisector) or three (centre on the normal of their plane), O(n⁴) work."""
+    n = len(u)
+    i, j = np.triu_indices(n, 1)
+    bisectors = u[i] + u[j]
+    candidates = [u, bisectors, -bisectors]
+    if n >= 3:
+        a, b, c = np.array(list(combinations(range(n), 3))).T
+        normals = np.cross(u[b] - u[a], u[c] - u[a])
+        candidates += [normals, -normals]
+    # A direction at right angles to the first: the centre for two opposite directions.
+    candidates.append(np.cross(u[0], np.eye(3)[np.argmin(np.abs(u[0]))])[None])
+    centres = np.concatenate(candidates)
+    norms = np.linalg.norm(centres, axis=1)
+    centres = centres[norms > 1e-9] / norms[norms > 1e-9, None]
+    cos_half = (centres @ u.T).min(axis=1)
+    best = int(np.argmax(cos_half))
+    return centres[best], float(np.clip(cos_half[best], -1.0, 1.0))
+
+
 def sensed_omega(sensor: SensorViews) -> float:
-    """Solid angle (sr) of the smallest cap around the mean sensor direction that holds every sensor
-    direction (directions from ``sensor.center`` to its cameras); 0 for one image, 4π when the
-    directions cancel out (cameras all round)."""
+    """Solid angle (sr) of the smallest cap holding every sensor direction (unit vectors from
+    ``sensor.center`` to its cameras, `smallest_cap`): 0 for one image, 2π for two opposite
+    cameras, up to 4π for cameras all round the object."""
     u = np.asarray(sensor.T_frame_camera, dtype=float).reshape(-1, 4, 4)[:, :3, 3] - np.asarray(sensor.center, dtype=float)
-    norms = np.linalg.norm(u, axis=1, keepdims=True)
-    if len(u) == 0 or not (norms > 1e-12).all():
+    if len(u) == 0 or not (np.linalg.norm(u, axis=1) > 1e-12).all():
         raise CgdbInputError("sensed_omega: need at least one camera, none at the object's centre")
-    u /= norms
-    v = u.sum(axis=0)
-    norm = np.linalg.norm(v)
-    if norm < 1e-9:
-        return 4.0 * np.pi
-    cos_max = float(np.clip(u @ (v / norm), -1.0, 1.0).min())
-    return 2.0 * np.pi * (1.0 - cos_max)
+    return 2.0 * np.pi * (1.0 - smallest_cap(u)[1])
 
 
 def matching_omega(stored: tuple[float, ...], sensed: float) -> float:

@@ -12,7 +12,7 @@ from cgdb_mj import views
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.neighbours import matching_omega, nearest_models, sensed_cap, sensed_omega
+from cgdb_mj.neighbours import matching_omega, nearest_models, sensed_cap, sensed_omega, smallest_cap
 from cgdb_mj.views import SensorViews
 
 
@@ -35,13 +35,33 @@ def fake_sensor(directions: np.ndarray) -> SensorViews:
     return SensorViews(blank, blank.astype(np.uint8), poses, np.eye(3), np.zeros(3), 1.0, 1.0, 2.0, np.zeros((0, 3)))
 
 
-def test_sensed_omega_is_the_smallest_cap_around_the_mean_direction():
+def test_sensed_omega_is_the_solid_angle_of_the_smallest_cap_holding_the_cameras():
     assert sensed_omega(fake_sensor(np.array([[0.0, 0.0, 1.0]]))) == pytest.approx(0.0, abs=1e-12)
     theta = math.radians(30)
     ring = np.array([[math.sin(theta) * math.cos(a), math.sin(theta) * math.sin(a), math.cos(theta)]
                      for a in np.linspace(0, 2 * math.pi, 5, endpoint=False)])
     assert sensed_omega(fake_sensor(ring)) == pytest.approx(2 * math.pi * (1 - math.cos(theta)))
-    assert sensed_omega(fake_sensor(np.array([[0, 0, 1.0], [0, 0, -1.0]]))) == pytest.approx(4 * math.pi)
+    # Opposite cameras span a hemisphere, and nearly opposite ones nearly so (no jump to 4π).
+    assert sensed_omega(fake_sensor(np.array([[0, 0, 1.0], [0, 0, -1.0]]))) == pytest.approx(2 * math.pi)
+    assert sensed_omega(fake_sensor(np.array([[0, 0, 1.0], [0.01, 0, -1.0]]))) == pytest.approx(2 * math.pi, abs=0.05)
+    # Cameras all round: the largest empty cap of an octahedron's vertices is a face's circumcap.
+    octahedron = np.vstack([np.eye(3), -np.eye(3)])
+    assert sensed_omega(fake_sensor(octahedron)) == pytest.approx(2 * math.pi * (1 + 1 / math.sqrt(3)))
+
+
+def test_smallest_cap_holds_every_direction_and_no_trial_centre_does_better():
+    rng = np.random.default_rng(0)
+    trial = rng.normal(size=(100_000, 3))
+    trial /= np.linalg.norm(trial, axis=1, keepdims=True)
+    for spread in (0.1, 0.5, 1.0, 3.0):  # from a small cap to directions all round
+        d = rng.normal(size=3) + spread * rng.normal(size=(8, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        centre, cos_half = smallest_cap(d)
+        assert np.linalg.norm(centre) == pytest.approx(1.0)
+        assert (d @ centre >= cos_half - 1e-9).all()
+        best_trial = (trial @ d.T).min(axis=1).max()
+        assert best_trial <= cos_half + 1e-9
+        assert best_trial == pytest.approx(cos_half, abs=0.02)
 
 
 def test_the_matching_omega_is_the_smallest_stored_one_covering_the_scan():
