@@ -7,6 +7,10 @@ view (mean and distribution; the paper averaged 24); the rendering backend. The 
 parts are loaded (and cached) before timing and are not part of it. Run:
 
     python benchmarks/bench_views.py [--psb ../shared/psb] [--n-psb 10] [--ycb 025_mug,...] [--out DIR]
+                                     [--opencv-windows]
+
+``--opencv-windows`` times OpenCV's own descriptor windows (one OpenCV pass per image) instead of
+the default wider ones (``SiftParams.descriptor_scale`` and ``descriptor_octave``, a second pass).
 
 With ``--out DIR`` the figures and the resolved configuration go to ``DIR/bench_views.json``.
 """
@@ -125,9 +129,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ycb", default=",".join(DEFAULT_YCB), help="comma-separated YCB names ('' for none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--opencv-windows", action="store_true", help="SIFT descriptors over OpenCV's own windows")
     args = ap.parse_args(argv)
 
-    view_params, sift_params = ViewParams(), SiftParams()
+    view_params = ViewParams()
+    sift_params = SiftParams(descriptor_scale=1.0, descriptor_octave=0) if args.opencv_windows else SiftParams()
     models = load_models(args.psb, args.n_psb, tuple(n for n in args.ycb.split(",") if n), args.seed)
     if not models:
         raise SystemExit("no models: give --psb ROOT (PSB layout) and/or --ycb names")

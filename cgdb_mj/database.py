@@ -48,6 +48,10 @@ from cgdb_mj.views import ViewParams
 FORMAT = "cgdb_mj.database/1"
 
 
+# Settings that stores written before they existed lack, with the value those stores were built with.
+_ADDED_SETTINGS = {"sift": {"descriptor_scale": 1.0, "descriptor_octave": 0}}
+
+
 @dataclass(frozen=True)
 class BuildConfig:
     """Everything that decides a store's content; written into its attrs.
@@ -75,6 +79,8 @@ class BuildConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> BuildConfig:
+        """The configuration a store recorded; settings added since it was written take the value
+        that reproduces it (`_ADDED_SETTINGS`), not today's default."""
         nested = {"coacd": CoacdParams, "views": ViewParams, "sift": SiftParams, "planner": PlannerConfig}
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(d) - known
@@ -87,6 +93,7 @@ class BuildConfig:
                 bad = set(value) - set(fields)
                 if bad:
                     raise CgdbInputError(f"unknown {key} configuration keys {sorted(bad)}")
+                value = {**_ADDED_SETTINGS.get(key, {}), **value}
                 value = nested[key](**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
             elif isinstance(value, list):
                 value = tuple(value)

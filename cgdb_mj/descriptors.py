@@ -17,8 +17,8 @@ J_p(a, b) = 1 − |a ∩ b| / (|a ∪ b| + p). Eq. (3) rates two bags of 3 words
 bags of 300 sharing 200, so with single views (Ω = 0, about 22 words a view, a tenth of views
 under 10) eq. (2)'s minimum over 3600 pairs of caps is often won by a chance match of two tiny
 bags; the prior shrinks small bags' similarities towards 0. On the PSB train split (k-means
-RootSIFT codebook, 1500 words) p = 40 raises nearest-neighbour precision from 0.37 to 0.47 at
-Ω = 0 and from 0.55 to 0.59 at π/3, and moves Ω ≥ π by less than 0.015 either way
+RootSIFT codebook, 1500 words) p = 40 raises nearest-neighbour precision from 0.41 to 0.50 at
+Ω = 0 and from 0.59 to 0.61 at π/3, and moves Ω ≥ π by less than 0.015 either way
 (``benchmarks/results/psb_train``). The prior is an option, not the paper's: every default here is 0.
 
 View directions are unit vectors (n_views, 3) from the model's centre towards the viewpoint, in

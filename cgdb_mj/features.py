@@ -2,9 +2,10 @@
 
 Features are detected on the object only: the background (grey 0) is masked out, dilated by
 ``SiftParams.mask_dilation`` pixels so that keypoints on the silhouette, the strongest structure of a
-depth image, are kept. Descriptors are OpenCV's: 128 floats, each in [0, 255] (the normalised
-gradient histogram scaled by 512 and clipped). With the defaults below and the 256 x 256 views of
-``cgdb_mj.views`` there are about 24 features per view, the paper's average.
+depth image, are kept. Descriptors are OpenCV's, over a window ``SiftParams.descriptor_scale``
+times OpenCV's own: 128 floats, each in [0, 255] (the normalised gradient histogram scaled by 512
+and clipped). With the defaults below and the 256 x 256 views of ``cgdb_mj.views`` there are
+about 46 features per view (the paper averaged 24).
 
 A model's 60 views give a CSR batch: ``descriptors`` (N, 128) float32 and ``offsets`` (61,) int64,
 view i owning rows ``offsets[i]:offsets[i + 1]``.
@@ -49,6 +50,20 @@ class SiftParams:
     train split 40 keeps 46 features per view instead of 35 and raises the nearest-neighbour
     precision of CapSet_π from 0.61 to 0.63, of CapSet_4π from 0.60 to 0.62 and of CapSet_0 from
     0.30 to 0.37 (k-means RootSIFT codebook, 1500 words; 20 and 100 score within 0.02 of 40).
+
+    ``descriptor_scale``: each descriptor's window is this many times OpenCV's (the keypoint's
+    size scaled by it; the keypoints themselves are unchanged), sampled ``descriptor_octave``
+    pyramid octaves above the keypoint's own (0: at its own level). A wider window sees more of
+    the shape around a silhouette corner than a stroke of it. On the PSB train split (k-means
+    RootSIFT codebook, 1500 words; NN at Ω = 0 / π / 2π / 4π) OpenCV's windows (1, 0) give 0.37 /
+    0.63 / 0.65 / 0.62, the default (3, 0) 0.45 / 0.65 / 0.70 / 0.70, (2, 0) 0.42 / 0.66 / 0.70 /
+    0.69, (3, 1) 0.40 / 0.65 / 0.71 / 0.68 and (2, 1) only 0.38 / 0.61; three noisy views of a
+    default-database model find it among their 3 nearest in 68% of scans with (3, 0), 62% with
+    (3, 1) and 61% with (1, 0) (``benchmarks/bench_neighbours.py``). The price is time: per
+    256 x 256 view SIFT costs about 2.6 times OpenCV's own with (3, 0) and 1.15 times with
+    (3, 1), whose windows cover a quarter of the pixels. Wider windows take a second OpenCV pass,
+    on the crop grown by ``crop_pad`` times ``descriptor_scale``; (1, 0) is OpenCV's one pass.
+    Stores built before these settings existed read as (1, 0).
     """
 
     n_features: int = 0  # 0: keep every feature passing the thresholds
@@ -58,6 +73,8 @@ class SiftParams:
     sigma: float = 1.6
     mask_dilation: int = 2
     crop_pad: int = 16
+    descriptor_scale: float = 3.0
+    descriptor_octave: int = 0
 
     def __post_init__(self) -> None:
         if self.n_features < 0 or self.n_octave_layers < 1 or not 0 <= self.mask_dilation <= self.crop_pad:
@@ -66,6 +83,8 @@ class SiftParams:
             )
         if not (self.contrast_threshold > 0 and self.edge_threshold > 0 and self.sigma > 0):
             raise CgdbInputError(f"SiftParams: contrast_threshold, edge_threshold and sigma must be > 0 ({self})")
+        if not 1.0 <= self.descriptor_scale <= 8.0 or self.descriptor_octave not in (0, 1, 2, 3):
+            raise CgdbInputError(f"SiftParams: need descriptor_scale in [1, 8] and descriptor_octave in 0..3 ({self})")
 
 
 def _detector(params: SiftParams):
@@ -104,18 +123,53 @@ def sift(gray: np.ndarray, params: SiftParams = SiftParams(), *, _detector_=None
     rows, cols = np.nonzero(g.any(axis=1))[0], np.nonzero(g.any(axis=0))[0]
     if len(rows) == 0:
         return empty
-    pad = params.crop_pad
-    # Even crop origins keep the crop on the grid of SIFT's 2x upsampled first octave.
-    r0, c0 = max(rows[0] - pad, 0) & ~1, max(cols[0] - pad, 0) & ~1
-    crop = np.ascontiguousarray(g[r0 : rows[-1] + pad + 1, c0 : cols[-1] + pad + 1])
+    crop, r0, c0 = _crop(g, rows, cols, params.crop_pad)
     det = _detector(params) if _detector_ is None else _detector_
-    kps, desc = det.detectAndCompute(crop, _mask(crop, params.mask_dilation))
+    mask = _mask(crop, params.mask_dilation)
+    if params.descriptor_scale == 1.0 and params.descriptor_octave == 0:
+        kps, desc = det.detectAndCompute(crop, mask)
+    else:
+        kps, desc, (r0, c0) = _wide_descriptors(g, rows, cols, det.detect(crop, mask), (r0, c0), params, det)
     if not kps:
         return empty
-    kp = np.array([(k.pt[0] + c0, k.pt[1] + r0, k.size, k.angle) for k in kps], dtype=np.float32)
+    kp = np.array([(k.pt[0] + c0, k.pt[1] + r0, k.size / params.descriptor_scale, k.angle) for k in kps],
+                  dtype=np.float32)
     kp[:, 3] = np.deg2rad(kp[:, 3])
     order = np.lexsort((kp[:, 3], kp[:, 2], kp[:, 0], kp[:, 1]))
     return kp[order], np.asarray(desc, dtype=np.float32)[order]
+
+
+def _crop(g: np.ndarray, rows: np.ndarray, cols: np.ndarray, pad: int) -> tuple[np.ndarray, int, int]:
+    """The object's bounding box (occupied ``rows``, ``cols``) grown by ``pad`` pixels, and its origin."""
+    # Even crop origins keep the crop on the grid of SIFT's 2x upsampled first octave.
+    r0, c0 = max(rows[0] - pad, 0) & ~1, max(cols[0] - pad, 0) & ~1
+    return np.ascontiguousarray(g[r0 : rows[-1] + pad + 1, c0 : cols[-1] + pad + 1]), r0, c0
+
+
+def _signed_octave(packed: int) -> int:
+    low = packed & 0xFF
+    return low - 256 if low >= 128 else low
+
+
+def _wide_descriptors(g, rows, cols, kps, origin, params: SiftParams, det):
+    """Descriptors of keypoints ``kps`` (detected on the crop at ``origin``) over windows
+    ``params.descriptor_scale`` times OpenCV's, ``params.descriptor_octave`` octaves up, computed
+    on a crop grown in proportion; returns the keypoints (sizes scaled), the descriptors and the
+    wider crop's origin."""
+    import cv2
+
+    if not kps:
+        return kps, None, origin
+    scale = params.descriptor_scale
+    wide, r0, c0 = _crop(g, rows, cols, round(params.crop_pad * scale))
+    dr, dc = origin[0] - r0, origin[1] - c0
+    # OpenCV samples a descriptor at the level its keypoint's octave field names (low byte: the
+    # signed octave; next byte: the layer).
+    up = params.descriptor_octave
+    grown = [cv2.KeyPoint(k.pt[0] + dc, k.pt[1] + dr, k.size * scale, k.angle, k.response,
+                          (k.octave & ~0xFF) | ((_signed_octave(k.octave) + up) & 0xFF), k.class_id) for k in kps]
+    grown, desc = det.compute(wide, grown)
+    return grown, desc, (r0, c0)
 
 
 def views_features(grays: np.ndarray, params: SiftParams = SiftParams()) -> tuple[np.ndarray, np.ndarray]:

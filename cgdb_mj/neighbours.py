@@ -12,8 +12,8 @@ matched by eq. (1) against the store's CapSets at the smallest stored Ω at leas
 (a database cap that sees as much as the sensor did), and eq. (4) gives each neighbour's best
 view, the start of the alignment that comes next. On the default database, three noisy views of
 a model (``benchmarks/bench_neighbours.py``: 3 views about 25 degrees apart, sensed Ω 0.44 sr
-median) find it first in 34% of 138 scans and among its 3 nearest in 61%; matching at the stored
-Ω nearest the estimate instead gives 33% and 56%, and at 4π 15% and 33%. On a store of the PSB
+median) find it first in 45% of 138 scans and among its 3 nearest in 68%; matching at the stored
+Ω nearest the estimate instead gives 41% and 64%, and at 4π 23% and 42%. On a store of the PSB
 train split, such a scan of a model left out of the store has a neighbour of its class first in
 38% of 644 scans and among its 3 nearest in 56% (``--leave-out``; 67 classes, chance 2%).
 

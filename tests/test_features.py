@@ -68,6 +68,30 @@ def test_the_mask_drops_features_off_the_object(mug_grays):
     assert 0 < masked < wide
 
 
+def test_wider_descriptor_windows_keep_the_keypoints_and_change_the_descriptors(mug_grays):
+    for g in mug_grays[::15]:
+        kp1, d1 = features.sift(g, SiftParams(descriptor_scale=1.0, descriptor_octave=0))
+        kp3, d3 = features.sift(g, SiftParams(descriptor_scale=3.0))
+        assert len(kp1) > 0
+        np.testing.assert_allclose(kp1, kp3, rtol=1e-6)
+        assert 0 <= d3.min() and d3.max() <= 255
+        # Most descriptors see other structure through the wider window.
+        assert np.mean(np.abs(d1 - d3).max(axis=1) > 20) > 0.8
+
+
+def test_stores_written_before_descriptor_scale_read_as_opencvs_windows():
+    from cgdb_mj.database import BuildConfig
+
+    old = BuildConfig().to_dict()
+    del old["sift"]["descriptor_scale"], old["sift"]["descriptor_octave"]
+    sift = BuildConfig.from_dict(old).sift
+    assert (sift.descriptor_scale, sift.descriptor_octave) == (1.0, 0)
+    assert BuildConfig.from_dict(BuildConfig().to_dict()).sift == SiftParams()
+    for bad in ({"descriptor_scale": 0.5}, {"descriptor_octave": -1}):
+        with pytest.raises(CgdbInputError, match="descriptor_scale"):
+            SiftParams(**bad)
+
+
 def test_sift_finds_nothing_on_an_empty_image():
     kp, desc = features.sift(np.zeros((256, 256), np.uint8))
     assert kp.shape == (0, 4) and desc.shape == (0, 128)
