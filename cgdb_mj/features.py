@@ -56,10 +56,11 @@ class SiftParams:
     pyramid octaves above the keypoint's own (0: at its own level). A wider window sees more of
     the shape around a silhouette corner than a stroke of it. On the PSB train split (k-means
     RootSIFT codebook, 1500 words; NN at Ω = 0 / π / 2π / 4π) OpenCV's windows (1, 0) give 0.37 /
-    0.63 / 0.65 / 0.62, the default (3, 0) 0.45 / 0.65 / 0.70 / 0.70, (2, 0) 0.42 / 0.66 / 0.70 /
-    0.69, (3, 1) 0.40 / 0.65 / 0.71 / 0.68 and (2, 1) only 0.38 / 0.61; three noisy views of a
-    default-database model find it among their 3 nearest in 68% of scans with (3, 0), 62% with
-    (3, 1) and 61% with (1, 0) (``benchmarks/bench_neighbours.py``). The price is time: per
+    0.63 / 0.65 / 0.62, the default (3, 0) 0.41 / 0.66 / 0.70 / 0.70 (``python -m
+    cgdb_mj.retrieval --method kmeans``), (3, 1) 0.40 / 0.65 / 0.71 / 0.68 and (2, 1) only
+    0.38 / 0.61 at Ω = 0 / π; three noisy views of a default-database model find it among their
+    3 nearest in 68% of scans with (3, 0), 62% with (3, 1) and 61% with (1, 0)
+    (``benchmarks/bench_neighbours.py``). The price is time: per
     256 x 256 view SIFT costs about 2.6 times OpenCV's own with (3, 0) and 1.15 times with
     (3, 1), whose windows cover a quarter of the pixels. Wider windows take a second OpenCV pass,
     on the crop grown by ``crop_pad`` times ``descriptor_scale``; (1, 0) is OpenCV's one pass.
