@@ -15,7 +15,7 @@ a model (``benchmarks/bench_neighbours.py``: 3 views about 25 degrees apart, sen
 median) find it first in 45% of 138 scans and among its 3 nearest in 68%; matching at the stored
 Ω nearest the estimate instead gives 41% and 64%, and at 4π 23% and 42%. On a store of the PSB
 train split, such a scan of a model left out of the store has a neighbour of its class first in
-38% of 644 scans and among its 3 nearest in 56% (``--leave-out``; 67 classes, chance 2%).
+43% of 644 scans and among its 3 nearest in 60% (``--leave-out``; 67 classes, chance 2%).
 
 Frames: the sensor views' poses and centre are in the sensor's frame (``SensorViews``); view
 indices refer to the store's 60 viewpoints (``views/directions``, object frame of each model).
