@@ -130,7 +130,9 @@ def sift(gray: np.ndarray, params: SiftParams = SiftParams(), *, _detector_=None
     if params.descriptor_scale == 1.0 and params.descriptor_octave == 0:
         kps, desc = det.detectAndCompute(crop, mask)
     else:
-        kps, desc, (r0, c0) = _wide_descriptors(g, rows, cols, det.detect(crop, mask), (r0, c0), params, det)
+        kps, desc = det.detect(crop, mask), None
+        if kps:
+            kps, desc, (r0, c0) = _wide_descriptors(g, rows, cols, kps, (r0, c0), params, det)
     if not kps:
         return empty
     kp = np.array([(k.pt[0] + c0, k.pt[1] + r0, k.size / params.descriptor_scale, k.angle) for k in kps],
@@ -153,14 +155,12 @@ def _signed_octave(packed: int) -> int:
 
 
 def _wide_descriptors(g, rows, cols, kps, origin, params: SiftParams, det):
-    """Descriptors of keypoints ``kps`` (detected on the crop at ``origin``) over windows
+    """Descriptors of keypoints ``kps`` (some, detected on the crop at ``origin``) over windows
     ``params.descriptor_scale`` times OpenCV's, ``params.descriptor_octave`` octaves up, computed
     on a crop grown in proportion; returns the keypoints (sizes scaled), the descriptors and the
     wider crop's origin."""
     import cv2
 
-    if not kps:
-        return kps, None, origin
     scale = params.descriptor_scale
     wide, r0, c0 = _crop(g, rows, cols, round(params.crop_pad * scale))
     dr, dc = origin[0] - r0, origin[1] - c0

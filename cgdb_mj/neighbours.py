@@ -89,13 +89,12 @@ def smallest_cap(directions: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _smallest_cap_of_few(u: np.ndarray) -> tuple[np.ndarray, float]:
-    """`smallest_cap` of a few (n, 3) unit vectors by trying every candidate centre: like the
-    smallest enclosing circle, the cap is fixed by two directions on its rim (centre on their
-    bisector) or three (centre on the normal of their plane), O(n⁴) work."""
+    """`smallest_cap` of a few (n, 3) unit vectors in a closed hemisphere by trying every candidate
+    centre: like the smallest enclosing circle, the cap is fixed by two directions on its rim
+    (centre on their bisector) or three (centre on the normal of their plane), O(n⁴) work."""
     n = len(u)
     i, j = np.triu_indices(n, 1)
-    bisectors = u[i] + u[j]
-    candidates = [u, bisectors, -bisectors]
+    candidates = [u, u[i] + u[j]]
     if n >= 3:
         a, b, c = np.array(list(combinations(range(n), 3))).T
         normals = np.cross(u[b] - u[a], u[c] - u[a])

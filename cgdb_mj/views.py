@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cgdb_mj.descriptors import unit_directions
 from cgdb_mj.errors import CgdbInputError
 
 if TYPE_CHECKING:  # importing this module must not start MuJoCo or a GL context
@@ -491,8 +492,6 @@ def simulated_scan(
     radii from the centre with the ``sensor`` camera, with `add_depth_noise` (seeded, image i with
     seed + i) when ``noise``, then brought to the geometry ``params`` by `normalize_sensor_views`
     (whose frame is the object frame here)."""
-    from cgdb_mj.descriptors import unit_directions
-
     d = unit_directions(np.atleast_2d(directions))
     if not distance > 1.0:
         raise CgdbInputError(f"simulated_scan: distance={distance} radii puts the camera inside the bounding sphere")
