@@ -9,12 +9,15 @@ the features against the words is reported too.
 Matching: one Cap against synthetic stores of n models × 60 caps × 1500-word bags (24 uint64
 words, each bit set with probability 1/8, about a Cap_π's density), with the cap sizes
 precomputed as a store keeps them; the best and median of repeated scans, the bytes of the store
-scanned per second, and a plain streaming read of the store (numpy sum) for comparison.
+scanned per second, and a plain streaming read of the store (numpy sum) for comparison. Then
+the same through a ``CapIndex`` (what ``neighbours.nearest_models`` uses): its build time, and
+its matching time for the store's own cap (about 190 words) and for a sensed-like Cap of
+``--sensed-words`` random words (a scan of 3 views holds about 75), against the scan's.
 Everything runs on one core (numpy's elementwise loops are single-threaded; BLAS and
 scikit-learn are held to one thread here). Run:
 
     python benchmarks/bench_matching.py [--features 10000 30000] [--words 1500] [--models 10000 100000]
-                                        [--prior 0] [--repeats 20] [--skip-ap] [--out DIR]
+                                        [--prior 0] [--repeats 20] [--sensed-words 75] [--skip-ap] [--out DIR]
 
 ``--prior P`` matches with the Jaccard prior (``descriptors.match(..., prior=P)``, float64 ratios)
 instead of eq. (3).
@@ -39,7 +42,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cgdb_mj.codebook import build_codebook_ap, build_codebook_kmeans, knn_graph  # noqa: E402
-from cgdb_mj.descriptors import cardinality, match, n_packed_words  # noqa: E402
+from cgdb_mj.descriptors import CapIndex, cardinality, match, n_packed_words, pack_bags  # noqa: E402
 
 
 def synthetic_features(n: int, n_centres: int, seed: int = 0) -> np.ndarray:
@@ -102,8 +105,9 @@ def _timings(f, repeats: int) -> np.ndarray:
 
 
 def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 20, seed: int = 0,
-                prior: float = 0.0) -> dict:
-    """Seconds for one Cap against a synthetic store (best, median), bytes scanned per second, a plain read's time."""
+                prior: float = 0.0, sensed_words: int = 75) -> dict:
+    """Seconds for one Cap against a synthetic store (best, median), bytes scanned per second, a
+    plain read's time; a CapIndex's build time and matching times for the same and a sparse Cap."""
     store = synthetic_store(n_models, n_words, seed)
     sizes = cardinality(store)
     query = store[n_models // 2, 7].copy()
@@ -112,6 +116,18 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
     scan = _timings(lambda: match(query, store, k, sizes=sizes, prior=prior), repeats)
     unsized = _timings(lambda: match(query, store, k, prior=prior), max(3, repeats // 4))
     read = _timings(lambda: store.sum(), repeats)
+    t = time.perf_counter()
+    index = CapIndex(store, sizes)
+    built = time.perf_counter() - t
+    sensed = np.zeros(n_words, bool)
+    sensed[np.random.default_rng(seed + 1).choice(n_words, sensed_words, replace=False)] = True
+    sensed = pack_bags(sensed)
+    for cap in (query, sensed):  # the index must find what the scan finds
+        expected, found = match(cap, store, k, sizes=sizes, prior=prior), index.match(cap, k, prior=prior)
+        assert np.array_equal(expected.models, found.models) and np.array_equal(expected.distances, found.distances)
+    indexed = _timings(lambda: index.match(query, k, prior=prior), repeats)
+    indexed_sensed = _timings(lambda: index.match(sensed, k, prior=prior), repeats)
+    scan_sensed = _timings(lambda: match(sensed, store, k, sizes=sizes, prior=prior), repeats)
     return {
         "n_models": n_models,
         "store_bytes": int(store.nbytes),
@@ -121,6 +137,14 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
         "match_without_sizes_best_ms": 1e3 * unsized.min(),
         "read_best_ms": 1e3 * read.min(),
         "read_gb_per_s": store.nbytes / read.min() / 1e9,
+        "query_words": int(cardinality(query)),
+        "index_build_s": built,
+        "index_match_best_ms": 1e3 * indexed.min(),
+        "index_match_median_ms": 1e3 * float(np.median(indexed)),
+        "sensed_words": sensed_words,
+        "index_sensed_best_ms": 1e3 * indexed_sensed.min(),
+        "index_sensed_median_ms": 1e3 * float(np.median(indexed_sensed)),
+        "scan_sensed_best_ms": 1e3 * scan_sensed.min(),
     }
 
 
@@ -131,6 +155,7 @@ def main() -> None:
     ap.add_argument("--models", type=int, nargs="*", default=[10000, 100000])
     ap.add_argument("--prior", type=float, default=0.0, help="Jaccard prior in words (0: eq. (3))")
     ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--sensed-words", type=int, default=75, help="words of the sparse, sensed-like Cap")
     ap.add_argument("--skip-ap", action="store_true", help="k-means only (affinity propagation takes minutes)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path)
@@ -151,7 +176,8 @@ def main() -> None:
         line += f" k-means {row['kmeans_s']:.1f} s; quantise {row['quantize_per_1e5_s']:.2f} s per 10⁵ features"
         print(line, flush=True)
     for n in args.models:
-        row = bench_match(n, args.words, repeats=args.repeats, seed=args.seed, prior=args.prior)
+        row = bench_match(n, args.words, repeats=args.repeats, seed=args.seed, prior=args.prior,
+                          sensed_words=args.sensed_words)
         report["match"].append(row)
         print(
             f"match one Cap against {n} models × 60 caps × {args.words} words, prior {args.prior:g}"
@@ -160,6 +186,13 @@ def main() -> None:
             f" {row['match_gb_per_s']:.2f} GB/s scanned;"
             f" without precomputed sizes {row['match_without_sizes_best_ms']:.1f} ms;"
             f" plain read {row['read_best_ms']:.1f} ms ({row['read_gb_per_s']:.1f} GB/s)",
+            flush=True,
+        )
+        print(
+            f"  CapIndex: built in {row['index_build_s']:.2f} s; the same Cap ({row['query_words']} words)"
+            f" best {row['index_match_best_ms']:.1f} ms, median {row['index_match_median_ms']:.1f} ms;"
+            f" a {row['sensed_words']}-word Cap best {row['index_sensed_best_ms']:.1f} ms,"
+            f" median {row['index_sensed_median_ms']:.1f} ms (the scan: {row['scan_sensed_best_ms']:.1f} ms)",
             flush=True,
         )
     if args.out is not None:

@@ -7,10 +7,12 @@ view (mean and distribution; the paper averaged 24); the rendering backend. The 
 parts are loaded (and cached) before timing and are not part of it. Run:
 
     python benchmarks/bench_views.py [--psb ../shared/psb] [--n-psb 10] [--ycb 025_mug,...] [--out DIR]
-                                     [--opencv-windows]
+                                     [--opencv-windows | --sift JSON]
 
 ``--opencv-windows`` times OpenCV's own descriptor windows (one OpenCV pass per image) instead of
-the default wider ones (``SiftParams.descriptor_scale`` and ``descriptor_octave``, a second pass).
+the default wider ones (``SiftParams.descriptor_scale``, ``descriptor_octave`` and
+``descriptor_min_octave``, a second pass); ``--sift '{"descriptor_min_octave": -1}'`` any other
+``SiftParams`` fields.
 
 With ``--out DIR`` the figures and the resolved configuration go to ``DIR/bench_views.json``.
 """
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from cgdb_mj import ObjectModel
-from cgdb_mj.features import SiftParams, views_features
+from cgdb_mj.features import OPENCV_DESCRIPTORS, SiftParams, views_features
 from cgdb_mj.views import DepthRenderer, ViewParams, depth_range, depth_to_gray
 
 DEFAULT_YCB = ("025_mug", "035_power_drill", "006_mustard_bottle", "011_banana", "003_cracker_box")
@@ -129,11 +131,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ycb", default=",".join(DEFAULT_YCB), help="comma-separated YCB names ('' for none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--opencv-windows", action="store_true", help="SIFT descriptors over OpenCV's own windows")
+    sift = ap.add_mutually_exclusive_group()
+    sift.add_argument("--opencv-windows", action="store_true", help="SIFT descriptors over OpenCV's own windows")
+    sift.add_argument("--sift", type=json.loads, default={}, help="SiftParams fields as JSON, over the defaults")
     args = ap.parse_args(argv)
 
     view_params = ViewParams()
-    sift_params = SiftParams(descriptor_scale=1.0, descriptor_octave=0) if args.opencv_windows else SiftParams()
+    sift_params = SiftParams(**(OPENCV_DESCRIPTORS if args.opencv_windows else args.sift))
     models = load_models(args.psb, args.n_psb, tuple(n for n in args.ycb.split(",") if n), args.seed)
     if not models:
         raise SystemExit("no models: give --psb ROOT (PSB layout) and/or --ycb names")

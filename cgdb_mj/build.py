@@ -221,7 +221,6 @@ def open_store(path: Path, collection: Collection, config: BuildConfig) -> zarr.
                                  "choose another --out or delete it")
         return root
     root = zarr.open_group(str(path), mode="w")
-    work_dir(path).mkdir(parents=True, exist_ok=True)
     root.attrs.update({"format": FORMAT, **meta, "steps": {}})
     return root
 
@@ -249,6 +248,8 @@ def build(
     if len(collection) == 0:
         raise CgdbInputError(f"collection {collection.name!r} is empty: nothing to build")
     root = open_store(path, collection, config)
+    # Also for a store moved or copied without its work folder.
+    work_dir(path).mkdir(parents=True, exist_ok=True)
     run = dict(workers=workers or os.cpu_count() or 1, scheduler=scheduler, progress=progress)
 
     def done(step: str) -> bool:

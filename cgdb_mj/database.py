@@ -38,8 +38,9 @@ import trimesh
 import zarr
 
 from cgdb_mj.codebook import Codebook
+from cgdb_mj.descriptors import CapIndex
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.features import SiftParams
+from cgdb_mj.features import OPENCV_DESCRIPTORS, SiftParams
 from cgdb_mj.objects import DEFAULT_DENSITY, CoacdParams, ObjectModel
 from cgdb_mj.planner import PlannerConfig
 from cgdb_mj.scales import REFERENCE_RADIUS, SCALES
@@ -49,7 +50,7 @@ FORMAT = "cgdb_mj.database/1"
 
 
 # Settings that stores written before they existed lack, with the value those stores were built with.
-_ADDED_SETTINGS = {"sift": {"descriptor_scale": 1.0, "descriptor_octave": 0}}
+_ADDED_SETTINGS = {"sift": OPENCV_DESCRIPTORS}
 
 
 @dataclass(frozen=True)
@@ -376,6 +377,14 @@ class Database:
         if i is not None:
             return self._stored_array(f"caps/{i}/sizes")
         return cardinality(self.capsets(omega))
+
+    def cap_index(self, omega: float) -> CapIndex:
+        """``capsets(omega)`` laid out for matching sensed Caps (`descriptors.CapIndex`), built on
+        the first call and then kept."""
+        key = f"cap_index/{omega!r}"
+        if key not in self._memo:
+            self._memo[key] = CapIndex(self.capsets(omega), self.capset_sizes(omega))
+        return self._memo[key]
 
     def _stored_array(self, key: str) -> np.ndarray:
         """A stored array, read once and then kept (read-only) for the next call."""

@@ -55,6 +55,16 @@ _MATCH_BLOCK_WORDS = 1 << 15
 _MATCH_GROUP_BYTES = 3 << 19
 # Rows of bitsets per chunk in `cardinality`.
 _CARDINALITY_ROWS = 1 << 16
+# `CapIndex`: Caps of up to this fraction of the codebook's words are matched by their words'
+# column bitsets (measured: faster than the scan up to about a third), the rest by the scan;
+# columns are counted about this many uint64 words at a time (32 KB of each, 2¹⁸ caps; 2¹¹ to
+# 2¹⁵ measured within 10%); the store is transposed this many 64-row groups at a time.
+_SPARSE_CAP_FRACTION = 0.25
+_COLUMN_BLOCK_WORDS = 1 << 12
+_TRANSPOSE_GROUPS = 1 << 12
+_TRANSPOSE_MASKS = tuple((np.uint64(h), np.uint64(m)) for h, m in (
+    (32, 0x00000000FFFFFFFF), (16, 0x0000FFFF0000FFFF), (8, 0x00FF00FF00FF00FF),
+    (4, 0x0F0F0F0F0F0F0F0F), (2, 0x3333333333333333), (1, 0x5555555555555555)))
 
 _BYTES_IN_16 = np.uint64(0x00FF00FF00FF00FF)
 _SUM_16_LANES = np.uint64(0x0001000100010001)
@@ -334,8 +344,7 @@ def _best_similarities(
     resolution for 64 w < 2¹², and equal ratios round alike (float64 with a non-zero prior).
     """
     n_models, n_caps, w = m.shape
-    dtype = np.float32 if WORD_BITS * w < 1 << 12 and prior == 0 else np.float64
-    out = np.empty(n_models, dtype=dtype)
+    out = np.empty(n_models, dtype=_ratio_dtype(w, prior))
     flat = m.reshape(-1)
     block_models = max(1, _MATCH_BLOCK_WORDS // (n_caps * w))
     group_models = block_models * max(1, _MATCH_GROUP_BYTES // (block_models * n_caps * -(-w // 8) * 8))
@@ -358,11 +367,21 @@ def _best_similarities(
         n_rows = (group_end - group) * n_caps
         inter = _row_sums(inter_counts[:n_rows])
         m_size = sizes[group:group_end].reshape(-1) if size_counts is None else _row_sums(size_counts[:n_rows])
-        union = c_size - inter
-        union += m_size
-        ratio = np.divide(inter, union + prior if prior else union, dtype=dtype)
-        np.maximum.reduce(ratio.reshape(-1, n_caps), axis=1, out=out[group:group_end])
+        _best_ratios(inter, m_size, c_size, prior, n_caps, out[group:group_end])
     return out
+
+
+def _ratio_dtype(w: int, prior: float) -> type:
+    return np.float32 if WORD_BITS * w < 1 << 12 and prior == 0 else np.float64
+
+
+def _best_ratios(inter: np.ndarray, m_size: np.ndarray, c_size: int, prior: float, n_caps: int, out: np.ndarray) -> None:
+    """out (n_models,) = max over each model's n_caps caps of |c ∩ m| / (|c ∪ m| + prior), from the
+    (n_models * n_caps,) counts |c ∩ m| and |m|, in out's dtype."""
+    union = c_size - inter
+    union += m_size
+    ratio = np.divide(inter, union + prior if prior else union, dtype=out.dtype)
+    np.maximum.reduce(ratio.reshape(-1, n_caps), axis=1, out=out)
 
 
 def match(
@@ -410,6 +429,127 @@ def match(
         key = np.where(empty.any(axis=1) & (prior == 0), -1.0, 0.0)
     else:
         key = -_best_similarities(c, c_size, m, sizes, prior)
+    return _nearest(key, c, m, k, prior)
+
+
+class CapIndex:
+    """CapSets laid out for matching Caps of few words, with the same results as `match`.
+
+    A Cap sensed from a few views holds tens to a few hundred words of a 1500-word codebook, and
+    |c ∩ m| depends only on the bits of m at c's words. Besides the CapSets, the index keeps one
+    bitset per codebook word over every cap of every model (bit r of word j's bitset: cap r holds
+    word j), so a match reads only c's words' bitsets (a tenth of the store for 150 words) and
+    counts, per cap, how many of them hold it with a carry-save adder tree of bitwise operations.
+    Caps of more than ``sparse_limit`` words take `match`'s brute-force scan, which is then as
+    fast. Building the index costs a bit transposition of the store (0.15 s per 1000 models × 60
+    caps × 1500 words) and as much memory again as the CapSets.
+
+    capsets: (n_models, n_caps, w) uint64; sizes: cardinality(capsets) when already known.
+    """
+
+    def __init__(self, capsets: np.ndarray, sizes: np.ndarray | None = None, *, sparse_limit: int | None = None):
+        m = _check_packed(capsets, "the CapSets")
+        if m.ndim != 3 or min(m.shape) < 1:
+            raise CgdbInputError(f"CapSets {m.shape}: give (n_models, n_caps, w) uint64 bitsets")
+        self.capsets = np.ascontiguousarray(m)
+        self.sizes = cardinality(self.capsets) if sizes is None else np.asarray(sizes)
+        if self.sizes.shape != m.shape[:2]:
+            raise CgdbInputError(f"sizes have shape {self.sizes.shape}: give cardinality(capsets), {m.shape[:2]}")
+        w = m.shape[2]
+        self.sparse_limit = int(_SPARSE_CAP_FRACTION * WORD_BITS * w) if sparse_limit is None else int(sparse_limit)
+        self.columns = _transpose_bits(self.capsets.reshape(-1, w))
+        self._sizes32 = self.sizes.reshape(-1).astype(np.int32)
+
+    def __len__(self) -> int:
+        return len(self.capsets)
+
+    def match(self, cap: np.ndarray, k: int = 10, *, prior: float = 0.0) -> Match:
+        """`match(cap, capsets, k, prior=prior)`: the k models nearest to a Cap by eq. (1), each with
+        its best view by eq. (4), the same models, distances and views."""
+        c = _check_packed(cap, "the cap")
+        n_models, n_caps, w = self.capsets.shape
+        if c.shape != (w,):
+            raise CgdbInputError(f"cap {c.shape}: give a ({w},) uint64 cap, as the CapSets' caps")
+        words = np.flatnonzero(unpack_bags(c, WORD_BITS * w))
+        if not 0 < len(words) <= self.sparse_limit:
+            return match(c, self.capsets, k, sizes=self.sizes, prior=prior)
+        k = operator.index(k)
+        if k < 1:
+            raise CgdbInputError(f"k={k}: ask for at least one model")
+        prior = check_prior(prior)
+        # Blocks of whole models, so that each block's counts turn into its models' similarities
+        # while still in cache.
+        step = n_caps // math.gcd(WORD_BITS, n_caps)
+        block = max(step, _COLUMN_BLOCK_WORDS // step * step)
+        inter = np.empty(block * WORD_BITS, dtype=np.int32)
+        best = np.empty(n_models, dtype=_ratio_dtype(w, prior))
+        for first in range(0, self.columns.shape[1], block):
+            last = min(first + block, self.columns.shape[1])
+            counts = inter[: (last - first) * WORD_BITS]
+            counts[:] = 0
+            _add_column_counts([self.columns[j, first:last] for j in words], counts)
+            models = slice(first * WORD_BITS // n_caps, min(last * WORD_BITS // n_caps, n_models))
+            rows = (models.stop - models.start) * n_caps
+            _best_ratios(counts[:rows], self._sizes32[models.start * n_caps : models.stop * n_caps], len(words),
+                         prior, n_caps, best[models])
+        return _nearest(-best, c, self.capsets, min(k, n_models), prior)
+
+
+def _transpose_bits(rows: np.ndarray) -> np.ndarray:
+    """(64 w, ceil(n / 64)) uint64 column bitsets of (n, w) uint64 row bitsets: bit r % 64 of
+    word r // 64 of column j is bit j of row r."""
+    n, w = rows.shape
+    groups = -(-n // WORD_BITS)
+    out = np.empty((WORD_BITS * w, groups), dtype=np.uint64)
+    for first in range(0, groups, _TRANSPOSE_GROUPS):
+        last = min(first + _TRANSPOSE_GROUPS, groups)
+        block = np.zeros(((last - first) * WORD_BITS, w), dtype=np.uint64)
+        taken = rows[first * WORD_BITS : last * WORD_BITS]
+        block[: len(taken)] = taken
+        # (groups, w, 64): each 64 × 64 bit matrix (64 rows' word i) transposed in place by swapping
+        # ever smaller off-diagonal blocks.
+        a = np.ascontiguousarray(block.reshape(last - first, WORD_BITS, w).transpose(0, 2, 1))
+        for half, mask in _TRANSPOSE_MASKS:
+            pairs = a.reshape(last - first, w, WORD_BITS // (2 * half), 2, half)
+            low, high = pairs[..., 0, :], pairs[..., 1, :]
+            t = low >> half
+            t ^= high
+            t &= mask
+            high ^= t
+            t <<= half
+            low ^= t
+        out[:, first:last] = a.reshape(last - first, w * WORD_BITS).T
+    return out
+
+
+def _add_column_counts(columns: list[np.ndarray], counts: np.ndarray) -> None:
+    """Add to counts (64 n,) int32 how many of the (n,) uint64 bitsets ``columns`` hold each bit.
+
+    A carry-save adder tree: three bitsets of one binary digit become their sum at that digit and
+    their carry at the next, until one bitset per digit is left, the count's digits.
+    """
+    level, digit = list(columns), 0
+    while level:
+        carries = []
+        while len(level) >= 3:
+            a, b, c = level.pop(), level.pop(), level.pop()
+            partial = a ^ b
+            carry = a & b
+            carry |= partial & c
+            partial ^= c
+            carries.append(carry)
+            level.append(partial)
+        if len(level) == 2:
+            a, b = level.pop(), level.pop()
+            carries.append(a & b)
+            level.append(a ^ b)
+        bits = np.unpackbits(np.ascontiguousarray(level[0]).view(np.uint8), bitorder="little")
+        counts += np.left_shift(bits, digit, dtype=np.int32)
+        level, digit = carries, digit + 1
+
+
+def _nearest(key: np.ndarray, c: np.ndarray, m: np.ndarray, k: int, prior: float) -> Match:
+    """The k models of smallest ``key`` (ties to the lower index), with their distances and best views."""
     # Rank by −(1 − J), whose order is exactly that of J; the k distances are then computed as
     # `jaccard` computes them.
     cut = np.partition(key, k - 1)[k - 1]

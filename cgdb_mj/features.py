@@ -26,11 +26,13 @@ if TYPE_CHECKING:
     from cgdb_mj.objects import ObjectModel
     from cgdb_mj.views import ViewParams
 
-__all__ = ["SiftParams", "object_features", "sift", "views_features"]
+__all__ = ["OPENCV_DESCRIPTORS", "SiftParams", "object_features", "sift", "views_features"]
 
 log = logging.getLogger(__name__)
 
 DESCRIPTOR_SIZE = 128
+OPENCV_DESCRIPTORS = {"descriptor_scale": 1.0, "descriptor_octave": 0, "descriptor_min_octave": -1}
+"""The ``SiftParams`` descriptor settings that give OpenCV's own descriptors: ``SiftParams(**OPENCV_DESCRIPTORS)``."""
 # Bump when the rendering or feature code changes what it produces for the same parameters.
 _FEATURES_VERSION = 1
 
@@ -53,18 +55,23 @@ class SiftParams:
 
     ``descriptor_scale``: each descriptor's window is this many times OpenCV's (the keypoint's
     size scaled by it; the keypoints themselves are unchanged), sampled ``descriptor_octave``
-    pyramid octaves above the keypoint's own (0: at its own level). A wider window sees more of
-    the shape around a silhouette corner than a stroke of it. On the PSB train split (k-means
-    RootSIFT codebook, 1500 words; NN at Ω = 0 / π / 2π / 4π) OpenCV's windows (1, 0) give 0.37 /
-    0.63 / 0.65 / 0.62, the default (3, 0) 0.41 / 0.66 / 0.70 / 0.70 (``python -m
-    cgdb_mj.retrieval --method kmeans``), (3, 1) 0.40 / 0.65 / 0.71 / 0.68 and (2, 1) only
-    0.38 / 0.61 at Ω = 0 / π; three noisy views of a default-database model find it among their
-    3 nearest in 68% of scans with (3, 0), 62% with (3, 1) and 61% with (1, 0)
-    (``benchmarks/bench_neighbours.py``). The price is time: per
-    256 x 256 view SIFT costs about 2.6 times OpenCV's own with (3, 0) and 1.15 times with
-    (3, 1), whose windows cover a quarter of the pixels. Wider windows take a second OpenCV pass,
-    on the crop grown by ``crop_pad`` times ``descriptor_scale``; (1, 0) is OpenCV's one pass.
-    Stores built before these settings existed read as (1, 0).
+    pyramid octaves above the keypoint's own (0: at its own level) and never finer than octave
+    ``descriptor_min_octave`` (-1: SIFT's 2x upsampled image, which more than half the keypoints
+    come from; 0: the image itself). A wider window sees more of the shape around a silhouette
+    corner than a stroke of it. On the PSB train split (k-means RootSIFT codebook, 1500 words; NN
+    at Ω = 0 / π / 2π / 4π) OpenCV's windows (1, 0) give 0.37 / 0.63 / 0.65 / 0.62, the default
+    (3, 0) 0.41 / 0.66 / 0.70 / 0.70 (``python -m cgdb_mj.retrieval --method kmeans``), (3, 1)
+    0.40 / 0.65 / 0.71 / 0.68, (3, 0) with ``descriptor_min_octave=0`` 0.42 / 0.64 / 0.69 / 0.67
+    and (2, 1) only 0.38 / 0.61 at Ω = 0 / π. Partial scans tell them apart: three noisy views of
+    a default-database model find it first / among their 3 nearest in 47% / 73% of scans with
+    the default, 41% / 69% with ``descriptor_min_octave=0`` (``benchmarks/bench_neighbours.py
+    --seeds 5``), 36% / 62% with (3, 1) and 36% / 61% with (1, 0) (``--seeds 2``). The price is
+    time: views + SIFT take 1.21 s per model with the default, 0.85 s with
+    ``descriptor_min_octave=0`` (the fast setting: no upsampled pyramid for the descriptors, a
+    quarter of the pixels in the finest windows) and 0.76 s with OpenCV's windows
+    (``benchmarks/bench_views.py``). Wider windows take a second OpenCV pass, on the crop grown
+    by ``crop_pad`` times ``descriptor_scale``; ``OPENCV_DESCRIPTORS`` is OpenCV's one pass.
+    Stores built before these settings existed read as OpenCV's.
     """
 
     n_features: int = 0  # 0: keep every feature passing the thresholds
@@ -76,6 +83,7 @@ class SiftParams:
     crop_pad: int = 16
     descriptor_scale: float = 3.0
     descriptor_octave: int = 0
+    descriptor_min_octave: int = -1
 
     def __post_init__(self) -> None:
         if self.n_features < 0 or self.n_octave_layers < 1 or not 0 <= self.mask_dilation <= self.crop_pad:
@@ -84,8 +92,15 @@ class SiftParams:
             )
         if not (self.contrast_threshold > 0 and self.edge_threshold > 0 and self.sigma > 0):
             raise CgdbInputError(f"SiftParams: contrast_threshold, edge_threshold and sigma must be > 0 ({self})")
-        if not 1.0 <= self.descriptor_scale <= 8.0 or self.descriptor_octave not in (0, 1, 2, 3):
-            raise CgdbInputError(f"SiftParams: need descriptor_scale in [1, 8] and descriptor_octave in 0..3 ({self})")
+        if (not 1.0 <= self.descriptor_scale <= 8.0 or self.descriptor_octave not in (0, 1, 2, 3)
+                or self.descriptor_min_octave not in (-1, 0, 1, 2)):
+            raise CgdbInputError("SiftParams: need descriptor_scale in [1, 8], descriptor_octave in 0..3 and "
+                                 f"descriptor_min_octave in -1..2 ({self})")
+
+    @property
+    def opencv_descriptors(self) -> bool:
+        """True when the descriptors are OpenCV's own (one ``detectAndCompute`` pass)."""
+        return all(getattr(self, k) == v for k, v in OPENCV_DESCRIPTORS.items())
 
 
 def _detector(params: SiftParams):
@@ -127,7 +142,7 @@ def sift(gray: np.ndarray, params: SiftParams = SiftParams(), *, _detector_=None
     crop, r0, c0 = _crop(g, rows, cols, params.crop_pad)
     det = _detector(params) if _detector_ is None else _detector_
     mask = _mask(crop, params.mask_dilation)
-    if params.descriptor_scale == 1.0 and params.descriptor_octave == 0:
+    if params.opencv_descriptors:
         kps, desc = det.detectAndCompute(crop, mask)
     else:
         kps, desc = det.detect(crop, mask), None
@@ -156,7 +171,8 @@ def _signed_octave(packed: int) -> int:
 
 def _wide_descriptors(g, rows, cols, kps, origin, params: SiftParams, det):
     """Descriptors of keypoints ``kps`` (some, detected on the crop at ``origin``) over windows
-    ``params.descriptor_scale`` times OpenCV's, ``params.descriptor_octave`` octaves up, computed
+    ``params.descriptor_scale`` times OpenCV's, ``params.descriptor_octave`` octaves up and at
+    octave ``params.descriptor_min_octave`` or coarser, computed
     on a crop grown in proportion; returns the keypoints (sizes scaled), the descriptors and the
     wider crop's origin."""
     import cv2
@@ -166,9 +182,10 @@ def _wide_descriptors(g, rows, cols, kps, origin, params: SiftParams, det):
     dr, dc = origin[0] - r0, origin[1] - c0
     # OpenCV samples a descriptor at the level its keypoint's octave field names (low byte: the
     # signed octave; next byte: the layer).
-    up = params.descriptor_octave
+    up, lowest = params.descriptor_octave, params.descriptor_min_octave
     grown = [cv2.KeyPoint(k.pt[0] + dc, k.pt[1] + dr, k.size * scale, k.angle, k.response,
-                          (k.octave & ~0xFF) | ((_signed_octave(k.octave) + up) & 0xFF), k.class_id) for k in kps]
+                          (k.octave & ~0xFF) | (max(_signed_octave(k.octave) + up, lowest) & 0xFF), k.class_id)
+             for k in kps]
     grown, desc = det.compute(wide, grown)
     return grown, desc, (r0, c0)
 

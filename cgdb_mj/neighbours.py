@@ -31,7 +31,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from cgdb_mj.codebook import Codebook
 from cgdb_mj.database import Database
-from cgdb_mj.descriptors import check_omega, match, pack_bags, unit_directions
+from cgdb_mj.descriptors import check_omega, pack_bags, unit_directions
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import SiftParams, views_features
 from cgdb_mj.views import SensorViews, depth_range
@@ -170,7 +170,7 @@ def nearest_models(
         raise CgdbInputError("every model is excluded: nothing to match against")
     cap = sensed_cap(sensor, db.codebook(), db.config.sift)
     # The excluded models are dropped from a longer list rather than from the store: no copy of it.
-    found = match(cap, db.capsets(at), k + len(exclude), sizes=db.capset_sizes(at), prior=prior)
+    found = db.cap_index(at).match(cap, k + len(exclude), prior=prior)
     keep = np.array([db.names[i] not in exclude for i in found.models])
     keep &= np.cumsum(keep) <= k
     models = found.models[keep]

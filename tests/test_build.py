@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -148,6 +149,14 @@ def test_resume_computes_only_what_is_missing(tmp_path):
     logged = log.read_text().count("\n")
     build(coll, out, steps=["objects"], workers=1, progress=False)  # already complete: nothing recomputed
     assert log.read_text().count("\n") == logged == len(coll)
+
+
+def test_a_store_copied_without_its_work_folder_takes_more_steps(tmp_path, small_store):
+    moved = tmp_path / "moved.zarr"
+    shutil.copytree(small_store, moved)
+    assert not work_dir(moved).exists()
+    build(primitives(2, seed=3), moved, steps=["views"], workers=1, progress=False)
+    assert Database(moved).has("views") and (work_dir(moved) / "log.jsonl").exists()
 
 
 def test_dask_cluster_build_equals_process_pool_build(tmp_path, small_store):

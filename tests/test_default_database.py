@@ -18,7 +18,12 @@ def test_the_default_database_bags_are_its_codebooks_and_each_model_matches_itse
     for i in (0, len(db) // 2, len(db) - 1):
         np.testing.assert_array_equal(bags[i], pack_bags(codebook.bags(*db.view_features(i))))
     capsets = db.capsets(np.pi)
+    index = db.cap_index(np.pi)
+    assert index is db.cap_index(np.pi)  # built once
     for i in range(0, len(db), 7):
         m = match(capsets[i, 11], capsets, k=1)
         assert m.models[0] == i and m.distances[0] == 0.0
+        # A single view's bag, as sparse as a sensed Cap: the index finds what the scan finds.
+        view = bags[i, 11]
+        np.testing.assert_array_equal(index.match(view, 5).models, match(view, capsets, 5).models)
     assert (db.grasp_counts() == 15).all()

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import jaccard as scipy_jaccard
 
+from cgdb_mj import descriptors
 from cgdb_mj.descriptors import (
     FULL_SPHERE,
+    CapIndex,
     PAPER_OMEGAS,
     best_view,
     cap,
@@ -240,6 +242,55 @@ def test_match_with_an_empty_cap_and_bad_input():
     int32_sizes = cardinality(store).astype(np.int32)  # as a store may keep them
     with_sizes = match(store[2, 3], store, 3, sizes=int32_sizes)
     np.testing.assert_array_equal(with_sizes.models, match(store[2, 3], store, 3).models)
+
+
+@pytest.mark.parametrize("k_words", [1500, 100, 64 * 9])
+def test_the_cap_index_matches_exactly_like_the_scan(k_words, monkeypatch):
+    # Small blocks so that the counts and the transposition cross block boundaries.
+    monkeypatch.setattr(descriptors, "_COLUMN_BLOCK_WORDS", 7)
+    monkeypatch.setattr(descriptors, "_TRANSPOSE_GROUPS", 5)
+    rng = np.random.default_rng(8)
+    store = model_store(rng, 1501, k=k_words)  # 90060 caps: not a multiple of 64
+    store[3, 7] = 0
+    index = CapIndex(store)
+    queries = [pack_bags(random_bags(rng, (), k=k_words, density=d)) for d in (0.03, 0.08, 0.15, 0.4)]
+    queries += [store[42, 9], np.zeros(store.shape[-1], np.uint64)]
+    sizes = [int(cardinality(q)) for q in queries]
+    assert min(sizes[:3]) > 0 and max(sizes[:3]) <= index.sparse_limit < sizes[3]  # both paths
+    for query in queries:
+        for prior in (0.0, 20.0):
+            expected, found = match(query, store, 12, prior=prior), index.match(query, 12, prior=prior)
+            np.testing.assert_array_equal(found.models, expected.models)
+            np.testing.assert_array_equal(found.distances, expected.distances)
+            np.testing.assert_array_equal(found.views, expected.views)
+    assert index.match(store[42, 9], 1).models[0] == 42
+    np.testing.assert_array_equal(index.match(queries[1], 5000).models, match(queries[1], store, 5000).models)
+
+
+def test_the_cap_index_columns_hold_each_words_caps():
+    rng = np.random.default_rng(9)
+    store = model_store(rng, 7, k=200)  # 420 caps
+    index = CapIndex(store)
+    held = unpack_bags(store.reshape(-1, store.shape[-1]), 200)  # (caps, words)
+    columns = unpack_bags(index.columns, 64 * index.columns.shape[1])[:, : len(held)]
+    np.testing.assert_array_equal(columns[:200], held.T)
+    assert not columns[200:].any()
+
+
+def test_the_cap_index_rejects_bad_input():
+    rng = np.random.default_rng(10)
+    store = model_store(rng, 5)
+    index = CapIndex(store)
+    with pytest.raises(CgdbInputError, match="cap"):
+        index.match(store[0, 0, :-1])
+    with pytest.raises(CgdbInputError, match="k=0"):
+        index.match(store[0, 0], 0)
+    with pytest.raises(CgdbInputError, match="prior"):
+        index.match(store[0, 0], 3, prior=-1)
+    with pytest.raises(CgdbInputError, match="sizes"):
+        CapIndex(store, np.zeros((5, 59), int))
+    with pytest.raises(CgdbInputError, match="CapSets"):
+        CapIndex(store[0])
 
 
 def test_the_jaccard_prior_shrinks_small_bags_and_match_ranks_by_it():

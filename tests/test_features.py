@@ -70,7 +70,7 @@ def test_the_mask_drops_features_off_the_object(mug_grays):
 
 def test_wider_descriptor_windows_keep_the_keypoints_and_change_the_descriptors(mug_grays):
     for g in mug_grays[::15]:
-        kp1, d1 = features.sift(g, SiftParams(descriptor_scale=1.0, descriptor_octave=0))
+        kp1, d1 = features.sift(g, SiftParams(**features.OPENCV_DESCRIPTORS))
         kp3, d3 = features.sift(g, SiftParams(descriptor_scale=3.0))
         assert len(kp1) > 0
         np.testing.assert_allclose(kp1, kp3, rtol=1e-6)
@@ -79,15 +79,30 @@ def test_wider_descriptor_windows_keep_the_keypoints_and_change_the_descriptors(
         assert np.mean(np.abs(d1 - d3).max(axis=1) > 20) > 0.8
 
 
+def test_the_fast_setting_keeps_the_keypoints_and_the_windows(mug_grays):
+    fast = SiftParams(descriptor_min_octave=0)
+    changes, to_opencv = [], []
+    for g in mug_grays[::15]:
+        kp3, d3 = features.sift(g)
+        kpf, df = features.sift(g, fast)
+        np.testing.assert_allclose(kp3, kpf, rtol=1e-6)
+        changes.append(np.abs(d3 - df).max(axis=1))
+        to_opencv.append(np.abs(d3 - features.sift(g, SiftParams(**features.OPENCV_DESCRIPTORS))[1]).max(axis=1))
+    changes, to_opencv = np.concatenate(changes), np.concatenate(to_opencv)
+    # Coarser samples of the same windows: some descriptors change, far less than with other windows.
+    assert changes.max() > 0
+    assert np.median(changes) < 0.2 * np.median(to_opencv)
+
+
 def test_stores_written_before_descriptor_scale_read_as_opencvs_windows():
     from cgdb_mj.database import BuildConfig
 
     old = BuildConfig().to_dict()
-    del old["sift"]["descriptor_scale"], old["sift"]["descriptor_octave"]
-    sift = BuildConfig.from_dict(old).sift
-    assert (sift.descriptor_scale, sift.descriptor_octave) == (1.0, 0)
+    for key in features.OPENCV_DESCRIPTORS:
+        del old["sift"][key]
+    assert BuildConfig.from_dict(old).sift.opencv_descriptors
     assert BuildConfig.from_dict(BuildConfig().to_dict()).sift == SiftParams()
-    for bad in ({"descriptor_scale": 0.5}, {"descriptor_octave": -1}):
+    for bad in ({"descriptor_scale": 0.5}, {"descriptor_octave": -1}, {"descriptor_min_octave": -2}):
         with pytest.raises(CgdbInputError, match="descriptor_scale"):
             SiftParams(**bad)
 
