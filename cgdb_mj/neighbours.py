@@ -10,10 +10,11 @@ solid angle, 2π(1 − cos θ) for θ its half-angle (0 for a single image, 2π 
 cameras; it varies continuously as cameras move, up to 4π as they surround the object). The Cap is
 matched by eq. (1) against the store's CapSets at the smallest stored Ω at least that estimate
 (a database cap that sees as much as the sensor did), and eq. (4) gives each neighbour's best
-view, the start of the alignment that comes next. On the default database, three noisy views of
+view, the start of the alignment that comes next. Matching goes through the store's
+`descriptors.CapIndex` (``Database.cap_index``): a sensed Cap holds few words. On the default database, three noisy views of
 a model (``benchmarks/bench_neighbours.py``: 3 views about 25 degrees apart, sensed Ω 0.44 sr
-median) find it first in 45% of 138 scans and among its 3 nearest in 68%; matching at the stored
-Ω nearest the estimate instead gives 41% and 64%, and at 4π 23% and 42%. On a store of the PSB
+median; ``--seeds 5``) find it first in 47% of 345 scans and among its 3 nearest in 73%;
+matching at the stored Ω nearest the estimate instead gives 41% and 65%, and at 4π 24% and 45%. On a store of the PSB
 train split, such a scan of a model left out of the store has a neighbour of its class first in
 43% of 644 scans and among its 3 nearest in 60% (``--leave-out``; 67 classes, chance 2%).
 

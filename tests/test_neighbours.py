@@ -85,7 +85,7 @@ def test_scanned_models_are_mostly_among_their_three_nearest(db):
         hits += name in found.names
         assert found.omega == matching_omega(db.cap_omegas, found.sensed_omega)
         assert np.all(np.diff(found.distances) >= 0) and ((found.views >= 0) & (found.views < 60)).all()
-    # benchmarks/bench_neighbours.py measures 68% over 138 scans of the 69 models; chance is 3 in 69.
+    # benchmarks/bench_neighbours.py measures 73% over 345 scans of the 69 models; chance is 3 in 69.
     assert hits >= 0.4 * len(names), f"{hits} of {len(names)}"
 
 
