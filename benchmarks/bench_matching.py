@@ -124,7 +124,7 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
     sensed = pack_bags(sensed)
     for cap in (query, sensed):  # the index must find what the scan finds
         expected, found = match(cap, store, k, sizes=sizes, prior=prior), index.match(cap, k, prior=prior)
-        assert np.array_equal(expected.models, found.models) and np.array_equal(expected.distances, found.distances)
+        assert all(np.array_equal(getattr(expected, f), getattr(found, f)) for f in ("models", "distances", "views"))
     indexed = _timings(lambda: index.match(query, k, prior=prior), repeats)
     indexed_sensed = _timings(lambda: index.match(sensed, k, prior=prior), repeats)
     scan_sensed = _timings(lambda: match(sensed, store, k, sizes=sizes, prior=prior), repeats)

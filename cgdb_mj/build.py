@@ -216,6 +216,13 @@ def open_store(path: Path, collection: Collection, config: BuildConfig) -> zarr.
         if root.attrs.get("format") != FORMAT:
             raise CgdbInputError(f"{path} exists and is not a cgdb_mj store: choose another --out")
         old = {k: root.attrs.get(k) for k in meta}
+        if isinstance(old["config"], dict):
+            # A store written before a setting existed records no value for it: read it as
+            # `BuildConfig.from_dict` does (the value it was built with).
+            try:
+                old["config"] = BuildConfig.from_dict(old["config"]).to_dict()
+            except CgdbInputError:
+                pass  # unknown settings: another configuration, refused below
         if json.loads(json.dumps(meta)) != old:
             raise CgdbInputError(f"{path} was started with another source or configuration ({old['collection']}): "
                                  "choose another --out or delete it")

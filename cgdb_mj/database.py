@@ -380,8 +380,11 @@ class Database:
 
     def cap_index(self, omega: float) -> CapIndex:
         """``capsets(omega)`` laid out for matching sensed Caps (`descriptors.CapIndex`), built on
-        the first call and then kept."""
-        key = f"cap_index/{omega!r}"
+        the first call and then kept for a stored Ω (built anew for any other)."""
+        i = self._stored_cap(omega)
+        if i is None:
+            return CapIndex(self.capsets(omega), self.capset_sizes(omega))
+        key = f"cap_index/{i}"
         if key not in self._memo:
             self._memo[key] = CapIndex(self.capsets(omega), self.capset_sizes(omega))
         return self._memo[key]

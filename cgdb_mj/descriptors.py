@@ -55,10 +55,11 @@ _MATCH_BLOCK_WORDS = 1 << 15
 _MATCH_GROUP_BYTES = 3 << 19
 # Rows of bitsets per chunk in `cardinality`.
 _CARDINALITY_ROWS = 1 << 16
-# `CapIndex`: Caps of up to this fraction of the codebook's words are matched by their words'
-# column bitsets (measured: faster than the scan up to about a third), the rest by the scan;
-# columns are counted about this many uint64 words at a time (32 KB of each, 2¹⁸ caps; 2¹¹ to
-# 2¹⁵ measured within 10%); the store is transposed this many 64-row groups at a time.
+# `CapIndex`: Caps of up to this fraction of the 64 w bits are matched by their words' column
+# bitsets (measured: faster than the scan up to about a third), the rest by the scan; columns
+# are counted about this many uint64 words at a time (32 KB of each, 2¹⁸ caps; 2¹¹ to 2¹⁵
+# measured within 10%); the store is transposed this many 64-row groups at a time (two copies
+# of 2 MB × w in flight).
 _SPARSE_CAP_FRACTION = 0.25
 _COLUMN_BLOCK_WORDS = 1 << 12
 _TRANSPOSE_GROUPS = 1 << 12
@@ -371,11 +372,41 @@ def _best_similarities(
     return out
 
 
-def _ratio_dtype(w: int, prior: float) -> type:
+def _check_k(k: int) -> int:
+    k = operator.index(k)
+    if k < 1:
+        raise CgdbInputError(f"k={k}: ask for at least one model")
+    return k
+
+
+def _check_sizes(sizes: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``sizes`` as an array, or CgdbInputError unless they can be cardinality(m) of CapSets m."""
+    sizes = np.asarray(sizes)
+    n_models, n_caps = m.shape[:2]
+    if sizes.shape != (n_models, n_caps) or not np.issubdtype(sizes.dtype, np.integer):
+        raise CgdbInputError(
+            f"sizes have shape {sizes.shape} and dtype {sizes.dtype}: give cardinality(capsets),"
+            f" ({n_models}, {n_caps}) integers"
+        )
+    if np.issubdtype(sizes.dtype, np.unsignedinteger):
+        sizes = sizes.astype(np.int64)  # unions are counted in signed integers
+    # A cheap guard against the sizes of other bits (the views' bags, another Ω's caps).
+    ends = [0, n_models - 1]
+    if not np.array_equal(sizes[ends], cardinality(m[ends])):
+        raise CgdbInputError(
+            "sizes do not count the bits of these CapSets: give cardinality(capsets) of the same Ω's caps"
+        )
+    return sizes
+
+
+def _ratio_dtype(w: int, prior: float) -> type[np.floating]:
+    """float32 where it ranks the similarities of w-word bitsets exactly (see `_best_similarities`)."""
     return np.float32 if WORD_BITS * w < 1 << 12 and prior == 0 else np.float64
 
 
-def _best_ratios(inter: np.ndarray, m_size: np.ndarray, c_size: int, prior: float, n_caps: int, out: np.ndarray) -> None:
+def _best_ratios(
+    inter: np.ndarray, m_size: np.ndarray, c_size: int, prior: float, n_caps: int, out: np.ndarray
+) -> None:
     """out (n_models,) = max over each model's n_caps caps of |c ∩ m| / (|c ∪ m| + prior), from the
     (n_models * n_caps,) counts |c ∩ m| and |m|, in out's dtype."""
     union = c_size - inter
@@ -402,24 +433,11 @@ def match(
         raise CgdbInputError(
             f"cap {c.shape} and CapSets {m.shape}: give a (w,) cap and (n_models, n_caps, w) CapSets of the same w"
         )
-    k = operator.index(k)
-    if k < 1:
-        raise CgdbInputError(f"k={k}: ask for at least one model")
-    prior = check_prior(prior)
+    k, prior = _check_k(k), check_prior(prior)
     n_models, n_caps, w = m.shape
     k = min(k, n_models)
     if sizes is not None:
-        sizes = np.asarray(sizes)
-        if sizes.shape != (n_models, n_caps) or not np.issubdtype(sizes.dtype, np.integer):
-            raise CgdbInputError(
-                f"sizes have shape {sizes.shape}: give cardinality(capsets), ({n_models}, {n_caps}) integers"
-            )
-        # A cheap guard against the sizes of other bits (the views' bags, another Ω's caps).
-        ends = [0, n_models - 1]
-        if not np.array_equal(sizes[ends], cardinality(m[ends])):
-            raise CgdbInputError(
-                "sizes do not count the bits of these CapSets: give cardinality(capsets) of the same Ω's caps"
-            )
+        sizes = _check_sizes(sizes, m)
     m = np.ascontiguousarray(m)
     c_size = int(np.bitwise_count(c).sum())
 
@@ -440,9 +458,11 @@ class CapIndex:
     bitset per codebook word over every cap of every model (bit r of word j's bitset: cap r holds
     word j), so a match reads only c's words' bitsets (a tenth of the store for 150 words) and
     counts, per cap, how many of them hold it with a carry-save adder tree of bitwise operations.
-    Caps of more than ``sparse_limit`` words take `match`'s brute-force scan, which is then as
-    fast. Building the index costs a bit transposition of the store (0.15 s per 1000 models × 60
-    caps × 1500 words) and as much memory again as the CapSets.
+    On 10,000 models × 60 caps × 1500 words a 75-word Cap takes 5 ms and a 200-word one 9 ms,
+    against the scan's 20 ms (``benchmarks/bench_matching.py``). Caps of more than
+    ``sparse_limit`` words (default: a quarter of the 64 w bits; the two break even at about a
+    third) take `match`'s brute-force scan. Building the index costs a bit transposition of the
+    store (0.15 s per 1000 models × 60 caps × 1500 words) and as much memory again as the CapSets.
 
     capsets: (n_models, n_caps, w) uint64; sizes: cardinality(capsets) when already known.
     """
@@ -452,9 +472,7 @@ class CapIndex:
         if m.ndim != 3 or min(m.shape) < 1:
             raise CgdbInputError(f"CapSets {m.shape}: give (n_models, n_caps, w) uint64 bitsets")
         self.capsets = np.ascontiguousarray(m)
-        self.sizes = cardinality(self.capsets) if sizes is None else np.asarray(sizes)
-        if self.sizes.shape != m.shape[:2]:
-            raise CgdbInputError(f"sizes have shape {self.sizes.shape}: give cardinality(capsets), {m.shape[:2]}")
+        self.sizes = cardinality(self.capsets) if sizes is None else _check_sizes(sizes, self.capsets)
         w = m.shape[2]
         self.sparse_limit = int(_SPARSE_CAP_FRACTION * WORD_BITS * w) if sparse_limit is None else int(sparse_limit)
         self.columns = _transpose_bits(self.capsets.reshape(-1, w))
@@ -473,10 +491,7 @@ class CapIndex:
         words = np.flatnonzero(unpack_bags(c, WORD_BITS * w))
         if not 0 < len(words) <= self.sparse_limit:
             return match(c, self.capsets, k, sizes=self.sizes, prior=prior)
-        k = operator.index(k)
-        if k < 1:
-            raise CgdbInputError(f"k={k}: ask for at least one model")
-        prior = check_prior(prior)
+        k, prior = _check_k(k), check_prior(prior)
         # Blocks of whole models, so that each block's counts turn into its models' similarities
         # while still in cache.
         step = n_caps // math.gcd(WORD_BITS, n_caps)
@@ -543,7 +558,7 @@ def _add_column_counts(columns: list[np.ndarray], counts: np.ndarray) -> None:
             a, b = level.pop(), level.pop()
             carries.append(a & b)
             level.append(a ^ b)
-        bits = np.unpackbits(np.ascontiguousarray(level[0]).view(np.uint8), bitorder="little")
+        bits = np.unpackbits(level[0].view(np.uint8), bitorder="little")
         counts += np.left_shift(bits, digit, dtype=np.int32)
         level, digit = carries, digit + 1
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass
+from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,8 +32,9 @@ __all__ = ["OPENCV_DESCRIPTORS", "SiftParams", "object_features", "sift", "views
 log = logging.getLogger(__name__)
 
 DESCRIPTOR_SIZE = 128
-OPENCV_DESCRIPTORS = {"descriptor_scale": 1.0, "descriptor_octave": 0, "descriptor_min_octave": -1}
-"""The ``SiftParams`` descriptor settings that give OpenCV's own descriptors: ``SiftParams(**OPENCV_DESCRIPTORS)``."""
+OPENCV_DESCRIPTORS = MappingProxyType(
+    {"descriptor_scale": 1.0, "descriptor_octave": 0, "descriptor_min_octave": -1})
+"""The ``SiftParams`` descriptor settings of OpenCV's own descriptors: ``SiftParams(**OPENCV_DESCRIPTORS)``."""
 # Bump when the rendering or feature code changes what it produces for the same parameters.
 _FEATURES_VERSION = 1
 
@@ -66,9 +68,10 @@ class SiftParams:
     a default-database model find it first / among their 3 nearest in 47% / 73% of scans with
     the default, 41% / 69% with ``descriptor_min_octave=0`` (``benchmarks/bench_neighbours.py
     --seeds 5``), 36% / 62% with (3, 1) and 36% / 61% with (1, 0) (``--seeds 2``). The price is
-    time: views + SIFT take 1.21 s per model with the default, 0.85 s with
+    time: views + SIFT take 1.21 to 1.35 s per model with the default, 0.85 to 0.99 s with
     ``descriptor_min_octave=0`` (the fast setting: no upsampled pyramid for the descriptors, a
-    quarter of the pixels in the finest windows) and 0.76 s with OpenCV's windows
+    quarter of the pixels in the finest windows; the other descriptors move by a few units too,
+    the pyramid then starting from the image itself) and 0.66 to 0.71 s with OpenCV's windows
     (``benchmarks/bench_views.py``). Wider windows take a second OpenCV pass, on the crop grown
     by ``crop_pad`` times ``descriptor_scale``; ``OPENCV_DESCRIPTORS`` is OpenCV's one pass.
     Stores built before these settings existed read as OpenCV's.
@@ -92,8 +95,9 @@ class SiftParams:
             )
         if not (self.contrast_threshold > 0 and self.edge_threshold > 0 and self.sigma > 0):
             raise CgdbInputError(f"SiftParams: contrast_threshold, edge_threshold and sigma must be > 0 ({self})")
-        if (not 1.0 <= self.descriptor_scale <= 8.0 or self.descriptor_octave not in (0, 1, 2, 3)
-                or self.descriptor_min_octave not in (-1, 0, 1, 2)):
+        octaves = (self.descriptor_octave, self.descriptor_min_octave)
+        if (not 1.0 <= self.descriptor_scale <= 8.0 or not all(type(o) is int for o in octaves)
+                or self.descriptor_octave not in (0, 1, 2, 3) or self.descriptor_min_octave not in (-1, 0, 1, 2)):
             raise CgdbInputError("SiftParams: need descriptor_scale in [1, 8], descriptor_octave in 0..3 and "
                                  f"descriptor_min_octave in -1..2 ({self})")
 

@@ -11,11 +11,12 @@ cameras; it varies continuously as cameras move, up to 4π as they surround the 
 matched by eq. (1) against the store's CapSets at the smallest stored Ω at least that estimate
 (a database cap that sees as much as the sensor did), and eq. (4) gives each neighbour's best
 view, the start of the alignment that comes next. Matching goes through the store's
-`descriptors.CapIndex` (``Database.cap_index``): a sensed Cap holds few words. On the default database, three noisy views of
-a model (``benchmarks/bench_neighbours.py``: 3 views about 25 degrees apart, sensed Ω 0.44 sr
-median; ``--seeds 5``) find it first in 47% of 345 scans and among its 3 nearest in 73%;
-matching at the stored Ω nearest the estimate instead gives 41% and 65%, and at 4π 24% and 45%. On a store of the PSB
-train split, such a scan of a model left out of the store has a neighbour of its class first in
+`descriptors.CapIndex` (``Database.cap_index``): a sensed Cap holds few words. On the default
+database, three noisy views of a model (``benchmarks/bench_neighbours.py``: 3 views about 25
+degrees apart, sensed Ω 0.44 sr median; ``--seeds 5``) find it first in 47% of 345 scans and
+among its 3 nearest in 73%; matching at the stored Ω nearest the estimate instead gives 41% and
+65%, and at 4π 24% and 45%. On a store of the PSB train split, such a scan of a model left out
+of the store has a neighbour of its class first in
 43% of 644 scans and among its 3 nearest in 60% (``--leave-out``; 67 classes, chance 2%).
 
 Frames: the sensor views' poses and centre are in the sensor's frame (``SensorViews``); view

@@ -151,10 +151,15 @@ def test_resume_computes_only_what_is_missing(tmp_path):
     assert log.read_text().count("\n") == logged == len(coll)
 
 
-def test_a_store_copied_without_its_work_folder_takes_more_steps(tmp_path, small_store):
+def test_an_older_store_copied_without_its_work_folder_takes_more_steps(tmp_path, small_store):
     moved = tmp_path / "moved.zarr"
     shutil.copytree(small_store, moved)
     assert not work_dir(moved).exists()
+    # Written before descriptor_min_octave existed: its default then is the value it was built with.
+    root = zarr.open_group(str(moved), mode="r+")
+    config = root.attrs["config"]
+    del config["sift"]["descriptor_min_octave"]
+    root.attrs["config"] = config
     build(primitives(2, seed=3), moved, steps=["views"], workers=1, progress=False)
     assert Database(moved).has("views") and (work_dir(moved) / "log.jsonl").exists()
 

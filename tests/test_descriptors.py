@@ -289,6 +289,10 @@ def test_the_cap_index_rejects_bad_input():
         index.match(store[0, 0], 3, prior=-1)
     with pytest.raises(CgdbInputError, match="sizes"):
         CapIndex(store, np.zeros((5, 59), int))
+    with pytest.raises(CgdbInputError, match="sizes"):
+        CapIndex(store, cardinality(store).astype(float))
+    with pytest.raises(CgdbInputError, match="same Ω"):
+        CapIndex(store, cardinality(store) + 1)
     with pytest.raises(CgdbInputError, match="CapSets"):
         CapIndex(store[0])
 

@@ -102,7 +102,12 @@ def test_stores_written_before_descriptor_scale_read_as_opencvs_windows():
         del old["sift"][key]
     assert BuildConfig.from_dict(old).sift.opencv_descriptors
     assert BuildConfig.from_dict(BuildConfig().to_dict()).sift == SiftParams()
-    for bad in ({"descriptor_scale": 0.5}, {"descriptor_octave": -1}, {"descriptor_min_octave": -2}):
+    # Written between the two settings (wider windows, before descriptor_min_octave).
+    between = BuildConfig().to_dict()
+    del between["sift"]["descriptor_min_octave"]
+    assert BuildConfig.from_dict(between).sift == SiftParams(descriptor_min_octave=-1)
+    for bad in ({"descriptor_scale": 0.5}, {"descriptor_octave": -1}, {"descriptor_min_octave": -2},
+                {"descriptor_min_octave": 0.0}):
         with pytest.raises(CgdbInputError, match="descriptor_scale"):
             SiftParams(**bad)
 
