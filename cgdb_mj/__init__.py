@@ -45,6 +45,7 @@ _EXPORTS = {
     "caps": "cgdb_mj.descriptors",
     "jaccard": "cgdb_mj.descriptors",
     "match": "cgdb_mj.descriptors",
+    "CapIndex": "cgdb_mj.descriptors",
     "zernike_descriptor": "cgdb_mj.zernike",
     # a partial scan's neighbours
     "simulated_scan": "cgdb_mj.views",
