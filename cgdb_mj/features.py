@@ -229,7 +229,7 @@ def object_features(
     key = cache.content_key(
         np.asarray(obj.mesh.vertices, dtype=float), np.asarray(obj.mesh.faces, dtype=np.int64),
         np.asarray(obj.center_of_mass, dtype=float), float(obj.max_radius), dirs,
-        asdict(views), asdict(params), mujoco.__version__, _opencv_version(), _FEATURES_VERSION,
+        asdict(views), _cache_settings(params), mujoco.__version__, _opencv_version(), _FEATURES_VERSION,
     )
     if use_cache:
         hit = cache.load_arrays("view_features", key)
@@ -241,6 +241,13 @@ def object_features(
     if use_cache:
         cache.store_arrays("view_features", key, {"descriptors": desc, "offsets": offsets})
     return desc, offsets
+
+
+def _cache_settings(params: SiftParams) -> dict:
+    """The settings that key cached features. The descriptor settings were added one at a time
+    after features were first cached: each is left out at OpenCV's value, which reproduces the
+    features from before it existed, so that those cache entries stay valid."""
+    return {k: v for k, v in asdict(params).items() if OPENCV_DESCRIPTORS.get(k, object()) != v}
 
 
 def _opencv_version() -> str:

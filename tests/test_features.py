@@ -140,6 +140,12 @@ def test_object_features_are_cached_by_content(mug):
     np.testing.assert_array_equal(desc, fresh)
     other, _ = features.object_features(mug, params=SiftParams(mask_dilation=0))
     assert len(other) < len(desc)
+    # Every descriptor setting keys the cache, OpenCV's values included.
+    for setting in ({"descriptor_min_octave": 0}, {"descriptor_octave": 1}, dict(features.OPENCV_DESCRIPTORS)):
+        cached, _ = features.object_features(mug, params=SiftParams(**setting))
+        fresh, _ = features.object_features(mug, params=SiftParams(**setting), use_cache=False)
+        np.testing.assert_array_equal(cached, fresh)
+        assert cached.shape != desc.shape or not np.array_equal(cached, desc)
 
 
 def test_features_do_not_depend_on_the_models_size():
