@@ -5,8 +5,9 @@ seconds per scan.
 Each scan: ``--views`` noisy depth images of a database model (scale 1.0) from random nearby
 directions (``views.nearby_directions``, ``--spread``) through a 320 x 240, 45-degree camera at 4
 bounding-sphere radii (``views.simulated_scan``), normalised to the database's view geometry. The
-sensed Cap is matched against every model's CapSet at each stored Ω, at the Ω `nearest_models`
-picks (the smallest stored Ω at least the sensed one) and at the stored Ω nearest the sensed one.
+sensed Cap is matched against every model's CapSet at each stored Ω (through the store's
+``CapIndex``, as `nearest_models` matches), at the Ω `nearest_models` picks (the smallest stored
+Ω at least the sensed one) and at the stored Ω nearest the sensed one.
 
 With ``--leave-out`` the scanned model is left out of the store it is matched against (the paper's
 grasping protocol) and a hit is a neighbour of the scanned model's class (its most specific label):
@@ -32,7 +33,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cgdb_mj.database import Database  # noqa: E402
 from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
-from cgdb_mj.descriptors import match  # noqa: E402
 from cgdb_mj.neighbours import matching_omega, sensed_cap, sensed_omega  # noqa: E402
 from cgdb_mj.views import nearby_directions, simulated_scan  # noqa: E402
 
@@ -51,7 +51,7 @@ def main() -> None:
     db = Database(args.db)
     codebook = db.codebook()
     omegas = db.cap_omegas
-    stores = {o: (db.capsets(o), db.capset_sizes(o)) for o in omegas}
+    indexes = {o: db.cap_index(o) for o in omegas}  # what nearest_models matches through
     rules = [f"{o / np.pi:.3g}pi" for o in omegas] + ["nearest_models (smallest stored >= sensed)", "nearest stored"]
     first = dict.fromkeys(rules, 0)
     top3 = dict.fromkeys(rules, 0)
@@ -74,7 +74,7 @@ def main() -> None:
         nearest = min(omegas, key=lambda o: abs(o - omega))
         for o, rule in zip(omegas, rules):
             t = time.perf_counter()
-            found = match(cap, stores[o][0], 3 + args.leave_out, sizes=stores[o][1]).models
+            found = indexes[o].match(cap, 3 + args.leave_out).models
             t_match.append(time.perf_counter() - t)
             if args.leave_out:
                 found = [kind[j] for j in found if j != i][:3]
