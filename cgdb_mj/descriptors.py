@@ -476,7 +476,7 @@ class CapIndex:
         w = m.shape[2]
         self.sparse_limit = int(_SPARSE_CAP_FRACTION * WORD_BITS * w) if sparse_limit is None else int(sparse_limit)
         self.columns = _transpose_bits(self.capsets.reshape(-1, w))
-        self._sizes32 = self.sizes.reshape(-1).astype(np.int32)
+        self._sizes32 = self.sizes.reshape(-1).astype(np.int32, copy=False)
 
     def __len__(self) -> int:
         return len(self.capsets)
@@ -518,9 +518,9 @@ def _transpose_bits(rows: np.ndarray) -> np.ndarray:
     out = np.empty((WORD_BITS * w, groups), dtype=np.uint64)
     for first in range(0, groups, _TRANSPOSE_GROUPS):
         last = min(first + _TRANSPOSE_GROUPS, groups)
-        block = np.zeros(((last - first) * WORD_BITS, w), dtype=np.uint64)
-        taken = rows[first * WORD_BITS : last * WORD_BITS]
-        block[: len(taken)] = taken
+        block = rows[first * WORD_BITS : last * WORD_BITS]
+        if len(block) < (last - first) * WORD_BITS:  # the last rows, padded to a whole group
+            block = np.concatenate([block, np.zeros(((last - first) * WORD_BITS - len(block), w), np.uint64)])
         # (groups, w, 64): each 64 × 64 bit matrix (64 rows' word i) transposed in place by swapping
         # ever smaller off-diagonal blocks.
         a = np.ascontiguousarray(block.reshape(last - first, WORD_BITS, w).transpose(0, 2, 1))

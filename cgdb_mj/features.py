@@ -176,9 +176,8 @@ def _signed_octave(packed: int) -> int:
 def _wide_descriptors(g, rows, cols, kps, origin, params: SiftParams, det):
     """Descriptors of keypoints ``kps`` (some, detected on the crop at ``origin``) over windows
     ``params.descriptor_scale`` times OpenCV's, ``params.descriptor_octave`` octaves up and at
-    octave ``params.descriptor_min_octave`` or coarser, computed
-    on a crop grown in proportion; returns the keypoints (sizes scaled), the descriptors and the
-    wider crop's origin."""
+    octave ``params.descriptor_min_octave`` or coarser, computed on a crop grown in proportion;
+    returns the keypoints (sizes scaled), the descriptors and the wider crop's origin."""
     import cv2
 
     scale = params.descriptor_scale

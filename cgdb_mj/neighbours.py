@@ -16,8 +16,8 @@ database, three noisy views of a model (``benchmarks/bench_neighbours.py``: 3 vi
 degrees apart, sensed Ω 0.44 sr median; ``--seeds 5``) find it first in 47% of 345 scans and
 among its 3 nearest in 73%; matching at the stored Ω nearest the estimate instead gives 41% and
 65%, and at 4π 24% and 45%. On a store of the PSB train split, such a scan of a model left out
-of the store has a neighbour of its class first in
-43% of 644 scans and among its 3 nearest in 60% (``--leave-out``; 67 classes, chance 2%).
+of the store has a neighbour of its class first in 43% of 644 scans and among its 3 nearest in
+60% (``--leave-out``; 67 classes, chance 2%).
 
 Frames: the sensor views' poses and centre are in the sensor's frame (``SensorViews``); view
 indices refer to the store's 60 viewpoints (``views/directions``, object frame of each model).
