@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from cgdb_mj import ObjectModel
-from cgdb_mj.features import OPENCV_DESCRIPTORS, SiftParams, views_features
+from cgdb_mj.features import OPENCV_DESCRIPTORS, SiftParams, object_features, views_features
+from cgdb_mj.parallel import THREADS_ENV, model_threads
 from cgdb_mj.views import DepthRenderer, ViewParams, depth_range, depth_to_gray
 
 DEFAULT_YCB = ("025_mug", "035_power_drill", "006_mustard_bottle", "011_banana", "003_cracker_box")
@@ -55,24 +56,27 @@ def load_models(
 
 
 def time_views_and_sift(obj: ObjectModel, view_params: ViewParams, sift_params: SiftParams) -> dict:
-    """Wall and CPU seconds of one model's renderer + 60 views + grey mapping, and of SIFT on them,
-    with the features per view (60,)."""
+    """Wall and CPU seconds of one model's features as a build makes them (``object_features``
+    uncached: renders drawn while earlier views' SIFT runs on ``model_threads()`` threads), then of
+    the two parts one after the other (renderer + 60 views + grey mapping; SIFT on them), with the
+    features per view (60,)."""
     w0, c0 = time.perf_counter(), time.process_time()
+    object_features(obj, view_params, sift_params, use_cache=False)
+    w1, c1 = time.perf_counter(), time.process_time()
     with DepthRenderer(obj, params=view_params) as r:
         depth = r.render_views()
         backend, gl_renderer = r.backend, r.gl_renderer
     grays = depth_to_gray(depth, *depth_range(obj.max_radius, view_params))
-    w1, c1 = time.perf_counter(), time.process_time()
+    w2 = time.perf_counter()
     _, offsets = views_features(grays, sift_params)
-    w2, c2 = time.perf_counter(), time.process_time()
+    w3 = time.perf_counter()
     return {
         "name": obj.name,
         "faces": int(len(obj.mesh.faces)),
-        "views_s": w1 - w0,
-        "sift_s": w2 - w1,
-        "total_s": w2 - w0,
-        "views_cpu_s": c1 - c0,
-        "sift_cpu_s": c2 - c1,
+        "total_s": w1 - w0,
+        "cpu_s": c1 - c0,
+        "views_s": w2 - w1,
+        "sift_s": w3 - w2,
         "features_per_view": np.diff(offsets).tolist(),
         "backend": backend,
         "gl_renderer": gl_renderer,
@@ -95,7 +99,9 @@ def bench_views(models: list[tuple[str, ObjectModel]], view_params: ViewParams, 
             "seconds_per_model_max": float(totals.max()),
             "views_s_mean": float(np.mean([r["views_s"] for r in rows])),
             "sift_s_mean": float(np.mean([r["sift_s"] for r in rows])),
-            "cpu_s_per_model_mean": float(np.mean([r["views_cpu_s"] + r["sift_cpu_s"] for r in rows])),
+            "seconds_per_model_median": float(np.median(totals)),
+            "cpu_s_per_model_mean": float(np.mean([r["cpu_s"] for r in rows])),
+            "threads": model_threads(),
             "features_per_view_mean": float(per_view.mean()),
             "features_per_view_quantiles": dict(
                 zip(("min", "p10", "p25", "median", "p75", "p90", "max"),
@@ -115,9 +121,10 @@ def print_views_report(result: dict) -> None:
         fpv = np.mean(r["features_per_view"])
         print(f"{r['name'][:24]:24s} {r['source']:4s} {r['faces']:6d} {r['views_s']:8.3f} {r['sift_s']:7.3f} "
               f"{r['total_s']:8.3f} {fpv:9.1f}")
-    print(f"views + SIFT per model: mean {s['seconds_per_model_mean']:.3f} s (views {s['views_s_mean']:.3f} + "
-          f"SIFT {s['sift_s_mean']:.3f}), max {s['seconds_per_model_max']:.3f} s, "
-          f"CPU {s['cpu_s_per_model_mean']:.3f} s")
+    print(f"views + SIFT per model ({s['threads']} threads): mean {s['seconds_per_model_mean']:.3f} s, "
+          f"median {s['seconds_per_model_median']:.3f} s, max {s['seconds_per_model_max']:.3f} s, "
+          f"CPU {s['cpu_s_per_model_mean']:.3f} s; one after the other: views {s['views_s_mean']:.3f} + "
+          f"SIFT {s['sift_s_mean']:.3f} s")
     q = s["features_per_view_quantiles"]
     print(f"features per view: mean {s['features_per_view_mean']:.1f} (paper: 24); "
           + ", ".join(f"{k} {v:g}" for k, v in q.items())
@@ -134,7 +141,10 @@ def main(argv: list[str] | None = None) -> None:
     sift = ap.add_mutually_exclusive_group()
     sift.add_argument("--opencv-windows", action="store_true", help="SIFT descriptors over OpenCV's own windows")
     sift.add_argument("--sift", type=json.loads, default={}, help="SiftParams fields as JSON, over the defaults")
+    ap.add_argument("--threads", type=int, default=None, help=f"threads per model (sets ${THREADS_ENV})")
     args = ap.parse_args(argv)
+    if args.threads is not None:
+        os.environ[THREADS_ENV] = str(args.threads)
 
     view_params = ViewParams()
     sift_params = SiftParams(**(OPENCV_DESCRIPTORS if args.opencv_windows else args.sift))
@@ -146,7 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         config = {"views": asdict(view_params), "sift": asdict(sift_params), "psb": str(args.psb),
-                  "n_psb": args.n_psb, "ycb": args.ycb, "seed": args.seed}
+                  "n_psb": args.n_psb, "ycb": args.ycb, "seed": args.seed,
+                  "threads": model_threads()}
         (args.out / "bench_views.json").write_text(json.dumps({"config": config, **result}, indent=1))
 
 

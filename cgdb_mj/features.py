@@ -14,6 +14,9 @@ view i owning rows ``offsets[i]:offsets[i + 1]``.
 from __future__ import annotations
 
 import logging
+import threading
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from types import MappingProxyType
 from typing import TYPE_CHECKING
@@ -22,6 +25,7 @@ import numpy as np
 
 from cgdb_mj import cache
 from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.parallel import model_threads
 
 if TYPE_CHECKING:
     from cgdb_mj.objects import ObjectModel
@@ -68,10 +72,11 @@ class SiftParams:
     a default-database model find it first / among their 3 nearest in 47% / 73% of scans with
     the default, 41% / 69% with ``descriptor_min_octave=0`` (``benchmarks/bench_neighbours.py
     --seeds 5``), 36% / 62% with (3, 1) and 36% / 61% with (1, 0) (``--seeds 2``). The price is
-    time: views + SIFT take 1.21 to 1.35 s per model with the default, 0.85 to 0.99 s with
-    ``descriptor_min_octave=0`` (the fast setting: no upsampled pyramid for the descriptors, a
-    quarter of the pixels in the finest windows; the other descriptors move by a few units too,
-    the pyramid then starting from the image itself) and 0.66 to 0.71 s with OpenCV's windows
+    time: on one thread views + SIFT take 1.26 s per model with the default (0.83 to 0.85 s on
+    two, ``views_features``'s threads), 0.58 s on two with ``descriptor_min_octave=0`` (the fast
+    setting: no upsampled pyramid for the descriptors, a quarter of the pixels in the finest
+    windows; the other descriptors move by a few units too, the pyramid then starting from the
+    image itself) and 0.38 s on two with OpenCV's windows
     (``benchmarks/bench_views.py``). Wider windows take a second OpenCV pass, on the crop grown
     by ``crop_pad`` times ``descriptor_scale``; ``OPENCV_DESCRIPTORS`` is OpenCV's one pass.
     Stores built before these settings existed read as OpenCV's.
@@ -193,14 +198,35 @@ def _wide_descriptors(g, rows, cols, kps, origin, params: SiftParams, det):
     return grown, desc, (r0, c0)
 
 
-def views_features(grays: np.ndarray, params: SiftParams = SiftParams()) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT descriptors of k grey views (k, H, W) uint8, as CSR: descriptors (N, 128) float32 and
-    offsets (k + 1,) int64 (view i's features are rows offsets[i]:offsets[i + 1])."""
-    g = np.asarray(grays)
-    if g.ndim != 3 or g.dtype != np.uint8:
-        raise CgdbInputError(f"views_features: expected (k, H, W) uint8 grey views, got {g.dtype} of shape {g.shape}")
-    det = _detector(params)
-    descs = [sift(img, params, _detector_=det)[1] for img in g]
+def views_features(
+    grays: np.ndarray | Iterable[np.ndarray], params: SiftParams = SiftParams(), *, threads: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT descriptors of k grey views, (k, H, W) uint8 or an iterable of (H, W) uint8 images, as
+    CSR: descriptors (N, 128) float32 and offsets (k + 1,) int64 (view i's features are rows
+    offsets[i]:offsets[i + 1]).
+
+    ``threads`` views run at once (default ``parallel.model_threads()``; OpenCV releases the GIL);
+    the result does not depend on it. An iterable is drawn in the calling thread while earlier
+    views' SIFT runs, so a generator of renders overlaps rendering with SIFT."""
+    if isinstance(grays, np.ndarray) and (grays.ndim != 3 or grays.dtype != np.uint8):
+        raise CgdbInputError(
+            f"views_features: expected (k, H, W) uint8 grey views, got {grays.dtype} of shape {grays.shape}")
+    threads = model_threads() if threads is None else threads
+    if type(threads) is not int or threads < 1:
+        raise CgdbInputError(f"views_features: threads must be a positive int, got {threads!r}")
+    local = threading.local()
+
+    def view_descriptors(img: np.ndarray) -> np.ndarray:
+        # One detector per thread: OpenCV does not promise that one may run in two threads at once.
+        if not hasattr(local, "det"):
+            local.det = _detector(params)
+        return sift(img, params, _detector_=local.det)[1]
+
+    if threads == 1:
+        descs = [view_descriptors(img) for img in grays]
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            descs = list(pool.map(view_descriptors, grays))
     offsets = np.zeros(len(descs) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([len(d) for d in descs])
     desc = np.concatenate(descs) if descs else np.zeros((0, DESCRIPTOR_SIZE), np.float32)
@@ -221,7 +247,7 @@ def object_features(
     when they come from the cache)."""
     import mujoco
 
-    from cgdb_mj.views import ViewParams, depth_range, depth_to_gray, render_views, viewpoints
+    from cgdb_mj.views import DepthRenderer, ViewParams, depth_range, depth_to_gray, viewpoints
 
     views = ViewParams() if views is None else views
     dirs = viewpoints() if directions is None else np.atleast_2d(np.asarray(directions, dtype=float))
@@ -235,7 +261,8 @@ def object_features(
         if hit is not None:
             return hit["descriptors"], hit["offsets"]
     near, far = depth_range(obj.max_radius, views)
-    desc, offsets = views_features(depth_to_gray(render_views(obj, views, dirs), near, far), params)
+    with DepthRenderer(obj, params=views) as renderer:
+        desc, offsets = views_features((depth_to_gray(d, near, far) for d in renderer.iter_views(dirs)), params)
     log.debug("%s: %d SIFT features over %d views", obj.name, len(desc), len(offsets) - 1)
     if use_cache:
         cache.store_arrays("view_features", key, {"descriptors": desc, "offsets": offsets})

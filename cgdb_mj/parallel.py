@@ -1,13 +1,40 @@
-"""Where per-model work runs: a local process pool, or a Dask distributed cluster. No scheduler of our own."""
+"""Where work runs: a local process pool, or a Dask distributed cluster, over models; threads over
+the views of one model. No scheduler of our own."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import as_completed as pool_as_completed
 from multiprocessing import get_context
 
 from cgdb_mj.errors import CgdbInputError
+
+THREADS_ENV = "CGDB_MJ_THREADS"
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity where the platform tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def model_threads() -> int:
+    """Threads for the work inside one model (its views' SIFT): ``$CGDB_MJ_THREADS`` if set, else
+    every available core. A local pool's workers get their share of the cores."""
+    value = os.environ.get(THREADS_ENV)
+    if value is None:
+        return available_cores()
+    if not value.isdigit() or int(value) < 1:
+        raise CgdbInputError(f"${THREADS_ENV} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _share_cores(threads: int) -> None:
+    os.environ.setdefault(THREADS_ENV, str(threads))
 
 
 def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Callable, Callable]:
@@ -21,5 +48,7 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
         client = Client(scheduler)
         return (lambda fn, *a: client.submit(fn, *a, pure=False)), as_completed, client.close
     # spawn: coacd, OpenCV and MuJoCo hold threads and GL state that a fork would copy half-made.
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+    # Each worker's threads get its share of the cores, so that the pool does not oversubscribe them.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_share_cores,
+                               initargs=(max(1, available_cores() // workers),))
     return pool.submit, pool_as_completed, lambda: pool.shutdown(cancel_futures=True)

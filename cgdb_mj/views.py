@@ -48,7 +48,7 @@ import operator
 import os
 import sys
 import weakref
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -726,6 +726,12 @@ class DepthRenderer:
         with np.errstate(divide="ignore"):
             out[:] = np.where(b > 0, d / (b + c), 0.0)
         return out
+
+    def iter_views(self, directions: np.ndarray | None = None) -> Iterator[np.ndarray]:
+        """The database views of :meth:`render_views`, one (H, W) float32 m image at a time, each
+        rendered when it is asked for (so that its consumer can work on it while the next renders)."""
+        for T in view_poses(self.center, self.radius, self.params, directions):
+            yield self.render(T)
 
     def render_views(self, directions: np.ndarray | None = None) -> np.ndarray:
         """Database views (n, H, W) float32 m from ``directions`` (n, 3) (default the 60

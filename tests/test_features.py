@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from cgdb_mj import CgdbInputError, ObjectModel
-from cgdb_mj import features, views
+from cgdb_mj import features, parallel, views
 from cgdb_mj.features import SiftParams
 from cgdb_mj.objects import repair_mesh
 
@@ -128,6 +128,24 @@ def test_views_features_is_the_csr_of_per_view_sift_and_deterministic(mug_grays)
     desc2, offsets2 = features.views_features(grays)
     np.testing.assert_array_equal(desc, desc2)
     np.testing.assert_array_equal(offsets, offsets2)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_views_features_do_not_depend_on_threads_or_on_getting_the_views_one_at_a_time(mug_grays, threads):
+    desc, offsets = features.views_features(mug_grays[:12], threads=2)
+    one_by_one = features.views_features((g for g in mug_grays[:12]), threads=threads)
+    np.testing.assert_array_equal(desc, one_by_one[0])
+    np.testing.assert_array_equal(offsets, one_by_one[1])
+
+
+def test_threads_come_from_the_environment(mug_grays, monkeypatch):
+    monkeypatch.setenv(parallel.THREADS_ENV, "1")
+    assert parallel.model_threads() == 1
+    monkeypatch.setenv(parallel.THREADS_ENV, "two")
+    with pytest.raises(CgdbInputError, match="CGDB_MJ_THREADS"):
+        features.views_features(mug_grays[:2])
+    with pytest.raises(CgdbInputError, match="threads"):
+        features.views_features(mug_grays[:2], threads=0)
 
 
 def test_object_features_are_cached_by_content(mug):
