@@ -24,7 +24,8 @@ def available_cores() -> int:
 
 def model_threads() -> int:
     """Threads for the work inside one model (its views' SIFT): ``$CGDB_MJ_THREADS`` if set, else
-    every available core. A local pool's workers get their share of the cores."""
+    every available core. A local pool's workers get their share of the cores, a Dask cluster's
+    tasks one each (:func:`executor`)."""
     value = os.environ.get(THREADS_ENV)
     if value is None:
         return available_cores()
@@ -37,6 +38,21 @@ def _share_cores(threads: int) -> None:
     os.environ.setdefault(THREADS_ENV, str(threads))
 
 
+def _one_thread_per_task():
+    """A Dask worker plugin giving each task one thread for its model unless the worker's
+    environment sets ``$CGDB_MJ_THREADS``: a cluster's parallelism is over models, as Dask's nanny
+    pins ``OMP_NUM_THREADS`` to 1 for the same reason."""
+    from distributed import WorkerPlugin
+
+    class OneThreadPerTask(WorkerPlugin):
+        name = "cgdb_mj-one-thread-per-task"
+
+        def setup(self, worker) -> None:
+            _share_cores(1)
+
+    return OneThreadPerTask()
+
+
 def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Callable, Callable]:
     """``(submit, as_completed, close)`` over a local pool of ``workers`` processes, or over the
     Dask distributed cluster whose scheduler is at ``scheduler`` (e.g. ``tcp://host:8786``)."""
@@ -46,6 +62,7 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
         except ImportError as exc:
             raise CgdbInputError("--scheduler needs Dask distributed: pip install 'cgdb_mj[distributed]'") from exc
         client = Client(scheduler)
+        client.register_plugin(_one_thread_per_task())
         return (lambda fn, *a: client.submit(fn, *a, pure=False)), as_completed, client.close
     # spawn: coacd, OpenCV and MuJoCo hold threads and GL state that a fork would copy half-made.
     # Each worker's threads get its share of the cores, so that the pool does not oversubscribe them.

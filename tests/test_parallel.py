@@ -1,6 +1,8 @@
-"""Where work runs: a local pool's workers share the cores among their per-model threads."""
+"""Where work runs: a local pool's workers share the cores among their per-model threads, a Dask task gets one."""
 
 from __future__ import annotations
+
+import pytest
 
 from cgdb_mj import parallel
 
@@ -13,3 +15,13 @@ def test_a_local_pools_workers_share_the_cores(monkeypatch):
         assert submit(parallel.model_threads).result() == max(1, parallel.available_cores() // 2)
     finally:
         close()
+
+
+def test_a_dask_clusters_tasks_get_one_thread_each():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
+        submit, _, close = parallel.executor(1, cluster.scheduler_address)
+        try:
+            assert submit(parallel.model_threads).result() == 1
+        finally:
+            close()
