@@ -72,7 +72,7 @@ class SiftParams:
     a default-database model find it first / among their 3 nearest in 47% / 73% of scans with
     the default, 41% / 69% with ``descriptor_min_octave=0`` (``benchmarks/bench_neighbours.py
     --seeds 5``), 36% / 62% with (3, 1) and 36% / 61% with (1, 0) (``--seeds 2``). The price is
-    time: on one thread views + SIFT take 1.26 s per model with the default (0.83 to 0.85 s on
+    time: on one thread views + SIFT take 1.26 s per model with the default (0.83 to 0.97 s on
     two, ``views_features``'s threads), 0.58 s on two with ``descriptor_min_octave=0`` (the fast
     setting: no upsampled pyramid for the descriptors, a quarter of the pixels in the finest
     windows; the other descriptors move by a few units too, the pyramid then starting from the
