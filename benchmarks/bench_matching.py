@@ -11,8 +11,9 @@ words, each bit set with probability 1/8, about a Cap_π's density), with the ca
 precomputed as a store keeps them; the best and median of repeated scans, the bytes of the store
 scanned per second, and a plain streaming read of the store (numpy sum) for comparison. Then
 the same through a ``CapIndex`` (what ``neighbours.nearest_models`` uses): its build time, and
-its matching time for the store's own cap (about 190 words) and for a sensed-like Cap of
-``--sensed-words`` random words (a scan of 3 views holds about 75), against the scan's.
+its matching time for the store's own cap (about 190 words), for a sensed-like Cap of
+``--sensed-words`` random words (a scan of 3 views holds about 75) and for a dense Cap of half
+the words, against the scan's, and its memory.
 Everything runs on one core (numpy's elementwise loops are single-threaded; BLAS and
 scikit-learn are held to one thread here). Run:
 
@@ -122,12 +123,17 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
     sensed = np.zeros(n_words, bool)
     sensed[np.random.default_rng(seed + 1).choice(n_words, sensed_words, replace=False)] = True
     sensed = pack_bags(sensed)
-    for cap in (query, sensed):  # the index must find what the scan finds
+    dense = np.zeros(n_words, bool)
+    dense[np.random.default_rng(seed + 2).choice(n_words, n_words // 2, replace=False)] = True
+    dense = pack_bags(dense)
+    for cap in (query, sensed, dense):  # the index must find what the scan finds
         expected, found = match(cap, store, k, sizes=sizes, prior=prior), index.match(cap, k, prior=prior)
         assert all(np.array_equal(getattr(expected, f), getattr(found, f)) for f in ("models", "distances", "views"))
     indexed = _timings(lambda: index.match(query, k, prior=prior), repeats)
     indexed_sensed = _timings(lambda: index.match(sensed, k, prior=prior), repeats)
     scan_sensed = _timings(lambda: match(sensed, store, k, sizes=sizes, prior=prior), repeats)
+    indexed_dense = _timings(lambda: index.match(dense, k, prior=prior), max(3, repeats // 4))
+    scan_dense = _timings(lambda: match(dense, store, k, sizes=sizes, prior=prior), max(3, repeats // 4))
     return {
         "n_models": n_models,
         "store_bytes": int(store.nbytes),
@@ -145,6 +151,10 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
         "index_sensed_best_ms": 1e3 * indexed_sensed.min(),
         "index_sensed_median_ms": 1e3 * float(np.median(indexed_sensed)),
         "scan_sensed_best_ms": 1e3 * scan_sensed.min(),
+        "dense_words": n_words // 2,
+        "index_dense_best_ms": 1e3 * indexed_dense.min(),
+        "scan_dense_best_ms": 1e3 * scan_dense.min(),
+        "index_bytes": int(index.columns.nbytes),
     }
 
 
@@ -192,7 +202,9 @@ def main() -> None:
             f"  CapIndex: built in {row['index_build_s']:.2f} s; the same Cap ({row['query_words']} words)"
             f" best {row['index_match_best_ms']:.1f} ms, median {row['index_match_median_ms']:.1f} ms;"
             f" a {row['sensed_words']}-word Cap best {row['index_sensed_best_ms']:.1f} ms,"
-            f" median {row['index_sensed_median_ms']:.1f} ms (the scan: {row['scan_sensed_best_ms']:.1f} ms)",
+            f" median {row['index_sensed_median_ms']:.1f} ms (the scan: {row['scan_sensed_best_ms']:.1f} ms);"
+            f" a {row['dense_words']}-word Cap {row['index_dense_best_ms']:.1f} ms (the scan:"
+            f" {row['scan_dense_best_ms']:.1f} ms); {row['index_bytes'] / 1e6:.0f} MB",
             flush=True,
         )
     if args.out is not None:

@@ -380,13 +380,16 @@ class Database:
 
     def cap_index(self, omega: float) -> CapIndex:
         """``capsets(omega)`` laid out for matching sensed Caps (`descriptors.CapIndex`), built on
-        the first call and then kept for a stored Ω (built anew for any other)."""
+        the first call and then kept for a stored Ω (built anew for any other). It reads the
+        stored CapSets without keeping them, so it takes their memory only once."""
         i = self._stored_cap(omega)
         if i is None:
             return CapIndex(self.capsets(omega), self.capset_sizes(omega))
         key = f"cap_index/{i}"
         if key not in self._memo:
-            self._memo[key] = CapIndex(self.capsets(omega), self.capset_sizes(omega))
+            packed = self._memo.get(f"caps/{i}/packed")
+            packed = self.root[f"caps/{i}/packed"][:] if packed is None else packed
+            self._memo[key] = CapIndex(packed, self.capset_sizes(omega))
         return self._memo[key]
 
     def _stored_array(self, key: str) -> np.ndarray:

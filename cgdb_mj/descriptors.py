@@ -55,12 +55,9 @@ _MATCH_BLOCK_WORDS = 1 << 15
 _MATCH_GROUP_BYTES = 3 << 19
 # Rows of bitsets per chunk in `cardinality`.
 _CARDINALITY_ROWS = 1 << 16
-# `CapIndex`: Caps of up to this fraction of the 64 w bits are matched by their words' column
-# bitsets (measured: faster than the scan up to about a third), the rest by the scan; columns
-# are counted about this many uint64 words at a time (32 KB of each, 2¹⁸ caps; 2¹¹ to 2¹⁵
-# measured within 10%); the store is transposed this many 64-row groups at a time (two copies
-# of 2 MB × w in flight).
-_SPARSE_CAP_FRACTION = 0.25
+# `CapIndex`: columns are counted about this many uint64 words at a time (32 KB of each, 2¹⁸
+# caps; 2¹¹ to 2¹⁵ measured within 10%); the store is transposed this many 64-row groups at a
+# time (two copies of 2 MB × w in flight).
 _COLUMN_BLOCK_WORDS = 1 << 12
 _TRANSPOSE_GROUPS = 1 << 12
 _TRANSPOSE_MASKS = tuple((np.uint64(h), np.uint64(m)) for h, m in (
@@ -233,9 +230,13 @@ def jaccard(a: np.ndarray, b: np.ndarray, prior: float = 0.0) -> np.ndarray:
     a = _check_packed(a, "bitsets")
     b = _check_packed(b, "bitsets")
     prior = check_prior(prior)
-    inter = np.bitwise_count(a & b).sum(axis=-1, dtype=np.int64)
-    union = np.bitwise_count(a | b).sum(axis=-1, dtype=np.int64)
-    return jaccard_from_counts(inter, union, prior)
+    return jaccard_from_counts(*_intersections_unions(a, b), prior)
+
+
+def _intersections_unions(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|a ∩ b| and |a ∪ b|, (...) int64, of (..., w) uint64 bitsets, broadcasting."""
+    return (np.bitwise_count(a & b).sum(axis=-1, dtype=np.int64),
+            np.bitwise_count(a | b).sum(axis=-1, dtype=np.int64))
 
 
 def check_prior(prior: float) -> float:
@@ -273,10 +274,12 @@ def best_view(cap: np.ndarray, capset: np.ndarray) -> np.ndarray:
     """
     c = _check_packed(cap, "the cap")
     m = _check_packed(capset, "the CapSet")
-    inter = np.bitwise_count(m & c).sum(axis=-1, dtype=np.int64)
-    union = np.bitwise_count(m | c).sum(axis=-1, dtype=np.int64)
+    return _best_view_from_counts(*_intersections_unions(m, c), c.shape[-1])
+
+
+def _best_view_from_counts(inter: np.ndarray, union: np.ndarray, w: int) -> np.ndarray:
     # Largest |c ∩ m| first, then the smallest |c ∪ m| (at most 64 w): one integer, lexicographic.
-    return np.argmax(inter * (c.shape[-1] * WORD_BITS + 1) - union, axis=-1)
+    return np.argmax(inter * (w * WORD_BITS + 1) - union, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -442,56 +445,69 @@ def match(
     c_size = int(np.bitwise_count(c).sum())
 
     if c_size == 0:
-        # J(∅, m) is 1 unless m is empty too (then 0, or 1 with a prior): no intersections to count.
-        empty = (sizes if sizes is not None else cardinality(m)) == 0
-        key = np.where(empty.any(axis=1) & (prior == 0), -1.0, 0.0)
+        key = _empty_cap_key(sizes if sizes is not None else cardinality(m), prior)
     else:
         key = -_best_similarities(c, c_size, m, sizes, prior)
-    return _nearest(key, c, m, k, prior)
+    nearest = _nearest(key, k)
+    return _described(nearest, *_intersections_unions(m[nearest], c), w, prior)
 
 
 class CapIndex:
     """CapSets laid out for matching Caps of few words, with the same results as `match`.
 
     A Cap sensed from a few views holds tens to a few hundred words of a 1500-word codebook, and
-    |c ∩ m| depends only on the bits of m at c's words. Besides the CapSets, the index keeps one
-    bitset per codebook word over every cap of every model (bit r of word j's bitset: cap r holds
-    word j), so a match reads only c's words' bitsets (a tenth of the store for 150 words) and
-    counts, per cap, how many of them hold it with a carry-save adder tree of bitwise operations.
-    On 10,000 models × 60 caps × 1500 words a 75-word Cap takes 5 ms and a 200-word one 9 ms,
-    against the scan's 20 ms (``benchmarks/bench_matching.py``). Caps of more than
-    ``sparse_limit`` words (default: a quarter of the 64 w bits; the two break even at about a
-    third) take `match`'s brute-force scan. Building the index costs a bit transposition of the
-    store (0.15 s per 1000 models × 60 caps × 1500 words) and as much memory again as the CapSets.
+    |c ∩ m| depends only on the bits of m at c's words. The index keeps the CapSets as one bitset
+    per codebook word over every cap of every model (bit r of word j's bitset: cap r holds word
+    j), so a match reads only c's words' bitsets (a tenth of the store for 150 words) and counts,
+    per cap, how many of them hold it with a carry-save adder tree of bitwise operations. On
+    10,000 models × 60 caps × 1500 words a 75-word Cap takes 5 ms and a 200-word one 9 ms,
+    against the scan's 20 ms (``benchmarks/bench_matching.py``); the two break even at about
+    half the words, and a Cap of nearly all of them takes twice the scan's time. Building the
+    index costs a bit transposition of the store (0.15 s per 1000 models × 60 caps × 1500
+    words); it takes the store's memory (the bits, rounded up to 64 caps) and keeps no
+    reference to the CapSets it was built from.
 
     capsets: (n_models, n_caps, w) uint64; sizes: cardinality(capsets) when already known.
     """
 
-    def __init__(self, capsets: np.ndarray, sizes: np.ndarray | None = None, *, sparse_limit: int | None = None):
+    def __init__(self, capsets: np.ndarray, sizes: np.ndarray | None = None):
         m = _check_packed(capsets, "the CapSets")
         if m.ndim != 3 or min(m.shape) < 1:
             raise CgdbInputError(f"CapSets {m.shape}: give (n_models, n_caps, w) uint64 bitsets")
-        self.capsets = np.ascontiguousarray(m)
-        self.sizes = cardinality(self.capsets) if sizes is None else _check_sizes(sizes, self.capsets)
-        w = m.shape[2]
-        self.sparse_limit = int(_SPARSE_CAP_FRACTION * WORD_BITS * w) if sparse_limit is None else int(sparse_limit)
-        self.columns = _transpose_bits(self.capsets.reshape(-1, w))
+        m = np.ascontiguousarray(m)
+        self.shape = m.shape
+        self.sizes = cardinality(m) if sizes is None else _check_sizes(sizes, m)
+        self.columns = _transpose_bits(m.reshape(-1, m.shape[2]))
         self._sizes32 = self.sizes.reshape(-1).astype(np.int32, copy=False)
 
     def __len__(self) -> int:
-        return len(self.capsets)
+        return self.shape[0]
+
+    def capsets(self, models: np.ndarray) -> np.ndarray:
+        """The CapSets (len(models), n_caps, w) uint64 of the models at indices ``models``."""
+        n_models, n_caps, w = self.shape
+        idx = np.asarray(models, dtype=np.int64).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= n_models):
+            raise CgdbInputError(f"models {idx.min()}..{idx.max()}: the index holds models 0..{n_models - 1}")
+        rows = (idx[:, None] * n_caps + np.arange(n_caps)).reshape(-1)
+        # The bit transposition is its own inverse: transposing the groups' columns back gives their rows.
+        groups, where = np.unique(rows // WORD_BITS, return_inverse=True)
+        back = _transpose_bits(np.ascontiguousarray(self.columns[:, groups]))
+        return back[where * WORD_BITS + rows % WORD_BITS].reshape(len(idx), n_caps, w)
 
     def match(self, cap: np.ndarray, k: int = 10, *, prior: float = 0.0) -> Match:
         """`match(cap, capsets, k, prior=prior)`: the k models nearest to a Cap by eq. (1), each with
         its best view by eq. (4), the same models, distances and views."""
         c = _check_packed(cap, "the cap")
-        n_models, n_caps, w = self.capsets.shape
+        n_models, n_caps, w = self.shape
         if c.shape != (w,):
             raise CgdbInputError(f"cap {c.shape}: give a ({w},) uint64 cap, as the CapSets' caps")
-        words = np.flatnonzero(unpack_bags(c, WORD_BITS * w))
-        if not 0 < len(words) <= self.sparse_limit:
-            return match(c, self.capsets, k, sizes=self.sizes, prior=prior)
         k, prior = _check_k(k), check_prior(prior)
+        k = min(k, n_models)
+        words = np.flatnonzero(unpack_bags(c, WORD_BITS * w))
+        if len(words) == 0:
+            nearest = _nearest(_empty_cap_key(self.sizes, prior), k)
+            return _described(nearest, np.zeros((k, n_caps), np.int64), self.sizes[nearest].astype(np.int64), w, prior)
         # Blocks of whole models, so that each block's counts turn into its models' similarities
         # while still in cache.
         step = n_caps // math.gcd(WORD_BITS, n_caps)
@@ -507,7 +523,14 @@ class CapIndex:
             rows = (models.stop - models.start) * n_caps
             _best_ratios(counts[:rows], self._sizes32[models.start * n_caps : models.stop * n_caps], len(words),
                          prior, n_caps, best[models])
-        return _nearest(-best, c, self.capsets, min(k, n_models), prior)
+        nearest = _nearest(-best, k)
+        # The nearest models' intersections counted again, from their caps' groups of columns only.
+        rows = (nearest[:, None] * n_caps + np.arange(n_caps)).reshape(-1)
+        groups, where = np.unique(rows // WORD_BITS, return_inverse=True)
+        counts = np.zeros(len(groups) * WORD_BITS, dtype=np.int32)
+        _add_column_counts(list(self.columns[np.ix_(words, groups)]), counts)
+        inter = counts[where * WORD_BITS + rows % WORD_BITS].reshape(k, n_caps).astype(np.int64)
+        return _described(nearest, inter, len(words) + self.sizes[nearest].astype(np.int64) - inter, w, prior)
 
 
 def _transpose_bits(rows: np.ndarray) -> np.ndarray:
@@ -563,12 +586,22 @@ def _add_column_counts(columns: list[np.ndarray], counts: np.ndarray) -> None:
         level, digit = carries, digit + 1
 
 
-def _nearest(key: np.ndarray, c: np.ndarray, m: np.ndarray, k: int, prior: float) -> Match:
-    """The k models of smallest ``key`` (ties to the lower index), with their distances and best views."""
-    # Rank by −(1 − J), whose order is exactly that of J; the k distances are then computed as
-    # `jaccard` computes them.
+def _empty_cap_key(sizes: np.ndarray, prior: float) -> np.ndarray:
+    """`_nearest`'s key for an empty Cap: J(∅, m) is 1 unless m is empty too (then 0, or 1 with a
+    prior), so no intersections need counting."""
+    return np.where((sizes == 0).any(axis=1) & (prior == 0), -1.0, 0.0)
+
+
+def _nearest(key: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the k smallest ``key`` values, in increasing order (ties to the lower index)."""
     cut = np.partition(key, k - 1)[k - 1]
     candidates = np.flatnonzero(key <= cut)
-    nearest = candidates[np.lexsort((candidates, key[candidates]))[:k]]
-    chosen = m[nearest]
-    return Match(nearest.astype(np.int64), capset_cap_distance(chosen, c, prior), best_view(c, chosen).astype(np.int64))
+    return candidates[np.lexsort((candidates, key[candidates]))[:k]]
+
+
+def _described(nearest: np.ndarray, inter: np.ndarray, union: np.ndarray, w: int, prior: float) -> Match:
+    """The Match of models ``nearest`` from |c ∩ m| and |c ∪ m| (k, n_caps) of their caps (bitsets
+    of w words): eq. (1)'s distances, computed as `jaccard` computes them, and eq. (4)'s best views."""
+    # Models are ranked by −(1 − J), whose order is exactly that of J.
+    return Match(nearest.astype(np.int64), jaccard_from_counts(inter, union, prior).min(axis=-1),
+                 _best_view_from_counts(inter, union, w).astype(np.int64))

@@ -26,7 +26,10 @@ Conventions, used by every function here:
   et al., whose depth-image SIFT the paper builds on, used 256 x 256). With the SIFT settings of
   ``cgdb_mj.features`` this gives 46 features per view on the PSB train split (35 with
   OpenCV's edge threshold) and 25.6 on the graspable YCB objects (the paper: 24 on average;
-  ``benchmarks/bench_views.py`` measures it).
+  ``benchmarks/bench_views.py`` measures it). At 128 x 128 the PSB train split has the paper's
+  23 features per view, but nearest-neighbour precision drops (k-means codebook, 1500 words;
+  Ω = 0 / π/3 / π / 2π / 4π: 0.33 / 0.57 / 0.63 / 0.71 / 0.69 against 0.41 / 0.59 / 0.66 / 0.70 /
+  0.70 at 256 x 256).
 
 Rendering backend: MuJoCo's classic OpenGL renderer in an offscreen context, EGL when it works
 (Mesa's software EGL on a CPU-only machine, the GPU's where there is one), OSMesa otherwise,

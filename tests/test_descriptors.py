@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import itertools
 import math
+import weakref
 
 import numpy as np
 import pytest
@@ -253,10 +255,8 @@ def test_the_cap_index_matches_exactly_like_the_scan(k_words, monkeypatch):
     store = model_store(rng, 1501, k=k_words)  # 90060 caps: not a multiple of 64
     store[3, 7] = 0
     index = CapIndex(store)
-    queries = [pack_bags(random_bags(rng, (), k=k_words, density=d)) for d in (0.03, 0.08, 0.15, 0.4)]
+    queries = [pack_bags(random_bags(rng, (), k=k_words, density=d)) for d in (0.03, 0.08, 0.15, 0.4, 0.9)]
     queries += [store[42, 9], np.zeros(store.shape[-1], np.uint64)]
-    sizes = [int(cardinality(q)) for q in queries]
-    assert min(sizes[:3]) > 0 and max(sizes[:3]) <= index.sparse_limit < sizes[3]  # both paths
     for query in queries:
         for prior in (0.0, 20.0):
             expected, found = match(query, store, 12, prior=prior), index.match(query, 12, prior=prior)
@@ -265,6 +265,22 @@ def test_the_cap_index_matches_exactly_like_the_scan(k_words, monkeypatch):
             np.testing.assert_array_equal(found.views, expected.views)
     assert index.match(store[42, 9], 1).models[0] == 42
     np.testing.assert_array_equal(index.match(queries[1], 5000).models, match(queries[1], store, 5000).models)
+
+
+def test_the_cap_index_stands_alone_and_gives_back_any_models_capsets():
+    rng = np.random.default_rng(11)
+    store = model_store(rng, 300, k=500)
+    copy = store.copy()
+    alive = weakref.ref(copy)
+    index = CapIndex(copy)
+    del copy
+    gc.collect()
+    assert alive() is None  # the index keeps no reference to the CapSets
+    np.testing.assert_array_equal(index.capsets([299, 0, 17, 17]), store[[299, 0, 17, 17]])
+    np.testing.assert_array_equal(index.capsets(np.arange(300)), store)
+    np.testing.assert_array_equal(index.match(store[17, 3], 4).models, match(store[17, 3], store, 4).models)
+    with pytest.raises(CgdbInputError, match="models"):
+        index.capsets([300])
 
 
 def test_the_cap_index_columns_hold_each_words_caps():
