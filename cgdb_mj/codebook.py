@@ -51,6 +51,8 @@ DESCRIPTOR_DIM = 128
 _QUANTIZE_BLOCK = 1024
 
 DESCRIPTOR_SPACES = ("rootsift", "sift")
+# Bump when a codebook builder changes what it returns for the same features and arguments.
+_CODEBOOK_VERSION = 1
 """Descriptor spaces a codebook can cluster and quantise in (see the module docstring)."""
 
 
@@ -115,10 +117,7 @@ class Codebook:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the codebook to ``path`` (.npz: words, method, descriptor, params as JSON)."""
-        import json
-
-        np.savez(path, words=self.words, method=self.method, descriptor=self.descriptor,
-                 params=json.dumps(dict(self.params), default=str))
+        np.savez(path, **self._arrays())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Codebook:
@@ -130,9 +129,21 @@ class Codebook:
         with np.load(path) as z:
             if "words" not in z.files:
                 raise CgdbInputError(f"{path} holds no 'words' array: not a codebook")
-            meta = {key: str(z[key]) for key in ("method", "params", "descriptor") if key in z.files}
-            return cls(z["words"], meta.get("method", "given"), json.loads(meta.get("params", "{}")),
-                       meta.get("descriptor", "sift"))
+            return cls._from_arrays({key: z[key] for key in z.files})
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        import json
+
+        return {"words": self.words, "method": np.array(self.method), "descriptor": np.array(self.descriptor),
+                "params": np.array(json.dumps(dict(self.params), default=str))}
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict[str, np.ndarray]) -> Codebook:
+        import json
+
+        meta = {key: str(arrays[key]) for key in ("method", "params", "descriptor") if key in arrays}
+        return cls(arrays["words"], meta.get("method", "given"), json.loads(meta.get("params", "{}")),
+                   meta.get("descriptor", "sift"))
 
     def bags(self, descriptors: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """(n_views, k) bool binary bags of words: word j is present in view v.
@@ -653,11 +664,28 @@ def build_codebook(
     method: str = "affinity_propagation",
     seed: int = 0,
     descriptor: str = "rootsift",
+    use_cache: bool = True,
 ) -> Codebook:
     """About n_words words from (n, 128) raw SIFT features; method "affinity_propagation" (the
-    paper's) or "kmeans"; ``descriptor`` the space they are clustered in ("rootsift" or "sift")."""
-    if method == "affinity_propagation":
-        return build_codebook_ap(features, n_words, seed=seed, descriptor=descriptor)
-    if method == "kmeans":
-        return build_codebook_kmeans(features, n_words, seed=seed, descriptor=descriptor)
-    raise CgdbInputError(f"method={method!r}: use 'affinity_propagation' or 'kmeans'")
+    paper's) or "kmeans"; ``descriptor`` the space they are clustered in ("rootsift" or "sift").
+
+    Both are deterministic for a seed, and minutes long on a store's features: the codebook is
+    cached on disk (``cgdb_mj.cache``) keyed by the features' content and every argument, so a
+    killed benchmark or build resumes past it (``use_cache=False`` builds it anew)."""
+    builders = {"affinity_propagation": build_codebook_ap, "kmeans": build_codebook_kmeans}
+    if method not in builders:
+        raise CgdbInputError(f"method={method!r}: use 'affinity_propagation' or 'kmeans'")
+    if not use_cache:
+        return builders[method](features, n_words, seed=seed, descriptor=descriptor)
+    import sklearn
+
+    from cgdb_mj import cache
+
+    x = _check_features(features, "features")
+    key = cache.content_key(x, n_words, method, seed, descriptor, sklearn.__version__, _CODEBOOK_VERSION)
+    hit = cache.load_arrays("codebook", key)
+    if hit is not None:
+        return Codebook._from_arrays(hit)
+    codebook = builders[method](x, n_words, seed=seed, descriptor=descriptor)
+    cache.store_arrays("codebook", key, codebook._arrays())
+    return codebook

@@ -202,7 +202,8 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω, each with eq. (3)'s Jaccard distance and
     with the Jaccard ``prior``, and 3D Zernike, leave-one-out. Writes ``out/retrieval.json`` and
     ``out/retrieval.png`` (eq. (3)'s curves and Zernike's) and the codebook, ``out/codebook.npz``;
-    returns the JSON's content."""
+    returns the JSON's content. A rerun reads the models' features and the codebook from the
+    on-disk cache (its "seconds" are then the read's), so a killed run resumes at the matching."""
     import json
     import time
     from pathlib import Path

@@ -134,6 +134,25 @@ def test_kmeans_codebook_is_seeded_and_finds_the_centres():
         build_codebook(x, 16, method="som")
 
 
+def test_codebooks_are_cached_by_the_features_content_and_every_argument():
+    from cgdb_mj import cache
+
+    rng = np.random.default_rng(12)
+    x, _ = blobs(rng, 8, 30, 128, 100.0, 3.0)
+    x = np.abs(x)  # SIFT-like: non-negative
+    built = build_codebook(x, 8, method="kmeans", seed=1)
+    entries = sorted((cache.cache_dir() / "codebook").glob("*.npz"))
+    again = build_codebook(x, 8, method="kmeans", seed=1)
+    assert sorted((cache.cache_dir() / "codebook").glob("*.npz")) == entries  # read, not built again
+    np.testing.assert_array_equal(again.words, built.words)
+    assert (again.method, again.descriptor, dict(again.params)) == (built.method, built.descriptor, dict(built.params))
+    fresh = build_codebook(x, 8, method="kmeans", seed=1, use_cache=False)
+    np.testing.assert_array_equal(fresh.words, built.words)
+    build_codebook(x, 8, method="kmeans", seed=2)
+    build_codebook(x[:-1], 8, method="kmeans", seed=1)
+    assert len(list((cache.cache_dir() / "codebook").glob("*.npz"))) == len(entries) + 2
+
+
 def test_quantize_returns_the_nearest_word():
     rng = np.random.default_rng(7)
     cb = Codebook(rng.uniform(0, 100, size=(300, 128)), "kmeans", descriptor="sift")
