@@ -202,14 +202,16 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω, each with eq. (3)'s Jaccard distance and
     with the Jaccard ``prior``, and 3D Zernike, leave-one-out. Writes ``out/retrieval.json`` and
     ``out/retrieval.png`` (eq. (3)'s curves and Zernike's) and the codebook, ``out/codebook.npz``;
-    returns the JSON's content. A rerun reads the models' features and the codebook from the
-    on-disk cache (its "seconds" are then the read's), so a killed run resumes at the matching."""
+    returns the JSON's content. A killed run resumes: the models' features and the codebook come
+    back from the on-disk cache (its "seconds" are then the read's), and each Ω's statistics from
+    ``out/retrieval.partial.jsonl``, written as they come (removed once the report is written)."""
     import json
     import time
     from pathlib import Path
 
     from tqdm import tqdm
 
+    from cgdb_mj.cache import content_key
     from cgdb_mj.codebook import build_codebook
     from cgdb_mj.collections import Collection, psb
     from cgdb_mj.descriptors import caps, distinguishable_omegas, pack_bags
@@ -252,18 +254,29 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
 
     descriptors = []
     priors = (0.0, prior) if prior else (0.0,)
-    for omega in distinguishable_omegas(directions):
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # Each Ω's statistics are written as they come, so that a killed run resumes after them.
+    partial = out_dir / "retrieval.partial.jsonl"
+    run_key = content_key(bags, np.array(labels), seed, priors)
+    done = _finished_descriptors(partial, run_key)
+    for omega in tqdm(distinguishable_omegas(directions), desc="CapSet_Ω", unit="Ω"):
+        names = [f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "") for p in priors]
+        if all(name in done for name in names):
+            descriptors += [done[name] for name in names]
+            continue
         t = time.perf_counter()
         capsets = np.stack([caps(b, directions, omega) for b in bags])
         if omega >= 4 * np.pi - 1e-9:
             capsets = capsets[:, :1]  # one cap holds the whole sphere
         matrices = capset_distance_matrices(capsets, codebook.n_words, priors)
         seconds = (time.perf_counter() - t) / len(priors)
-        for p, distances in zip(priors, matrices):
+        for name, p, distances in zip(names, priors, matrices):
             stats = psb_statistics(distances, labels, seed)
-            name = f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "")
             descriptors.append({"descriptor": name, "omega": float(omega), "prior": p, "seconds": seconds,
                                 **stats.to_dict()})
+            with open(partial, "a") as f:
+                f.write(json.dumps({"key": run_key, "entry": descriptors[-1]}, default=float) + "\n")
     t = time.perf_counter()
     zstats = psb_statistics(zernike_distances(np.stack([r["zernike"] for r in results])), labels, seed)
     descriptors.append({"descriptor": "Zernike3D_order20", "omega": None, "prior": None,
@@ -280,15 +293,31 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         "config": {"views": views.__dict__, "sift": sift.__dict__, "seed": seed},
         "descriptors": descriptors,
     }
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     codebook.save(out_dir / "codebook.npz")
     (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
+    partial.unlink(missing_ok=True)
     from cgdb_mj.plots import plot_precision_recall
 
     plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
                           title=f"PSB {split}: {len(results)} models")
     return report
+
+
+def _finished_descriptors(path, key: str) -> dict[str, dict]:
+    """The descriptor entries, by name, that a killed run on the same bags, labels, seed and
+    priors (``key``) wrote to the JSON lines at ``path``; a line the kill cut short is skipped."""
+    import json
+
+    done: dict[str, dict] = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if row.get("key") == key:
+                done[row["entry"]["descriptor"]] = row["entry"]
+    return done
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -95,3 +95,36 @@ def test_the_benchmark_cli_on_a_psb_subset_writes_its_report_and_reuses_its_code
     bad = subprocess.run(base + ["--out", str(again), "--codebook", str(tmp_path / "none.npz")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "does not exist" in bad.stderr
+
+
+@needs_psb
+def test_a_killed_benchmark_resumes_after_the_solid_angles_it_finished(tmp_path, monkeypatch):
+    from cgdb_mj import retrieval
+
+    kw = dict(n_words=40, method="kmeans", workers=1, limit=12)
+    clean = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "clean"), **kw)
+    statistics, distance_matrices = retrieval.psb_statistics, retrieval.capset_distance_matrices
+    calls = []
+
+    def killed_at_the_fifth(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 5:  # Ω = 0 and π/3 are done, each with and without the prior
+            raise KeyboardInterrupt
+        return statistics(*args, **kwargs)
+
+    monkeypatch.setattr(retrieval, "psb_statistics", killed_at_the_fifth)
+    with pytest.raises(KeyboardInterrupt):
+        retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "killed"), **kw)
+    partial = tmp_path / "killed" / "retrieval.partial.jsonl"
+    assert len(partial.read_text().splitlines()) == 4
+    matched = []
+    monkeypatch.setattr(retrieval, "psb_statistics", statistics)
+    monkeypatch.setattr(retrieval, "capset_distance_matrices",
+                        lambda *args, **kwargs: matched.append(1) or distance_matrices(*args, **kwargs))
+    resumed = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "killed"), **kw)
+    assert len(matched) == 3  # only π, 2π and 4π are matched again
+    for got, expected in zip(resumed["descriptors"], clean["descriptors"], strict=True):
+        assert got["descriptor"] == expected["descriptor"]
+        assert (got["nearest_neighbor"], got["dcg"], list(got["precision"])) == (
+            expected["nearest_neighbor"], expected["dcg"], list(expected["precision"]))
+    assert not partial.exists()
