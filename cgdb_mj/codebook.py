@@ -51,9 +51,9 @@ DESCRIPTOR_DIM = 128
 _QUANTIZE_BLOCK = 1024
 
 DESCRIPTOR_SPACES = ("rootsift", "sift")
+"""Descriptor spaces a codebook can cluster and quantise in (see the module docstring)."""
 # Bump when a codebook builder changes what it returns for the same features and arguments.
 _CODEBOOK_VERSION = 1
-"""Descriptor spaces a codebook can cluster and quantise in (see the module docstring)."""
 
 
 def root_sift(descriptors: np.ndarray) -> np.ndarray:

@@ -381,7 +381,8 @@ class Database:
     def cap_index(self, omega: float) -> CapIndex:
         """``capsets(omega)`` laid out for matching sensed Caps (`descriptors.CapIndex`), built on
         the first call and then kept for a stored Ω (built anew for any other). It reads the
-        stored CapSets without keeping them, so it takes their memory only once."""
+        stored CapSets without keeping them: once built, it holds their memory once (twice
+        while it is being built)."""
         i = self._stored_cap(omega)
         if i is None:
             return CapIndex(self.capsets(omega), self.capset_sizes(omega))

@@ -476,7 +476,11 @@ class CapIndex:
             raise CgdbInputError(f"CapSets {m.shape}: give (n_models, n_caps, w) uint64 bitsets")
         m = np.ascontiguousarray(m)
         self.shape = m.shape
-        self.sizes = cardinality(m) if sizes is None else _check_sizes(sizes, m)
+        self.sizes = cardinality(m)
+        # The matches' distances and views come from the sizes: given ones must count every cap
+        # (a full check costs a popcount of the store, little beside the transposition).
+        if sizes is not None and not np.array_equal(_check_sizes(sizes, m), self.sizes):
+            raise CgdbInputError("sizes do not count the bits of these CapSets: give cardinality(capsets)")
         self.columns = _transpose_bits(m.reshape(-1, m.shape[2]))
         self._sizes32 = self.sizes.reshape(-1).astype(np.int32, copy=False)
 
@@ -486,7 +490,10 @@ class CapIndex:
     def capsets(self, models: np.ndarray) -> np.ndarray:
         """The CapSets (len(models), n_caps, w) uint64 of the models at indices ``models``."""
         n_models, n_caps, w = self.shape
-        idx = np.asarray(models, dtype=np.int64).reshape(-1)
+        idx = np.asarray(models)
+        if idx.ndim != 1 or not (np.issubdtype(idx.dtype, np.integer) or idx.size == 0):
+            raise CgdbInputError(f"models {idx.dtype} of shape {idx.shape}: give a 1-D array of model indices")
+        idx = idx.astype(np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= n_models):
             raise CgdbInputError(f"models {idx.min()}..{idx.max()}: the index holds models 0..{n_models - 1}")
         rows = (idx[:, None] * n_caps + np.arange(n_caps)).reshape(-1)
@@ -546,7 +553,8 @@ def _transpose_bits(rows: np.ndarray) -> np.ndarray:
             block = np.concatenate([block, np.zeros(((last - first) * WORD_BITS - len(block), w), np.uint64)])
         # (groups, w, 64): each 64 × 64 bit matrix (64 rows' word i) transposed in place by swapping
         # ever smaller off-diagonal blocks.
-        a = np.ascontiguousarray(block.reshape(last - first, WORD_BITS, w).transpose(0, 2, 1))
+        # A copy always: with w = 1 the transposed view is already contiguous and would be the input.
+        a = block.reshape(last - first, WORD_BITS, w).transpose(0, 2, 1).copy()
         for half, mask in _TRANSPOSE_MASKS:
             pairs = a.reshape(last - first, w, WORD_BITS // (2 * half), 2, half)
             low, high = pairs[..., 0, :], pairs[..., 1, :]

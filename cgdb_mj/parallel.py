@@ -29,19 +29,24 @@ def model_threads() -> int:
     value = os.environ.get(THREADS_ENV)
     if value is None:
         return available_cores()
-    if not value.isdigit() or int(value) < 1:
+    if not (value.isascii() and value.isdigit()) or int(value) < 1:
         raise CgdbInputError(f"${THREADS_ENV} must be a positive integer, got {value!r}")
     return int(value)
 
 
 def _share_cores(threads: int) -> None:
     os.environ.setdefault(THREADS_ENV, str(threads))
+    import cv2
+
+    # OpenCV's own parallel loops (inside each SIFT call) get no more than the model's threads.
+    cv2.setNumThreads(model_threads())
 
 
 def _one_thread_per_task():
     """A Dask worker plugin giving each task one thread for its model unless the worker's
     environment sets ``$CGDB_MJ_THREADS``: a cluster's parallelism is over models, as Dask's nanny
-    pins ``OMP_NUM_THREADS`` to 1 for the same reason."""
+    pins ``OMP_NUM_THREADS`` to 1 for the same reason (the workers of an in-process cluster are
+    threads of the client's process, which then takes the setting too)."""
     from distributed import WorkerPlugin
 
     class OneThreadPerTask(WorkerPlugin):

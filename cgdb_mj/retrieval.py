@@ -195,6 +195,11 @@ DEFAULT_PRIOR = 40.0
 """The Jaccard prior (words) the benchmark reports beside eq. (3)'s (``descriptors`` docstring)."""
 
 
+# Bump when the statistics or the distance matrices change for the same bags: a killed run's
+# partial results are then computed anew.
+_STATISTICS_VERSION = 1
+
+
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
         descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
         limit: int | None = None, seed: int = 0, codebook_features: int | None = None,
@@ -258,7 +263,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     out_dir.mkdir(parents=True, exist_ok=True)
     # Each Ω's statistics are written as they come, so that a killed run resumes after them.
     partial = out_dir / "retrieval.partial.jsonl"
-    run_key = content_key(bags, np.array(labels), seed, priors)
+    run_key = content_key(bags, np.array(labels), seed, priors, _STATISTICS_VERSION)
     done = _finished_descriptors(partial, run_key)
     for omega in tqdm(distinguishable_omegas(directions), desc="CapSet_Ω", unit="Ω"):
         names = [f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "") for p in priors]
@@ -305,18 +310,26 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
 
 def _finished_descriptors(path, key: str) -> dict[str, dict]:
     """The descriptor entries, by name, that a killed run on the same bags, labels, seed and
-    priors (``key``) wrote to the JSON lines at ``path``; a line the kill cut short is skipped."""
+    priors (``key``) wrote to the JSON lines at ``path``. The file is rewritten with just them,
+    so that a line the kill cut short, or another run's, is not appended to."""
     import json
+    import os
 
     done: dict[str, dict] = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if row.get("key") == key:
-                done[row["entry"]["descriptor"]] = row["entry"]
+    if not path.exists():
+        return done
+    lines = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if row.get("key") == key:
+            done[row["entry"]["descriptor"]] = row["entry"]
+            lines.append(line + "\n")
+    kept = path.with_name(path.name + ".tmp")
+    kept.write_text("".join(lines))
+    os.replace(kept, path)  # atomic: a kill now leaves the old file or the new one
     return done
 
 

@@ -281,6 +281,22 @@ def test_the_cap_index_stands_alone_and_gives_back_any_models_capsets():
     np.testing.assert_array_equal(index.match(store[17, 3], 4).models, match(store[17, 3], store, 4).models)
     with pytest.raises(CgdbInputError, match="models"):
         index.capsets([300])
+    with pytest.raises(CgdbInputError, match="model indices"):
+        index.capsets([1.5])
+    wrong = cardinality(store)
+    wrong[150, 2] += 1  # a middle model's: every size counts
+    with pytest.raises(CgdbInputError, match="count the bits"):
+        CapIndex(store, wrong)
+
+
+def test_the_cap_index_leaves_its_capsets_as_they_are():
+    rng = np.random.default_rng(12)
+    store = model_store(rng, 32, k=40)  # one uint64 per cap, 32 x 60 caps: whole 64-row groups
+    store.flags.writeable = False
+    before = store.copy()
+    index = CapIndex(store)
+    np.testing.assert_array_equal(store, before)
+    np.testing.assert_array_equal(index.capsets(np.arange(32)), before)
 
 
 def test_the_cap_index_columns_hold_each_words_caps():

@@ -128,3 +128,16 @@ def test_a_killed_benchmark_resumes_after_the_solid_angles_it_finished(tmp_path,
         assert (got["nearest_neighbor"], got["dcg"], list(got["precision"])) == (
             expected["nearest_neighbor"], expected["dcg"], list(expected["precision"]))
     assert not partial.exists()
+
+
+def test_resuming_keeps_only_this_runs_whole_lines(tmp_path):
+    import json
+
+    from cgdb_mj.retrieval import _finished_descriptors
+
+    partial = tmp_path / "retrieval.partial.jsonl"
+    mine = json.dumps({"key": "K", "entry": {"descriptor": "CapSet_0pi", "nearest_neighbor": 0.5}})
+    other = json.dumps({"key": "L", "entry": {"descriptor": "CapSet_1pi", "nearest_neighbor": 0.7}})
+    partial.write_text(f"{mine}\n{other}\n" + '{"key": "K", "ent')  # the last line cut short by a kill
+    assert _finished_descriptors(partial, "K") == {"CapSet_0pi": {"descriptor": "CapSet_0pi", "nearest_neighbor": 0.5}}
+    assert partial.read_text() == mine + "\n"  # the next append starts a line of its own
