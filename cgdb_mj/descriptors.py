@@ -496,11 +496,18 @@ class CapIndex:
         idx = idx.astype(np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= n_models):
             raise CgdbInputError(f"models {idx.min()}..{idx.max()}: the index holds models 0..{n_models - 1}")
-        rows = (idx[:, None] * n_caps + np.arange(n_caps)).reshape(-1)
+        groups, bits = self._groups(idx)
         # The bit transposition is its own inverse: transposing the groups' columns back gives their rows.
-        groups, where = np.unique(rows // WORD_BITS, return_inverse=True)
         back = _transpose_bits(np.ascontiguousarray(self.columns[:, groups]))
-        return back[where * WORD_BITS + rows % WORD_BITS].reshape(len(idx), n_caps, w)
+        return back[bits].reshape(len(idx), n_caps, w)
+
+    def _groups(self, models: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The column groups (uint64 indices) holding the caps of ``models``, and where each cap's bit
+        lies among those groups' bits, model by model."""
+        n_caps = self.shape[1]
+        rows = (models[:, None] * n_caps + np.arange(n_caps)).reshape(-1)
+        groups, where = np.unique(rows // WORD_BITS, return_inverse=True)
+        return groups, where * WORD_BITS + rows % WORD_BITS
 
     def match(self, cap: np.ndarray, k: int = 10, *, prior: float = 0.0) -> Match:
         """`match(cap, capsets, k, prior=prior)`: the k models nearest to a Cap by eq. (1), each with
@@ -532,11 +539,10 @@ class CapIndex:
                          prior, n_caps, best[models])
         nearest = _nearest(-best, k)
         # The nearest models' intersections counted again, from their caps' groups of columns only.
-        rows = (nearest[:, None] * n_caps + np.arange(n_caps)).reshape(-1)
-        groups, where = np.unique(rows // WORD_BITS, return_inverse=True)
+        groups, bits = self._groups(nearest)
         counts = np.zeros(len(groups) * WORD_BITS, dtype=np.int32)
         _add_column_counts(list(self.columns[np.ix_(words, groups)]), counts)
-        inter = counts[where * WORD_BITS + rows % WORD_BITS].reshape(k, n_caps).astype(np.int64)
+        inter = counts[bits].reshape(k, n_caps).astype(np.int64)
         return _described(nearest, inter, len(words) + self.sizes[nearest].astype(np.int64) - inter, w, prior)
 
 
