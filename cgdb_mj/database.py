@@ -383,14 +383,15 @@ class Database:
         the first call and then kept for a stored Ω (built anew for any other). It reads the
         stored CapSets without keeping them: once built, it holds their memory once (twice
         while it is being built)."""
+        # No sizes given: the index counts them itself (it checks given ones in full, which would
+        # be the same pass again; for an unstored Ω, capset_sizes would compute the caps twice).
         i = self._stored_cap(omega)
         if i is None:
-            return CapIndex(self.capsets(omega), self.capset_sizes(omega))
+            return CapIndex(self.capsets(omega))
         key = f"cap_index/{i}"
         if key not in self._memo:
             packed = self._memo.get(f"caps/{i}/packed")
-            packed = self.root[f"caps/{i}/packed"][:] if packed is None else packed
-            self._memo[key] = CapIndex(packed, self.capset_sizes(omega))
+            self._memo[key] = CapIndex(self.root[f"caps/{i}/packed"][:] if packed is None else packed)
         return self._memo[key]
 
     def _stored_array(self, key: str) -> np.ndarray:

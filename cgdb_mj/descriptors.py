@@ -467,7 +467,8 @@ class CapIndex:
     words); it takes the store's memory (the bits, rounded up to 64 caps) and keeps no
     reference to the CapSets it was built from.
 
-    capsets: (n_models, n_caps, w) uint64; sizes: cardinality(capsets) when already known.
+    capsets: (n_models, n_caps, w) uint64; sizes: optional cardinality(capsets), checked in full
+    (the index counts them anyway; a wrong count would give wrong distances).
     """
 
     def __init__(self, capsets: np.ndarray, sizes: np.ndarray | None = None):
