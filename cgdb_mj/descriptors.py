@@ -461,8 +461,9 @@ class CapIndex:
     j), so a match reads only c's words' bitsets (a tenth of the store for 150 words) and counts,
     per cap, how many of them hold it with a carry-save adder tree of bitwise operations. On
     10,000 models × 60 caps × 1500 words a 75-word Cap takes 5 ms and a 200-word one 9 ms,
-    against the scan's 20 ms (``benchmarks/bench_matching.py``); the two break even at about
-    half the words, and a Cap of nearly all of them takes twice the scan's time. Building the
+    against the scan's 20 ms (``benchmarks/bench_matching.py``). A Cap of more than half the
+    words is counted through the words it lacks instead, so no match reads more than half the
+    columns. Building the
     index costs a bit transposition of the store (0.15 s per 1000 models × 60 caps × 1500
     words); it takes the store's memory (the bits, rounded up to 64 caps) and keeps no
     reference to the CapSets it was built from.
@@ -484,6 +485,8 @@ class CapIndex:
             raise CgdbInputError("sizes do not count the bits of these CapSets: give cardinality(capsets)")
         self.columns = _transpose_bits(m.reshape(-1, m.shape[2]))
         self._sizes32 = self.sizes.reshape(-1).astype(np.int32, copy=False)
+        # Words no cap holds (the codebook's padding bits, unused words) add nothing to any count.
+        self._held = self.columns.any(axis=1)
 
     def __len__(self) -> int:
         return self.shape[0]
@@ -519,10 +522,15 @@ class CapIndex:
             raise CgdbInputError(f"cap {c.shape}: give a ({w},) uint64 cap, as the CapSets' caps")
         k, prior = _check_k(k), check_prior(prior)
         k = min(k, n_models)
-        words = np.flatnonzero(unpack_bags(c, WORD_BITS * w))
-        if len(words) == 0:
+        in_cap = unpack_bags(c, WORD_BITS * w).astype(bool)
+        c_size = int(in_cap.sum())
+        if c_size == 0:
             nearest = _nearest(_empty_cap_key(self.sizes, prior), k)
             return _described(nearest, np.zeros((k, n_caps), np.int64), self.sizes[nearest].astype(np.int64), w, prior)
+        # A Cap of more than half the words is counted through the words it lacks,
+        # |c ∩ m| = |m| − |m ∩ ¬c|, so that no match reads more than half the columns.
+        lacking = 2 * c_size > WORD_BITS * w
+        words = np.flatnonzero((in_cap != lacking) & self._held)
         # Blocks of whole models, so that each block's counts turn into its models' similarities
         # while still in cache.
         step = n_caps // math.gcd(WORD_BITS, n_caps)
@@ -536,15 +544,20 @@ class CapIndex:
             _add_column_counts([self.columns[j, first:last] for j in words], counts)
             models = slice(first * WORD_BITS // n_caps, min(last * WORD_BITS // n_caps, n_models))
             rows = (models.stop - models.start) * n_caps
-            _best_ratios(counts[:rows], self._sizes32[models.start * n_caps : models.stop * n_caps], len(words),
-                         prior, n_caps, best[models])
+            sizes = self._sizes32[models.start * n_caps : models.stop * n_caps]
+            if lacking:
+                np.subtract(sizes, counts[:rows], out=counts[:rows])
+            _best_ratios(counts[:rows], sizes, c_size, prior, n_caps, best[models])
         nearest = _nearest(-best, k)
         # The nearest models' intersections counted again, from their caps' groups of columns only.
         groups, bits = self._groups(nearest)
         counts = np.zeros(len(groups) * WORD_BITS, dtype=np.int32)
         _add_column_counts(list(self.columns[np.ix_(words, groups)]), counts)
+        m_size = self.sizes[nearest].astype(np.int64)
         inter = counts[bits].reshape(k, n_caps).astype(np.int64)
-        return _described(nearest, inter, len(words) + self.sizes[nearest].astype(np.int64) - inter, w, prior)
+        if lacking:
+            inter = m_size - inter
+        return _described(nearest, inter, c_size + m_size - inter, w, prior)
 
 
 def _transpose_bits(rows: np.ndarray) -> np.ndarray:

@@ -254,9 +254,13 @@ def test_the_cap_index_matches_exactly_like_the_scan(k_words, monkeypatch):
     rng = np.random.default_rng(8)
     store = model_store(rng, 1501, k=k_words)  # 90060 caps: not a multiple of 64
     store[3, 7] = 0
+    store[..., 0] &= ~np.uint64(1 << 5)  # a word no cap holds
     index = CapIndex(store)
     queries = [pack_bags(random_bags(rng, (), k=k_words, density=d)) for d in (0.03, 0.08, 0.15, 0.4, 0.9)]
-    queries += [store[42, 9], np.zeros(store.shape[-1], np.uint64)]
+    every = np.ones(k_words, bool)
+    but_unheld = every.copy()
+    but_unheld[5] = False
+    queries += [pack_bags(every), pack_bags(but_unheld), store[42, 9], np.zeros(store.shape[-1], np.uint64)]
     for query in queries:
         for prior in (0.0, 20.0):
             expected, found = match(query, store, 12, prior=prior), index.match(query, 12, prior=prior)
