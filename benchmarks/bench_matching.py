@@ -12,8 +12,8 @@ precomputed as a store keeps them; the best and median of repeated scans, the by
 scanned per second, and a plain streaming read of the store (numpy sum) for comparison. Then
 the same through a ``CapIndex`` (what ``neighbours.nearest_models`` uses): its build time, and
 its matching time for the store's own cap (about 190 words), for a sensed-like Cap of
-``--sensed-words`` random words (a scan of 3 views holds about 75) and for a dense Cap of half
-the words, against the scan's, and its memory.
+``--sensed-words`` random words (a scan of 3 views holds about 75) and for dense Caps of half and
+of nine tenths of the words, against the scan's, and its memory.
 Everything runs on one core (numpy's elementwise loops are single-threaded; BLAS and
 scikit-learn are held to one thread here). Run:
 
@@ -123,17 +123,25 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
     sensed = np.zeros(n_words, bool)
     sensed[np.random.default_rng(seed + 1).choice(n_words, sensed_words, replace=False)] = True
     sensed = pack_bags(sensed)
-    dense = np.zeros(n_words, bool)
-    dense[np.random.default_rng(seed + 2).choice(n_words, n_words // 2, replace=False)] = True
-    dense = pack_bags(dense)
-    for cap in (query, sensed, dense):  # the index must find what the scan finds
+    # Caps of half and of nine tenths of the words: the index counts the latter through the words it lacks.
+    dense_words = {"dense": n_words // 2, "full": 9 * n_words // 10}
+    dense = {}
+    for name, words in dense_words.items():
+        bag = np.zeros(n_words, bool)
+        bag[np.random.default_rng(seed + 2).choice(n_words, words, replace=False)] = True
+        dense[name] = pack_bags(bag)
+    for cap in (query, sensed, *dense.values()):  # the index must find what the scan finds
         expected, found = match(cap, store, k, sizes=sizes, prior=prior), index.match(cap, k, prior=prior)
         assert all(np.array_equal(getattr(expected, f), getattr(found, f)) for f in ("models", "distances", "views"))
     indexed = _timings(lambda: index.match(query, k, prior=prior), repeats)
     indexed_sensed = _timings(lambda: index.match(sensed, k, prior=prior), repeats)
     scan_sensed = _timings(lambda: match(sensed, store, k, sizes=sizes, prior=prior), repeats)
-    indexed_dense = _timings(lambda: index.match(dense, k, prior=prior), max(3, repeats // 4))
-    scan_dense = _timings(lambda: match(dense, store, k, sizes=sizes, prior=prior), max(3, repeats // 4))
+    dense_rows = {}
+    for name, cap in dense.items():
+        dense_rows[f"{name}_words"] = dense_words[name]
+        dense_rows[f"index_{name}_best_ms"] = 1e3 * _timings(lambda: index.match(cap, k, prior=prior), max(3, repeats // 4)).min()
+        dense_rows[f"scan_{name}_best_ms"] = 1e3 * _timings(
+            lambda: match(cap, store, k, sizes=sizes, prior=prior), max(3, repeats // 4)).min()
     return {
         "n_models": n_models,
         "store_bytes": int(store.nbytes),
@@ -151,9 +159,7 @@ def bench_match(n_models: int, n_words: int = 1500, k: int = 10, repeats: int = 
         "index_sensed_best_ms": 1e3 * indexed_sensed.min(),
         "index_sensed_median_ms": 1e3 * float(np.median(indexed_sensed)),
         "scan_sensed_best_ms": 1e3 * scan_sensed.min(),
-        "dense_words": n_words // 2,
-        "index_dense_best_ms": 1e3 * indexed_dense.min(),
-        "scan_dense_best_ms": 1e3 * scan_dense.min(),
+        **dense_rows,
         "index_bytes": int(index.columns.nbytes),
     }
 
@@ -204,7 +210,8 @@ def main() -> None:
             f" a {row['sensed_words']}-word Cap best {row['index_sensed_best_ms']:.1f} ms,"
             f" median {row['index_sensed_median_ms']:.1f} ms (the scan: {row['scan_sensed_best_ms']:.1f} ms);"
             f" a {row['dense_words']}-word Cap {row['index_dense_best_ms']:.1f} ms (the scan:"
-            f" {row['scan_dense_best_ms']:.1f} ms); {row['index_bytes'] / 1e6:.0f} MB",
+            f" {row['scan_dense_best_ms']:.1f} ms); a {row['full_words']}-word Cap {row['index_full_best_ms']:.1f} ms"
+            f" (the scan: {row['scan_full_best_ms']:.1f} ms); {row['index_bytes'] / 1e6:.0f} MB",
             flush=True,
         )
     if args.out is not None:

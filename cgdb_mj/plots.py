@@ -7,7 +7,7 @@ from pathlib import Path
 
 def plot_precision_recall(descriptors: list[dict], path: str | Path, title: str = "") -> None:
     """Precision/recall curves like the paper's Fig. 2: one per descriptor (dicts with
-    ``descriptor``, ``recall``, ``precision``), written to ``path`` (PNG)."""
+    ``descriptor``, ``recall``, ``precision``, averaged over queries), written to ``path`` (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,7 +18,7 @@ def plot_precision_recall(descriptors: list[dict], path: str | Path, title: str 
         style = "--" if d.get("omega") is None else "-"
         ax.plot(d["recall"], d["precision"], style, marker=".", label=d["descriptor"].replace("_", " "))
     ax.set_xlabel("recall")
-    ax.set_ylabel("precision (interpolated, averaged over classes)")
+    ax.set_ylabel("precision (interpolated, averaged over queries)")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)

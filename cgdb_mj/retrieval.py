@@ -9,12 +9,16 @@ al. 2004, the PSB's psbTable):
 - DCG: discounted cumulative gain (gain 1 for a relevant model at rank i, discounted by
   1/log2(i) from rank 2 on), divided by the ideal DCG;
 - precision/recall: each query's precision at recall levels 0.05, 0.10, …, 1.0, interpolated
-  (the highest precision at that recall or beyond), averaged within each class, then over
-  classes (the paper's Fig. 2 averages its curves over classes).
+  (the highest precision at that recall or beyond).
 
-Statistics are given averaged over queries ("micro", psbTable's default) and over classes
-("macro"). The paper's own operating point is the class-averaged interpolated precision at the
-first recall level.
+Every statistic and the PR curve are given averaged over queries ("micro", psbTable's default)
+and averaged within each class, then over classes ("macro", ``*_by_class``). The paper's own
+operating point is the interpolated precision at the first recall level. The paper says its
+Fig. 2 curves are "averaged over the test classes", which reads either way; the issue's reference
+table of simple descriptors on the same split is the micro average: on the PSB train split the
+benchmark's own D2 comes within 0.03 of that table's NN, first tier and DCG (0.345 / 0.202 / 0.483
+against 0.370 / 0.214 / 0.494), and of its P@1st 0.516 only as the micro average (0.481; 0.399
+averaged by class).
 """
 
 from __future__ import annotations
@@ -32,8 +36,9 @@ RECALL_LEVELS = np.arange(1, 21) / 20.0
 
 @dataclass(frozen=True)
 class RetrievalStats:
-    """PSB statistics of one descriptor; ``precision`` is the class-averaged PR curve at
-    ``recall`` (20 levels)."""
+    """PSB statistics of one descriptor, averaged over queries and (``*_by_class``) over classes;
+    ``precision`` and ``precision_by_class`` are the PR curves at ``recall`` (20 levels), their
+    first values the precision at the first recall level."""
 
     nearest_neighbor: float
     first_tier: float
@@ -44,8 +49,10 @@ class RetrievalStats:
     second_tier_by_class: float
     dcg_by_class: float
     precision_at_first_recall: float
+    precision_at_first_recall_by_class: float
     recall: tuple[float, ...]
     precision: tuple[float, ...]
+    precision_by_class: tuple[float, ...]
     queries: int
     classes: int
 
@@ -105,7 +112,8 @@ def psb_statistics(distances: np.ndarray, labels: list[str] | np.ndarray, seed: 
     def by_class(x: np.ndarray) -> np.ndarray:
         return np.array([x[qcls == c].mean(axis=0) for c in classes])
 
-    curve = by_class(interp).mean(axis=0)
+    curve = interp.mean(axis=0)
+    class_curve = by_class(interp).mean(axis=0)
     return RetrievalStats(
         nearest_neighbor=float(nn.mean()),
         first_tier=float(ft.mean()),
@@ -116,8 +124,10 @@ def psb_statistics(distances: np.ndarray, labels: list[str] | np.ndarray, seed: 
         second_tier_by_class=float(by_class(st).mean()),
         dcg_by_class=float(by_class(dcg).mean()),
         precision_at_first_recall=float(curve[0]),
+        precision_at_first_recall_by_class=float(class_curve[0]),
         recall=tuple(float(r) for r in RECALL_LEVELS),
         precision=tuple(float(p) for p in curve),
+        precision_by_class=tuple(float(p) for p in class_curve),
         queries=len(queries),
         classes=len(classes),
     )
@@ -129,7 +139,7 @@ def psb_statistics(distances: np.ndarray, labels: list[str] | np.ndarray, seed: 
 
 def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
     """What retrieval needs of one PSB model (runs in a worker): SIFT features of its 60 views and
-    of its 6 bounding-box-face views (uint8, CSR), and its 3D Zernike invariants.
+    of its 6 bounding-box-face views (uint8, CSR), its 3D Zernike invariants and its D2 histogram.
 
     Views need the model at the database's geometry (repaired, unit scale), looking at a centre of
     mass; a benchmark over a split it has never seen cannot wait for coacd, so the centre of mass
@@ -142,6 +152,7 @@ def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
     from cgdb_mj.features import object_features
     from cgdb_mj.objects import ObjectModel, repair_mesh
     from cgdb_mj.scales import unit_scale
+    from cgdb_mj.shape_distribution import d2_histogram
     from cgdb_mj.views import face_directions
     from cgdb_mj.zernike import zernike_descriptor
 
@@ -153,10 +164,12 @@ def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
         desc, off = object_features(obj, views, sift)
         fdesc, foff = object_features(obj, views, sift, directions=face_directions(mesh))
         zd = zernike_descriptor(mesh, grid=zernike_grid)
+        d2 = d2_histogram(mesh)
     except CgdbInputError as exc:
         return {"name": spec.name, "error": str(exc)}
     return {"name": spec.name, "descriptors": np.asarray(desc, np.uint8), "offsets": np.asarray(off),
-            "face_descriptors": np.asarray(fdesc, np.uint8), "face_offsets": np.asarray(foff), "zernike": zd}
+            "face_descriptors": np.asarray(fdesc, np.uint8), "face_offsets": np.asarray(foff), "zernike": zd,
+            "d2": d2}
 
 
 def capset_distance_matrices(capsets: np.ndarray, n_words: int, priors: tuple[float, ...] = (0.0,),
@@ -197,7 +210,7 @@ DEFAULT_PRIOR = 40.0
 
 # Bump when the statistics or the distance matrices change for the same bags: a killed run's
 # partial results are then computed anew.
-_STATISTICS_VERSION = 1
+_STATISTICS_VERSION = 2
 
 
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
@@ -205,9 +218,10 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         limit: int | None = None, seed: int = 0, codebook_features: int | None = None,
         prior: float = DEFAULT_PRIOR) -> dict:
     """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω, each with eq. (3)'s Jaccard distance and
-    with the Jaccard ``prior``, and 3D Zernike, leave-one-out. Writes ``out/retrieval.json`` and
-    ``out/retrieval.png`` (eq. (3)'s curves and Zernike's) and the codebook, ``out/codebook.npz``;
-    returns the JSON's content. A killed run resumes: the models' features and the codebook come
+    with the Jaccard ``prior``, the baselines 3D Zernike and D2, leave-one-out. Writes
+    ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s curves and the baselines'), every
+    descriptor's distance matrix (``out/distances/NAME.npy``, rows and columns in the report's
+    ``model_names`` order) and the codebook, ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features and the codebook come
     back from the on-disk cache (its "seconds" are then the read's), and each Ω's statistics from
     ``out/retrieval.partial.jsonl``, written as they come (removed once the report is written)."""
     import json
@@ -222,6 +236,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     from cgdb_mj.descriptors import caps, distinguishable_omegas, pack_bags
     from cgdb_mj.features import SiftParams
     from cgdb_mj.parallel import executor
+    from cgdb_mj.shape_distribution import d2_distances
     from cgdb_mj.views import ViewParams, viewpoints
     from cgdb_mj.zernike import zernike_distances
 
@@ -277,16 +292,19 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         matrices = capset_distance_matrices(capsets, codebook.n_words, priors)
         seconds = (time.perf_counter() - t) / len(priors)
         for name, p, distances in zip(names, priors, matrices):
+            _save_distances(out_dir, name, distances)
             stats = psb_statistics(distances, labels, seed)
             descriptors.append({"descriptor": name, "omega": float(omega), "prior": p, "seconds": seconds,
                                 **stats.to_dict()})
             with open(partial, "a") as f:
                 f.write(json.dumps({"key": run_key, "entry": descriptors[-1]}, default=float) + "\n")
-    t = time.perf_counter()
-    zstats = psb_statistics(zernike_distances(np.stack([r["zernike"] for r in results])), labels, seed)
-    descriptors.append({"descriptor": "Zernike3D_order20", "omega": None, "prior": None,
-                        "seconds": time.perf_counter() - t,
-                        **zstats.to_dict()})
+    for name, distance_fn, key in (("Zernike3D_order20", zernike_distances, "zernike"), ("D2", d2_distances, "d2")):
+        t = time.perf_counter()
+        distances = distance_fn(np.stack([r[key] for r in results]))
+        seconds = time.perf_counter() - t
+        _save_distances(out_dir, name, distances)
+        descriptors.append({"descriptor": name, "omega": None, "prior": None, "seconds": seconds,
+                            **psb_statistics(distances, labels, seed).to_dict()})
 
     features_per_view = float(np.mean([len(r["descriptors"]) / 60 for r in results]))
     report = {
@@ -297,6 +315,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         "views": {"seconds": t_views, "features_per_view": features_per_view},
         "config": {"views": views.__dict__, "sift": sift.__dict__, "seed": seed},
         "descriptors": descriptors,
+        "model_names": [r["name"] for r in results], "labels": labels,
     }
     codebook.save(out_dir / "codebook.npz")
     (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
@@ -306,6 +325,18 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
                           title=f"PSB {split}: {len(results)} models")
     return report
+
+
+def _save_distances(out_dir, name: str, distances: np.ndarray) -> None:
+    """``out_dir/distances/NAME.npy``: a descriptor's (n, n) float32 distances between the report's
+    ``model_names``, written whole before its statistics are (a resumed entry has its matrix)."""
+    import os
+
+    folder = out_dir / "distances"
+    folder.mkdir(exist_ok=True)
+    tmp = folder / f"{name}.tmp.npy"
+    np.save(tmp, np.asarray(distances, dtype=np.float32))
+    os.replace(tmp, folder / f"{name}.npy")
 
 
 def _finished_descriptors(path, key: str) -> dict[str, dict]:
@@ -369,10 +400,11 @@ def main(argv: list[str] | None = None) -> int:
           f"({report['codebook']['method']}, {report['codebook']['descriptor']}, "
           f"{report['codebook']['seconds']:.0f} s), "
           f"{report['views']['features_per_view']:.1f} features per view")
-    print(f"{'descriptor':28s} {'NN':>6s} {'FT':>6s} {'ST':>6s} {'DCG':>6s} {'P@1st':>6s}")
+    print("averaged over queries; P@1st also averaged over classes (P@1st/c)")
+    print(f"{'descriptor':28s} {'NN':>6s} {'FT':>6s} {'ST':>6s} {'DCG':>6s} {'P@1st':>6s} {'P@1st/c':>7s}")
     for d in report["descriptors"]:
         print(f"{d['descriptor']:28s} {d['nearest_neighbor']:6.3f} {d['first_tier']:6.3f} {d['second_tier']:6.3f} "
-              f"{d['dcg']:6.3f} {d['precision_at_first_recall']:6.3f}")
+              f"{d['dcg']:6.3f} {d['precision_at_first_recall']:6.3f} {d['precision_at_first_recall_by_class']:7.3f}")
     return 0
 
 

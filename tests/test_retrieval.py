@@ -37,6 +37,23 @@ def test_hand_computed_example():
     assert s.precision[0] == pytest.approx(((0.5 + 1) / 2 + 1) / 2)
 
 
+def test_statistics_are_averaged_over_queries_and_over_classes():
+    # Classes a a b b b; query 0 finds its class-mate only at rank 2, every other query at rank 1.
+    labels = np.array(["a", "a", "b", "b", "b"])
+    d = np.array([
+        [0, 3, 1, 4, 5],
+        [1, 0, 5, 6, 7],
+        [5, 6, 0, 1, 2],
+        [5, 6, 1, 0, 2],
+        [5, 6, 2, 1, 0],
+    ], float)
+    s = psb_statistics(d, labels)
+    assert s.nearest_neighbor == pytest.approx(4 / 5)
+    assert s.nearest_neighbor_by_class == pytest.approx((1 / 2 + 1) / 2)
+    assert s.precision_at_first_recall == pytest.approx((1 / 2 + 4) / 5) == s.precision[0]
+    assert s.precision_at_first_recall_by_class == pytest.approx(((1 / 2 + 1) / 2 + 1) / 2) == s.precision_by_class[0]
+
+
 def test_an_uninformative_descriptor_scores_the_chance_level():
     rng = np.random.default_rng(0)
     labels = np.repeat(np.arange(10), 10).astype(str)
@@ -82,9 +99,14 @@ def test_the_benchmark_cli_on_a_psb_subset_writes_its_report_and_reuses_its_code
     report = json.loads((first / "retrieval.json").read_text())
     assert report["models"] == 12 and report["codebook"]["descriptor"] == "rootsift"
     names = [d["descriptor"] for d in report["descriptors"]]
-    assert len(names) == 11 and "CapSet_1pi" in names and "CapSet_1pi_prior40" in names and names[-1].startswith("Zernike")
+    assert len(names) == 12 and "CapSet_1pi" in names and "CapSet_1pi_prior40" in names
+    assert names[-2].startswith("Zernike") and names[-1] == "D2"
     for d in report["descriptors"]:
-        assert 0.0 <= d["nearest_neighbor"] <= 1.0 and len(d["precision"]) == 20
+        assert 0.0 <= d["nearest_neighbor"] <= 1.0 and len(d["precision"]) == len(d["precision_by_class"]) == 20
+        # Each descriptor's distances are kept, between the report's models in its order.
+        distances = np.load(first / "distances" / f"{d['descriptor']}.npy")
+        assert distances.shape == (12, 12) and len(report["model_names"]) == 12
+        assert psb_statistics(distances, report["labels"]).nearest_neighbor == pytest.approx(d["nearest_neighbor"])
     assert (first / "retrieval.png").stat().st_size > 0
     # A second run given the first run's codebook scores every descriptor the same.
     again = tmp_path / "again"

@@ -1,0 +1,54 @@
+"""The D2 shape distribution (Osada et al. 2002), a calibration baseline of the retrieval benchmark.
+
+A model is described by the distribution of distances between pairs of random points on its
+surface. Here ``points`` points are drawn area-uniformly (seeded), every one of their pairs is
+measured, distances are divided by their mean (scale invariance, as Osada et al. normalise), and
+the histogram over [0, ``max_ratio``) mean distances, the last bin also holding the tail, is
+normalised to sum to 1. Models are compared by the L1 distance between histograms.
+
+D2 is what the issue's reference table measured on the same PSB split; the retrieval benchmark
+reports it beside the CapSets so that its statistics can be checked against that table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from cgdb_mj.errors import CgdbInputError
+
+DEFAULT_POINTS = 1024
+DEFAULT_BINS = 64
+DEFAULT_MAX_RATIO = 3.0
+
+
+def d2_histogram(mesh: trimesh.Trimesh, *, points: int = DEFAULT_POINTS, bins: int = DEFAULT_BINS,
+                 max_ratio: float = DEFAULT_MAX_RATIO, seed: int = 0) -> np.ndarray:
+    """(bins,) float64 D2 histogram of a mesh (any units: distances are in mean distances);
+    invariant to rigid motion and uniform scale up to sampling noise.
+
+    Raises:
+        CgdbInputError: the mesh has no area or non-finite vertices.
+    """
+    vertices = np.asarray(mesh.vertices, dtype=float)
+    if len(mesh.faces) == 0 or not np.isfinite(vertices).all() or not mesh.area > 0:
+        raise CgdbInputError("D2 needs a mesh with finite vertices and a positive surface area")
+    samples, _ = trimesh.sample.sample_surface(mesh, points, seed=seed)
+    i, j = np.triu_indices(len(samples), 1)
+    d = np.linalg.norm(samples[i] - samples[j], axis=1)
+    mean = d.mean()
+    if not mean > 0:
+        raise CgdbInputError("D2 needs a mesh whose surface points are not all coincident")
+    ratio = np.minimum(d / mean, np.nextafter(max_ratio, 0.0))
+    hist = np.bincount((ratio * (bins / max_ratio)).astype(np.intp), minlength=bins)
+    return hist / hist.sum()
+
+
+def d2_distances(histograms: np.ndarray) -> np.ndarray:
+    """(n, n) float64 L1 distances between the rows of (n, bins) D2 histograms."""
+    from scipy.spatial.distance import cdist
+
+    h = np.asarray(histograms, dtype=np.float64)
+    if h.ndim != 2:
+        raise CgdbInputError(f"histograms must be (n, bins), got shape {h.shape}")
+    return cdist(h, h, metric="cityblock")

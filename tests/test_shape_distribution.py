@@ -1,0 +1,45 @@
+"""The D2 shape distribution on shapes whose distance distributions are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.shape_distribution import d2_distances, d2_histogram
+
+
+def test_a_sphere_has_the_analytic_distance_distribution():
+    # Chords between uniform points of a unit sphere have density d/2 on [0, 2] and mean 4/3.
+    h = d2_histogram(trimesh.creation.icosphere(subdivisions=5), points=2048, bins=30, max_ratio=3.0)
+    edges = np.linspace(0.0, 3.0, 31) * 4.0 / 3.0  # bins in chord lengths
+    lo, hi = np.minimum(edges[:-1], 2.0), np.minimum(edges[1:], 2.0)
+    expected = (hi**2 - lo**2) / 4.0
+    np.testing.assert_allclose(h, expected, atol=0.01)
+    assert h.sum() == pytest.approx(1.0)
+
+
+def test_d2_ignores_pose_and_scale_and_tells_shapes_apart():
+    box = trimesh.creation.box((1.0, 0.2, 0.1))
+    moved = box.copy()
+    moved.apply_transform(trimesh.transformations.random_rotation_matrix(np.random.default_rng(1).random(3)))
+    moved.apply_scale(40.0)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    d = d2_distances(np.stack([d2_histogram(m) for m in (box, moved, sphere)]))
+    assert d[0, 1] < 0.1 < d[0, 2]
+    np.testing.assert_array_equal(np.diag(d), 0.0)
+
+
+def test_the_same_seed_gives_the_same_histogram():
+    mesh = trimesh.creation.capsule(height=1.0, radius=0.3)
+    np.testing.assert_array_equal(d2_histogram(mesh, seed=4), d2_histogram(mesh, seed=4))
+    assert not np.array_equal(d2_histogram(mesh, seed=4), d2_histogram(mesh, seed=5))
+
+
+def test_a_mesh_without_area_is_refused():
+    flat = trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [2, 0, 0]], faces=[[0, 1, 2]], process=False)
+    with pytest.raises(CgdbInputError, match="surface area"):
+        d2_histogram(flat)
+    with pytest.raises(CgdbInputError, match="finite"):
+        d2_histogram(trimesh.Trimesh(vertices=[[0, 0, np.nan], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]], process=False))
