@@ -463,7 +463,7 @@ class CapIndex:
     10,000 models × 60 caps × 1500 words a 75-word Cap takes 5 ms and a 200-word one 9 ms,
     against the scan's 20 ms (``benchmarks/bench_matching.py``). A Cap of more than half the
     words is counted through the words it lacks instead, so no match reads more than half the
-    columns. Building the
+    columns (those of words some cap holds). Building the
     index costs a bit transposition of the store (0.15 s per 1000 models × 60 caps × 1500
     words); it takes the store's memory (the bits, rounded up to 64 caps) and keeps no
     reference to the CapSets it was built from.
@@ -527,9 +527,10 @@ class CapIndex:
         if c_size == 0:
             nearest = _nearest(_empty_cap_key(self.sizes, prior), k)
             return _described(nearest, np.zeros((k, n_caps), np.int64), self.sizes[nearest].astype(np.int64), w, prior)
-        # A Cap of more than half the words is counted through the words it lacks,
-        # |c ∩ m| = |m| − |m ∩ ¬c|, so that no match reads more than half the columns.
-        lacking = 2 * c_size > WORD_BITS * w
+        # A Cap holding more of the held words than it lacks is counted through the words it lacks,
+        # |c ∩ m| = |m| − |m ∩ ¬c|, so that no match reads more than half the held columns.
+        held_in = int((in_cap & self._held).sum())
+        lacking = held_in > int(self._held.sum()) - held_in
         words = np.flatnonzero((in_cap != lacking) & self._held)
         # Blocks of whole models, so that each block's counts turn into its models' similarities
         # while still in cache.

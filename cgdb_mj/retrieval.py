@@ -17,8 +17,9 @@ operating point is the interpolated precision at the first recall level. The pap
 Fig. 2 curves are "averaged over the test classes", which reads either way; the issue's reference
 table of simple descriptors on the same split is the micro average: on the PSB train split the
 benchmark's own D2 comes within 0.03 of that table's NN, first tier and DCG (0.345 / 0.202 / 0.483
-against 0.370 / 0.214 / 0.494), and of its P@1st 0.516 only as the micro average (0.481; 0.399
-averaged by class).
+against 0.370 / 0.214 / 0.494), and its P@1st is 0.481 averaged over queries (0.035 under the
+table's 0.516, as its NN is 0.025 under) but 0.399 averaged over classes
+(``benchmarks/results/psb_train``).
 """
 
 from __future__ import annotations
@@ -236,7 +237,6 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     from cgdb_mj.descriptors import caps, distinguishable_omegas, pack_bags
     from cgdb_mj.features import SiftParams
     from cgdb_mj.parallel import executor
-    from cgdb_mj.shape_distribution import d2_distances
     from cgdb_mj.views import ViewParams, viewpoints
     from cgdb_mj.zernike import zernike_distances
 
@@ -282,7 +282,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     done = _finished_descriptors(partial, run_key)
     for omega in tqdm(distinguishable_omegas(directions), desc="CapSet_Ω", unit="Ω"):
         names = [f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "") for p in priors]
-        if all(name in done for name in names):
+        if all(name in done and _has_distances(out_dir, name, len(bags)) for name in names):
             descriptors += [done[name] for name in names]
             continue
         t = time.perf_counter()
@@ -298,7 +298,10 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
                                 **stats.to_dict()})
             with open(partial, "a") as f:
                 f.write(json.dumps({"key": run_key, "entry": descriptors[-1]}, default=float) + "\n")
-    for name, distance_fn, key in (("Zernike3D_order20", zernike_distances, "zernike"), ("D2", d2_distances, "d2")):
+    from scipy.spatial.distance import cdist
+
+    for name, distance_fn, key in (("Zernike3D_order20", zernike_distances, "zernike"),
+                                   ("D2", lambda h: cdist(h, h, "cityblock"), "d2")):
         t = time.perf_counter()
         distances = distance_fn(np.stack([r[key] for r in results]))
         seconds = time.perf_counter() - t
@@ -320,6 +323,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     codebook.save(out_dir / "codebook.npz")
     (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
     partial.unlink(missing_ok=True)
+    _keep_only_distances(out_dir, {d["descriptor"] for d in descriptors})
     from cgdb_mj.plots import plot_precision_recall
 
     plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
@@ -328,15 +332,34 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
 
 
 def _save_distances(out_dir, name: str, distances: np.ndarray) -> None:
-    """``out_dir/distances/NAME.npy``: a descriptor's (n, n) float32 distances between the report's
-    ``model_names``, written whole before its statistics are (a resumed entry has its matrix)."""
+    """``out_dir/distances/NAME.npy``: a descriptor's (n, n) float64 distances between the report's
+    ``model_names`` (as scored: float32 would merge near ties), written whole before its
+    statistics are."""
     import os
 
     folder = out_dir / "distances"
     folder.mkdir(exist_ok=True)
-    tmp = folder / f"{name}.tmp.npy"
-    np.save(tmp, np.asarray(distances, dtype=np.float32))
+    tmp = folder / f".{name}.partial"
+    with open(tmp, "wb") as f:
+        np.save(f, np.asarray(distances, dtype=np.float64))
     os.replace(tmp, folder / f"{name}.npy")
+
+
+def _has_distances(out_dir, name: str, n: int) -> bool:
+    """Whether ``out_dir/distances/NAME.npy`` holds an (n, n) matrix, as a resumed entry needs."""
+    path = out_dir / "distances" / f"{name}.npy"
+    try:
+        return np.load(path, mmap_mode="r").shape == (n, n)
+    except (OSError, ValueError):
+        return False
+
+
+def _keep_only_distances(out_dir, names: set[str]) -> None:
+    """Remove from ``out_dir/distances`` what is not one of these descriptors' matrices (another
+    run's, or a write a kill cut short)."""
+    for path in (out_dir / "distances").iterdir():
+        if path.name not in {f"{name}.npy" for name in names}:
+            path.unlink()
 
 
 def _finished_descriptors(path, key: str) -> dict[str, dict]:
@@ -371,10 +394,10 @@ def main(argv: list[str] | None = None) -> int:
     from cgdb_mj.errors import CgdbInputError
 
     ap = argparse.ArgumentParser(prog="python -m cgdb_mj.retrieval",
-                                 description="Precision/recall of CapSet_Ω and 3D Zernike on a PSB split (paper Fig. 2).")
+                                 description="Precision/recall of CapSet_Ω, 3D Zernike and D2 on a PSB split (paper Fig. 2).")
     ap.add_argument("--psb", required=True, help="PSB root (PSB layout)")
     ap.add_argument("--split", default="train", choices=("train", "test"))
-    ap.add_argument("--out", required=True, help="directory for retrieval.json and retrieval.png")
+    ap.add_argument("--out", required=True, help="directory for retrieval.json, retrieval.png, codebook.npz and distances/")
     ap.add_argument("--words", type=int, default=1500)
     ap.add_argument("--method", default="affinity_propagation", choices=("affinity_propagation", "kmeans"))
     ap.add_argument("--descriptor", default="rootsift", choices=("rootsift", "sift"),

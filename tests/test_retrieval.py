@@ -139,12 +139,17 @@ def test_a_killed_benchmark_resumes_after_the_solid_angles_it_finished(tmp_path,
         retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "killed"), **kw)
     partial = tmp_path / "killed" / "retrieval.partial.jsonl"
     assert len(partial.read_text().splitlines()) == 4
+    # A finished Ω whose matrix is gone is matched again; another run's matrix is cleared away.
+    distances = tmp_path / "killed" / "distances"
+    (distances / "CapSet_0.333pi_prior40.npy").unlink()
+    (distances / "CapSet_1pi_prior20.npy").write_bytes(b"another run's")
     matched = []
     monkeypatch.setattr(retrieval, "psb_statistics", statistics)
     monkeypatch.setattr(retrieval, "capset_distance_matrices",
                         lambda *args, **kwargs: matched.append(1) or distance_matrices(*args, **kwargs))
     resumed = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "killed"), **kw)
-    assert len(matched) == 3  # only π, 2π and 4π are matched again
+    assert len(matched) == 4  # only π/3, π, 2π and 4π are matched again
+    assert sorted(p.name for p in distances.iterdir()) == sorted(f"{d['descriptor']}.npy" for d in clean["descriptors"])
     for got, expected in zip(resumed["descriptors"], clean["descriptors"], strict=True):
         assert got["descriptor"] == expected["descriptor"]
         assert (got["nearest_neighbor"], got["dcg"], list(got["precision"])) == (

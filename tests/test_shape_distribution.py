@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial.distance import cdist
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.shape_distribution import d2_distances, d2_histogram
+from cgdb_mj.shape_distribution import d2_histogram
 
 
 def test_a_sphere_has_the_analytic_distance_distribution():
@@ -26,7 +27,8 @@ def test_d2_ignores_pose_and_scale_and_tells_shapes_apart():
     moved.apply_transform(trimesh.transformations.random_rotation_matrix(np.random.default_rng(1).random(3)))
     moved.apply_scale(40.0)
     sphere = trimesh.creation.icosphere(subdivisions=3)
-    d = d2_distances(np.stack([d2_histogram(m) for m in (box, moved, sphere)]))
+    h = np.stack([d2_histogram(m) for m in (box, moved, sphere)])
+    d = cdist(h, h, "cityblock")
     assert d[0, 1] < 0.1 < d[0, 2]
     np.testing.assert_array_equal(np.diag(d), 0.0)
 
@@ -35,6 +37,23 @@ def test_the_same_seed_gives_the_same_histogram():
     mesh = trimesh.creation.capsule(height=1.0, radius=0.3)
     np.testing.assert_array_equal(d2_histogram(mesh, seed=4), d2_histogram(mesh, seed=4))
     assert not np.array_equal(d2_histogram(mesh, seed=4), d2_histogram(mesh, seed=5))
+
+
+def test_a_far_tail_lands_in_the_last_bin():
+    # Two boxes far apart: most pairs' distances are near twice the mean, beyond max_ratio = 1.
+    pair = trimesh.util.concatenate([trimesh.creation.box((1, 1, 1)),
+                                     trimesh.creation.box((0.3, 0.3, 0.3)).apply_translation((10, 0, 0))])
+    for bins, max_ratio in [(17, 3.0), (9, 3.7), (5, 0.1), (64, 1.0)]:
+        h = d2_histogram(pair, bins=bins, max_ratio=max_ratio)
+        assert h.shape == (bins,) and h.sum() == pytest.approx(1.0)
+    assert d2_histogram(pair, bins=5, max_ratio=0.1)[-1] > 0.9
+
+
+@pytest.mark.parametrize("bad", [dict(points=1), dict(bins=0), dict(max_ratio=0.0), dict(max_ratio=-1.0),
+                                 dict(max_ratio=float("inf"))])
+def test_out_of_range_parameters_are_refused(bad):
+    with pytest.raises(CgdbInputError, match="D2 needs"):
+        d2_histogram(trimesh.creation.box((1, 1, 1)), **bad)
 
 
 def test_a_mesh_without_area_is_refused():
