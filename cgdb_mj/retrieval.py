@@ -217,8 +217,10 @@ _STATISTICS_VERSION = 2
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
         descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
         limit: int | None = None, seed: int = 0, codebook_features: int | None = None,
-        prior: float = DEFAULT_PRIOR) -> dict:
-    """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω, each with eq. (3)'s Jaccard distance and
+        prior: float = DEFAULT_PRIOR, omegas: tuple[float, ...] | None = None) -> dict:
+    """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω (``omegas``, nominal solid angles in sr,
+    made distinguishable by ``descriptors.distinguishable_omegas``; the paper's five by default),
+    each with eq. (3)'s Jaccard distance and
     with the Jaccard ``prior``, the baselines 3D Zernike and D2, leave-one-out. Writes
     ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s curves and the baselines'), every
     descriptor's distance matrix (``out/distances/NAME.npy``, rows and columns in the report's
@@ -241,6 +243,9 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     from cgdb_mj.zernike import zernike_distances
 
     t0 = time.perf_counter()
+    directions = viewpoints()
+    # Checked before the views are made: a bad solid angle should not cost the whole run.
+    omega_values = distinguishable_omegas(directions, *(() if omegas is None else (tuple(omegas),)))
     coll = psb(psb_root, split)
     if limit:
         coll = Collection(coll.name, coll.models[:limit], coll.missing)
@@ -269,7 +274,6 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         codebook = build_codebook(faces, min(n_words, len(faces) // 4), method=method, seed=seed,
                                   descriptor=descriptor)
     t_codebook = time.perf_counter() - t
-    directions = viewpoints()
     bags = np.stack([pack_bags(codebook.bags(r["descriptors"].astype(np.float32), r["offsets"])) for r in results])
 
     descriptors = []
@@ -280,7 +284,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     partial = out_dir / "retrieval.partial.jsonl"
     run_key = content_key(bags, np.array(labels), seed, priors, _STATISTICS_VERSION)
     done = _finished_descriptors(partial, run_key)
-    for omega in tqdm(distinguishable_omegas(directions), desc="CapSet_Ω", unit="Ω"):
+    for omega in tqdm(omega_values, desc="CapSet_Ω", unit="Ω"):
         names = [f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "") for p in priors]
         if all(name in done and _has_distances(out_dir, name, len(bags)) for name in names):
             descriptors += [done[name] for name in names]
@@ -409,13 +413,16 @@ def main(argv: list[str] | None = None) -> int:
                          "another run's DIR/codebook.npz")
     ap.add_argument("--codebook-features", type=int, default=None,
                     help="build the codebook from a seeded subsample of this many face-view features")
+    ap.add_argument("--omegas", type=float, nargs="+", default=None, metavar="K",
+                    help="the CapSets' solid angles in multiples of π (default: the paper's 0 1/3 1 2 4)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--limit", type=int, default=None, help="only the first N models")
     args = ap.parse_args(argv)
     try:
         report = run(args.psb, args.split, args.out, n_words=args.words, method=args.method,
                      descriptor=args.descriptor, codebook_path=args.codebook, workers=args.workers,
-                     limit=args.limit, codebook_features=args.codebook_features, prior=args.prior)
+                     limit=args.limit, codebook_features=args.codebook_features, prior=args.prior,
+                     omegas=None if args.omegas is None else tuple(k * np.pi for k in args.omegas))
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -120,6 +120,22 @@ def test_the_benchmark_cli_on_a_psb_subset_writes_its_report_and_reuses_its_code
 
 
 @needs_psb
+def test_the_benchmark_takes_other_solid_angles_and_refuses_impossible_ones(tmp_path):
+    import subprocess
+    import sys
+
+    from cgdb_mj import retrieval
+
+    report = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "run"), n_words=40, method="kmeans", workers=1,
+                           limit=12, prior=0.0, omegas=(0.0, 1.09 * np.pi))
+    assert [d["descriptor"] for d in report["descriptors"]] == ["CapSet_0pi", "CapSet_1.09pi", "Zernike3D_order20", "D2"]
+    assert report["descriptors"][1]["omega"] == pytest.approx(1.09 * np.pi)
+    bad = subprocess.run([sys.executable, "-m", "cgdb_mj.retrieval", "--psb", str(PSB_ROOT), "--out", str(tmp_path / "bad"),
+                          "--omegas", "0", "5"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "solid angle" in bad.stderr and not (tmp_path / "bad").exists()
+
+
+@needs_psb
 def test_a_killed_benchmark_resumes_after_the_solid_angles_it_finished(tmp_path, monkeypatch):
     from cgdb_mj import retrieval
 
