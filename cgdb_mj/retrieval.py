@@ -29,6 +29,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cgdb_mj.descriptors import PAPER_OMEGAS
+
 if TYPE_CHECKING:
     from cgdb_mj.codebook import Codebook
 
@@ -217,16 +219,17 @@ _STATISTICS_VERSION = 2
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
         descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
         limit: int | None = None, seed: int = 0, codebook_features: int | None = None,
-        prior: float = DEFAULT_PRIOR, omegas: tuple[float, ...] | None = None) -> dict:
-    """The paper's Fig. 2 on a PSB split: CapSet_Ω at 5 Ω (``omegas``, nominal solid angles in sr,
+        prior: float = DEFAULT_PRIOR, omegas: tuple[float, ...] = PAPER_OMEGAS) -> dict:
+    """The paper's Fig. 2 on a PSB split: CapSet_Ω at the ``omegas`` (nominal solid angles in sr,
     made distinguishable by ``descriptors.distinguishable_omegas``; the paper's five by default),
-    each with eq. (3)'s Jaccard distance and
-    with the Jaccard ``prior``, the baselines 3D Zernike and D2, leave-one-out. Writes
-    ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s curves and the baselines'), every
-    descriptor's distance matrix (``out/distances/NAME.npy``, rows and columns in the report's
-    ``model_names`` order) and the codebook, ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features and the codebook come
-    back from the on-disk cache (its "seconds" are then the read's), and each Ω's statistics from
-    ``out/retrieval.partial.jsonl``, written as they come (removed once the report is written)."""
+    each with eq. (3)'s Jaccard distance and with the Jaccard ``prior``, and the baselines 3D
+    Zernike and D2, leave-one-out. Writes ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s
+    curves and the baselines'), every descriptor's distance matrix (``out/distances/NAME.npy``,
+    rows and columns in the report's ``model_names`` order) and the codebook,
+    ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features
+    and the codebook come back from the on-disk cache (its "seconds" are then the read's), and
+    each Ω's statistics from ``out/retrieval.partial.jsonl``, written as they come (removed once
+    the report is written)."""
     import json
     import time
     from pathlib import Path
@@ -245,7 +248,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     t0 = time.perf_counter()
     directions = viewpoints()
     # Checked before the views are made: a bad solid angle should not cost the whole run.
-    omega_values = distinguishable_omegas(directions, *(() if omegas is None else (tuple(omegas),)))
+    omega_values = distinguishable_omegas(directions, tuple(omegas))
     coll = psb(psb_root, split)
     if limit:
         coll = Collection(coll.name, coll.models[:limit], coll.missing)
@@ -361,8 +364,9 @@ def _has_distances(out_dir, name: str, n: int) -> bool:
 def _keep_only_distances(out_dir, names: set[str]) -> None:
     """Remove from ``out_dir/distances`` what is not one of these descriptors' matrices (another
     run's, or a write a kill cut short)."""
+    kept = {f"{name}.npy" for name in names}
     for path in (out_dir / "distances").iterdir():
-        if path.name not in {f"{name}.npy" for name in names}:
+        if path.name not in kept:
             path.unlink()
 
 
@@ -422,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
         report = run(args.psb, args.split, args.out, n_words=args.words, method=args.method,
                      descriptor=args.descriptor, codebook_path=args.codebook, workers=args.workers,
                      limit=args.limit, codebook_features=args.codebook_features, prior=args.prior,
-                     omegas=None if args.omegas is None else tuple(k * np.pi for k in args.omegas))
+                     omegas=PAPER_OMEGAS if args.omegas is None else tuple(k * np.pi for k in args.omegas))
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
