@@ -463,10 +463,9 @@ class CapIndex:
     10,000 models × 60 caps × 1500 words a 75-word Cap takes 5 ms and a 200-word one 9 ms,
     against the scan's 20 ms (``benchmarks/bench_matching.py``). A Cap of more than half the
     words is counted through the words it lacks instead, so no match reads more than half the
-    columns (those of words some cap holds). Building the
-    index costs a bit transposition of the store (0.15 s per 1000 models × 60 caps × 1500
-    words); it takes the store's memory (the bits, rounded up to 64 caps) and keeps no
-    reference to the CapSets it was built from.
+    columns (those of words some cap holds). Building the index costs a bit transposition of
+    the store (0.15 s per 1000 models × 60 caps × 1500 words); it takes the store's memory (the
+    bits, rounded up to 64 caps) and keeps no reference to the CapSets it was built from.
 
     capsets: (n_models, n_caps, w) uint64; sizes: optional cardinality(capsets), checked in full
     (the index counts them anyway; a wrong count would give wrong distances).

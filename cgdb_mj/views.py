@@ -740,11 +740,7 @@ class DepthRenderer:
         """Database views (n, H, W) float32 m from ``directions`` (n, 3) (default the 60
         :func:`viewpoints`, in their order: poses :func:`object_view_poses`), at the database
         distance of the renderer's ``ViewParams``."""
-        poses = view_poses(self.center, self.radius, self.params, directions)
-        out = np.empty((len(poses), self.params.height, self.params.width), dtype=np.float32)
-        for i, T in enumerate(poses):
-            self.render(T, out=out[i])
-        return out
+        return np.stack(list(self.iter_views(directions)))
 
     def close(self) -> None:
         """Free the GL resources (idempotent; safe on a renderer whose __init__ raised)."""
