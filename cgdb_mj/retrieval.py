@@ -218,8 +218,8 @@ _STATISTICS_VERSION = 2
 
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
         descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
-        limit: int | None = None, seed: int = 0, codebook_features: int | None = None,
-        prior: float = DEFAULT_PRIOR, omegas: tuple[float, ...] = PAPER_OMEGAS) -> dict:
+        scheduler: str | None = None, limit: int | None = None, seed: int = 0,
+        codebook_features: int | None = None, prior: float = DEFAULT_PRIOR, omegas: tuple[float, ...] = PAPER_OMEGAS) -> dict:
     """The paper's Fig. 2 on a PSB split: CapSet_Ω at the ``omegas`` (nominal solid angles in sr,
     made distinguishable by ``descriptors.distinguishable_omegas``; the paper's five by default),
     each with eq. (3)'s Jaccard distance and with the Jaccard ``prior``, and the baselines 3D
@@ -229,7 +229,8 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features
     and the codebook come back from the on-disk cache (its "seconds" are then the read's), and
     each Ω's statistics from ``out/retrieval.partial.jsonl``, written as they come (removed once
-    the report is written)."""
+    the report is written). The models' views, features and baselines are computed by ``workers``
+    local processes, or by the Dask distributed cluster at ``scheduler`` (``parallel.executor``)."""
     import json
     import time
     from pathlib import Path
@@ -253,7 +254,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     if limit:
         coll = Collection(coll.name, coll.models[:limit], coll.missing)
     views, sift = ViewParams(), SiftParams()
-    submit, as_completed, close = executor(workers)
+    submit, as_completed, close = executor(workers, scheduler)
     try:
         futures = {submit(model_descriptors, spec, views, sift): i for i, spec in enumerate(coll)}
         results = [None] * len(coll)
@@ -420,12 +421,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--omegas", type=float, nargs="+", default=None, metavar="K",
                     help="the CapSets' solid angles in multiples of π (default: the paper's 0 1/3 1 2 4)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--scheduler", default=None, help="a Dask distributed scheduler address, instead of local processes")
     ap.add_argument("--limit", type=int, default=None, help="only the first N models")
     args = ap.parse_args(argv)
     try:
         report = run(args.psb, args.split, args.out, n_words=args.words, method=args.method,
                      descriptor=args.descriptor, codebook_path=args.codebook, workers=args.workers,
-                     limit=args.limit, codebook_features=args.codebook_features, prior=args.prior,
+                     scheduler=args.scheduler, limit=args.limit, codebook_features=args.codebook_features, prior=args.prior,
                      omegas=PAPER_OMEGAS if args.omegas is None else tuple(k * np.pi for k in args.omegas))
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -136,6 +136,21 @@ def test_the_benchmark_takes_other_solid_angles_and_refuses_impossible_ones(tmp_
 
 
 @needs_psb
+def test_the_benchmark_runs_on_a_dask_cluster_as_on_local_processes(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from cgdb_mj import retrieval
+
+    kw = dict(n_words=30, method="kmeans", limit=8, prior=0.0, omegas=(0.0, np.pi))
+    local = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "local"), workers=1, **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "dask"), scheduler=cluster.scheduler_address, **kw)
+    assert dask["model_names"] == local["model_names"]
+    for name in [d["descriptor"] for d in local["descriptors"]]:
+        assert np.array_equal(np.load(tmp_path / "dask" / "distances" / f"{name}.npy"),
+                              np.load(tmp_path / "local" / "distances" / f"{name}.npy"))
+
+
+@needs_psb
 def test_a_killed_benchmark_resumes_after_the_solid_angles_it_finished(tmp_path, monkeypatch):
     from cgdb_mj import retrieval
 
