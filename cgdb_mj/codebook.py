@@ -122,8 +122,6 @@ class Codebook:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Codebook:
         """A codebook written by `save`; an .npz with only ``words`` (k, 128) is taken as raw-SIFT words."""
-        import json
-
         if not os.path.isfile(path):
             raise CgdbInputError(f"codebook file {path} does not exist")
         with np.load(path) as z:
@@ -158,6 +156,8 @@ class Codebook:
             raise CgdbInputError(
                 f"offsets must be a 1-D integer array of n_views + 1 row offsets, got {offsets.dtype} {offsets.shape}"
             )
+        # Signed, so that falling offsets show as negative counts rather than wrapping round.
+        offsets = offsets.astype(np.int64)
         counts = np.diff(offsets)
         if offsets[0] != 0 or offsets[-1] != len(x) or (counts < 0).any():
             raise CgdbInputError(

@@ -110,8 +110,9 @@ def cardinality(packed: np.ndarray) -> np.ndarray:
 
 def _check_packed(x: np.ndarray, what: str) -> np.ndarray:
     x = np.asarray(x)
-    if x.dtype != np.uint64 or x.ndim < 1:
-        raise CgdbInputError(f"{what} have dtype {x.dtype} and shape {x.shape}: give (..., w) uint64 from pack_bags")
+    if x.dtype != np.uint64 or x.ndim < 1 or x.shape[-1] < 1:
+        raise CgdbInputError(
+            f"{what}: dtype {x.dtype} and shape {x.shape}; give (..., w) uint64 from pack_bags, w >= 1")
     return x
 
 
@@ -175,7 +176,9 @@ def cap(packed_bags: np.ndarray, directions: np.ndarray, v: int | np.ndarray, om
     if p.ndim < 2 or p.shape[-2] != len(d):
         raise CgdbInputError(f"packed bags have shape {p.shape} for {len(d)} view directions: give (..., n_views, w)")
     if np.ndim(v) == 0:
-        i = operator.index(v)
+        if not isinstance(v, (int, np.integer)):
+            raise CgdbInputError(f"view {v!r}: give a view index (int) or a (3,) direction")
+        i = int(v)
         if not 0 <= i < len(d):
             raise CgdbInputError(f"view {v} does not exist: give an index in [0, {len(d)})")
         centre = d[i]
@@ -375,7 +378,8 @@ def _best_similarities(
     return out
 
 
-def _check_k(k: int) -> int:
+def check_k(k: int) -> int:
+    """k as an int, or CgdbInputError unless it asks for at least one model."""
     k = operator.index(k)
     if k < 1:
         raise CgdbInputError(f"k={k}: ask for at least one model")
@@ -436,7 +440,7 @@ def match(
         raise CgdbInputError(
             f"cap {c.shape} and CapSets {m.shape}: give a (w,) cap and (n_models, n_caps, w) CapSets of the same w"
         )
-    k, prior = _check_k(k), check_prior(prior)
+    k, prior = check_k(k), check_prior(prior)
     n_models, n_caps, w = m.shape
     k = min(k, n_models)
     if sizes is not None:
@@ -519,7 +523,7 @@ class CapIndex:
         n_models, n_caps, w = self.shape
         if c.shape != (w,):
             raise CgdbInputError(f"cap {c.shape}: give a ({w},) uint64 cap, as the CapSets' caps")
-        k, prior = _check_k(k), check_prior(prior)
+        k, prior = check_k(k), check_prior(prior)
         k = min(k, n_models)
         in_cap = unpack_bags(c, WORD_BITS * w).astype(bool)
         c_size = int(in_cap.sum())

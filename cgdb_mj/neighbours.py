@@ -33,7 +33,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from cgdb_mj.codebook import Codebook
 from cgdb_mj.database import Database
-from cgdb_mj.descriptors import check_omega, pack_bags, unit_directions
+from cgdb_mj.descriptors import check_k, check_omega, pack_bags, unit_directions
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import SiftParams, views_features
 from cgdb_mj.views import SensorViews, depth_range
@@ -149,6 +149,7 @@ def nearest_models(
     model itself, for a leave-one-out test). The store's codebook and CapSets are read once per
     `Database` and kept in memory.
     """
+    k = check_k(k)
     views = db.config.views
     gray = np.asarray(sensor.gray)
     same_geometry = (

@@ -33,8 +33,13 @@ from cgdb_mj.descriptors import PAPER_OMEGAS
 
 if TYPE_CHECKING:
     from cgdb_mj.codebook import Codebook
+    from cgdb_mj.collections import ModelSpec
+    from cgdb_mj.features import SiftParams
+    from cgdb_mj.views import ViewParams
 
 RECALL_LEVELS = np.arange(1, 21) / 20.0
+# Bump when zernike_descriptor or d2_histogram change what they give for the same mesh (cache key).
+_BASELINES_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -67,23 +72,42 @@ def rank_order(distances: np.ndarray, seed: int = 0) -> np.ndarray:
     """(n, n-1) indices of the other models by increasing distance for every query (row), the
     query itself left out; ties broken by a seeded random permutation, so that a descriptor
     that cannot tell models apart is not credited with the input order."""
-    n = len(distances)
+    d = _check_distances(distances)
+    n = len(d)
     perm = np.random.default_rng(seed).permutation(n)
-    d = np.asarray(distances, dtype=float)[:, perm].copy()
+    d = d[:, perm]
     d[np.arange(n), np.argsort(perm)] = np.inf
     order = np.argsort(d, axis=1, kind="stable")[:, : n - 1]
     return perm[order]
 
 
+def _check_distances(distances: np.ndarray) -> np.ndarray:
+    """``distances`` as a float (n, n) array, or CgdbInputError unless square, n >= 2, and finite
+    (the query's own distance is set to inf to leave it out of its ranking)."""
+    from cgdb_mj.errors import CgdbInputError
+
+    d = np.array(distances, dtype=float)
+    if d.ndim != 2 or d.shape[0] != d.shape[1] or len(d) < 2:
+        raise CgdbInputError(f"distances must be a square (n, n) matrix with n >= 2, got shape {d.shape}")
+    if not np.isfinite(d).all():
+        raise CgdbInputError(f"distances hold {int((~np.isfinite(d)).sum())} non-finite values")
+    return d
+
+
 def psb_statistics(distances: np.ndarray, labels: list[str] | np.ndarray, seed: int = 0) -> RetrievalStats:
     """The PSB statistics of a (n, n) distance matrix between models with class ``labels`` (n,)."""
+    from cgdb_mj.errors import CgdbInputError
+
     labels = np.asarray(labels)
     n = len(labels)
+    distances = _check_distances(distances)
     if distances.shape != (n, n):
-        raise ValueError(f"distances must be ({n}, {n}), got {distances.shape}")
+        raise CgdbInputError(f"distances must be ({n}, {n}) for {n} labels, got {distances.shape}")
     _, cls, counts = np.unique(labels, return_inverse=True, return_counts=True)
     relevant_count = counts[cls] - 1
     queries = np.flatnonzero(relevant_count > 0)
+    if len(queries) == 0:
+        raise CgdbInputError(f"no query: none of the {n} models has another model of its class")
     order = rank_order(distances, seed)[queries]
     hit = cls[order] == cls[queries][:, None]  # (q, n-1)
     R = relevant_count[queries]
@@ -140,9 +164,11 @@ def psb_statistics(distances: np.ndarray, labels: list[str] | np.ndarray, seed: 
 # The retrieval benchmark: python -m cgdb_mj.retrieval
 
 
-def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
+def model_descriptors(spec: ModelSpec, views: ViewParams, sift: SiftParams, zernike_grid: int = 64) -> dict:
     """What retrieval needs of one PSB model (runs in a worker): SIFT features of its 60 views and
-    of its 6 bounding-box-face views (uint8, CSR), its 3D Zernike invariants and its D2 histogram.
+    of its 6 bounding-box-face views (uint8, CSR), its 3D Zernike invariants and its D2 histogram
+    (all cached on disk, keyed by the repaired mesh's content), or its name and the error that
+    stopped it.
 
     Views need the model at the database's geometry (repaired, unit scale), looking at a centre of
     mass; a benchmark over a split it has never seen cannot wait for coacd, so the centre of mass
@@ -151,6 +177,7 @@ def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
     """
     import trimesh
 
+    from cgdb_mj import cache
     from cgdb_mj.errors import CgdbInputError
     from cgdb_mj.features import object_features
     from cgdb_mj.objects import ObjectModel, repair_mesh
@@ -166,13 +193,18 @@ def model_descriptors(spec, views, sift, zernike_grid: int = 64) -> dict:
         obj = ObjectModel.from_parts(mesh, ((hull.vertices, hull.faces),), spec.name)
         desc, off = object_features(obj, views, sift)
         fdesc, foff = object_features(obj, views, sift, directions=face_directions(mesh))
-        zd = zernike_descriptor(mesh, grid=zernike_grid)
-        d2 = d2_histogram(mesh)
+        key = cache.content_key(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64),
+                                zernike_grid, _BASELINES_VERSION)
+        baselines = cache.load_arrays("baselines", key)
+        if baselines is None:
+            # As long as the views to compute (0.5 s per model at grid 64): a resumed run reads them.
+            baselines = {"zernike": zernike_descriptor(mesh, grid=zernike_grid), "d2": d2_histogram(mesh)}
+            cache.store_arrays("baselines", key, baselines)
     except CgdbInputError as exc:
         return {"name": spec.name, "error": str(exc)}
     return {"name": spec.name, "descriptors": np.asarray(desc, np.uint8), "offsets": np.asarray(off),
-            "face_descriptors": np.asarray(fdesc, np.uint8), "face_offsets": np.asarray(foff), "zernike": zd,
-            "d2": d2}
+            "face_descriptors": np.asarray(fdesc, np.uint8), "face_offsets": np.asarray(foff),
+            "zernike": baselines["zernike"], "d2": baselines["d2"]}
 
 
 def capset_distance_matrices(capsets: np.ndarray, n_words: int, priors: tuple[float, ...] = (0.0,),
@@ -219,18 +251,21 @@ _STATISTICS_VERSION = 2
 def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
         descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
         scheduler: str | None = None, limit: int | None = None, seed: int = 0,
-        codebook_features: int | None = None, prior: float = DEFAULT_PRIOR, omegas: tuple[float, ...] = PAPER_OMEGAS) -> dict:
+        codebook_features: int | None = None, prior: float = DEFAULT_PRIOR,
+        omegas: tuple[float, ...] = PAPER_OMEGAS) -> dict:
     """The paper's Fig. 2 on a PSB split: CapSet_Ω at the ``omegas`` (nominal solid angles in sr,
     made distinguishable by ``descriptors.distinguishable_omegas``; the paper's five by default),
     each with eq. (3)'s Jaccard distance and with the Jaccard ``prior``, and the baselines 3D
     Zernike and D2, leave-one-out. Writes ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s
     curves and the baselines'), every descriptor's distance matrix (``out/distances/NAME.npy``,
     rows and columns in the report's ``model_names`` order) and the codebook,
-    ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features
-    and the codebook come back from the on-disk cache (its "seconds" are then the read's), and
-    each Ω's statistics from ``out/retrieval.partial.jsonl``, written as they come (removed once
-    the report is written). The models' views, features and baselines are computed by ``workers``
-    local processes, or by the Dask distributed cluster at ``scheduler`` (``parallel.executor``)."""
+    ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features,
+    their baselines and the codebook come back from the on-disk cache (the codebook's "seconds"
+    are then the read's), and each Ω's statistics from ``out/retrieval.partial.jsonl``, written
+    as they come (removed once the report is written). The models' views, features and baselines
+    are computed by ``workers`` local processes, or by the Dask distributed cluster at
+    ``scheduler`` (``parallel.executor``)."""
+    import itertools
     import json
     import time
     from pathlib import Path
@@ -241,6 +276,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     from cgdb_mj.codebook import build_codebook
     from cgdb_mj.collections import Collection, psb
     from cgdb_mj.descriptors import caps, distinguishable_omegas, pack_bags
+    from cgdb_mj.errors import CgdbInputError
     from cgdb_mj.features import SiftParams
     from cgdb_mj.parallel import executor
     from cgdb_mj.views import ViewParams, viewpoints
@@ -250,8 +286,16 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     directions = viewpoints()
     # Checked before the views are made: a bad solid angle should not cost the whole run.
     omega_values = distinguishable_omegas(directions, tuple(omegas))
+    priors = (0.0, prior) if prior else (0.0,)
+    names_by_omega = [_capset_names(omega, priors) for omega in omega_values]
+    for (omega, names), (other, others) in itertools.combinations(zip(omega_values, names_by_omega), 2):
+        if names[0] == others[0]:
+            raise CgdbInputError(f"solid angles {omega / np.pi:.6g}π and {other / np.pi:.6g}π would both be "
+                                 f"reported as {names[0]}: give solid angles further apart")
+    if limit is not None and limit < 1:
+        raise CgdbInputError(f"limit={limit}: give at least 1 model")
     coll = psb(psb_root, split)
-    if limit:
+    if limit is not None:
         coll = Collection(coll.name, coll.models[:limit], coll.missing)
     views, sift = ViewParams(), SiftParams()
     submit, as_completed, close = executor(workers, scheduler)
@@ -264,6 +308,9 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         close()
     failed = {r["name"]: r["error"] for r in results if "error" in r}
     results = [r for r in results if "error" not in r]
+    if len(results) < 2:
+        raise CgdbInputError(f"{len(results)} of {len(coll)} models could be described; failures: "
+                             + "; ".join(f"{k}: {v}" for k, v in list(failed.items())[:3]))
     labels = [coll[r["name"]].labels[0] for r in results]
     t_views = time.perf_counter() - t0
 
@@ -281,16 +328,15 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     bags = np.stack([pack_bags(codebook.bags(r["descriptors"].astype(np.float32), r["offsets"])) for r in results])
 
     descriptors = []
-    priors = (0.0, prior) if prior else (0.0,)
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     # Each Ω's statistics are written as they come, so that a killed run resumes after them.
     partial = out_dir / "retrieval.partial.jsonl"
     run_key = content_key(bags, np.array(labels), seed, priors, _STATISTICS_VERSION)
     done = _finished_descriptors(partial, run_key)
-    for omega in tqdm(omega_values, desc="CapSet_Ω", unit="Ω"):
-        names = [f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "") for p in priors]
-        if all(name in done and _has_distances(out_dir, name, len(bags)) for name in names):
+    for omega, names in tqdm(list(zip(omega_values, names_by_omega)), desc="CapSet_Ω", unit="Ω"):
+        if all(name in done and done[name]["omega"] == float(omega) and _has_distances(out_dir, name, len(bags))
+               for name in names):
             descriptors += [done[name] for name in names]
             continue
         t = time.perf_counter()
@@ -337,6 +383,11 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
                           title=f"PSB {split}: {len(results)} models")
     return report
+
+
+def _capset_names(omega: float, priors: tuple[float, ...]) -> list[str]:
+    """The report's names of CapSet_Ω scored with each prior, e.g. CapSet_1pi, CapSet_1pi_prior40."""
+    return [f"CapSet_{omega / np.pi:.3g}pi" + (f"_prior{p:g}" if p else "") for p in priors]
 
 
 def _save_distances(out_dir, name: str, distances: np.ndarray) -> None:
@@ -397,6 +448,7 @@ def _finished_descriptors(path, key: str) -> dict[str, dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m cgdb_mj.retrieval``: runs :func:`run` and prints its table; 2 on bad input."""
     import argparse
     import sys
 

@@ -61,6 +61,8 @@ from cgdb_mj.descriptors import unit_directions
 from cgdb_mj.errors import CgdbInputError
 
 if TYPE_CHECKING:  # importing this module must not start MuJoCo or a GL context
+    import trimesh
+
     from cgdb_mj.objects import ObjectModel
 
 __all__ = [
@@ -156,7 +158,7 @@ def viewpoints() -> np.ndarray:
     return out
 
 
-def face_directions(mesh) -> np.ndarray:
+def face_directions(mesh: trimesh.Trimesh) -> np.ndarray:
     """(6, 3) unit view directions perpendicular to the faces of the mesh's oriented bounding box
     (+a1, -a1, +a2, -a2, +a3, -a3 for its axes a1..a3), object frame: the paper's codebook views
     and its six test views."""
@@ -217,11 +219,20 @@ def view_poses(
 ) -> np.ndarray:
     """Database camera poses T_object_camera (n, 4, 4): one per direction (default the 60
     :func:`viewpoints`), at :func:`view_distance` from ``center`` (3,) along it, looking at ``center``."""
-    dirs = viewpoints() if directions is None else np.atleast_2d(np.asarray(directions, dtype=float))
-    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-    c = np.asarray(center, dtype=float)
+    dirs = viewpoints() if directions is None else unit_directions(np.atleast_2d(directions))
+    c = _check_sphere(center, radius, "view_poses")
     d = view_distance(radius, params)
     return np.stack([look_at(c + d * v, c) for v in dirs])
+
+
+def _check_sphere(center: np.ndarray, radius: float, what: str) -> np.ndarray:
+    """A bounding sphere's centre as (3,) float64, or CgdbInputError unless it is finite and the
+    radius (m) finite and positive."""
+    c = np.asarray(center, dtype=float)
+    if c.shape != (3,) or not np.isfinite(c).all() or not (math.isfinite(radius) and radius > 0):
+        raise CgdbInputError(f"{what}: need a finite centre (3,) and a finite radius > 0 (m), got centre "
+                             f"{c.tolist()} and radius {radius}")
+    return c
 
 
 def object_view_poses(obj: ObjectModel, params: ViewParams = ViewParams()) -> np.ndarray:
@@ -244,6 +255,11 @@ def depth_to_gray(depth: np.ndarray, near: float, far: float) -> np.ndarray:
     return np.where(valid, np.clip(np.rint(g), 1, 255), 0).astype(np.uint8)
 
 
+def _pixels_to_camera(u: np.ndarray, v: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame points (..., 3) m of pixels (column u, row v) at depths z (m), pinhole ``K``."""
+    return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=-1)
+
+
 def backproject(depth: np.ndarray, K: np.ndarray, T_frame_camera: np.ndarray | None = None) -> np.ndarray:
     """Points (n, 3) metres of the valid pixels of ``depth`` (H, W) (row-major pixel order), in the
     frame of ``T_frame_camera`` (4, 4) (the camera frame when None), through intrinsics ``K`` (3, 3)."""
@@ -251,8 +267,7 @@ def backproject(depth: np.ndarray, K: np.ndarray, T_frame_camera: np.ndarray | N
     if z.ndim != 2:
         raise CgdbInputError(f"backproject: depth must be (H, W), got shape {z.shape}")
     v, u = np.nonzero(np.isfinite(z) & (z > 0))
-    zz = z[v, u]
-    pts = np.stack([(u - K[0, 2]) * zz / K[0, 0], (v - K[1, 2]) * zz / K[1, 1], zz], axis=1)
+    pts = _pixels_to_camera(u, v, z[v, u], K)
     if T_frame_camera is None:
         return pts
     T = np.asarray(T_frame_camera, dtype=float)
@@ -311,7 +326,7 @@ def splat_footprints(
     zz = np.where(valid, z, np.nan)
     h, w = z.shape
     v, u = np.mgrid[0:h, 0:w]
-    cam = np.stack([(u - K[0, 2]) * zz / K[0, 0], (v - K[1, 2]) * zz / K[1, 1], zz], axis=-1)
+    cam = _pixels_to_camera(u, v, zz, K)
     T, Tt = np.asarray(T_frame_camera, dtype=float), np.asarray(T_frame_target, dtype=float)
     tgt = (cam @ T[:3, :3].T + T[:3, 3] - Tt[:3, 3]) @ Tt[:3, :3]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -429,6 +444,8 @@ def normalize_sensor_views(
     """
     Ts = np.asarray(T_frame_cameras, dtype=float).reshape(-1, 4, 4)
     depths = [np.asarray(d) for d in depths]
+    if not depths:
+        raise CgdbInputError("normalize_sensor_views: no depth images: give at least one")
     if any(d.ndim != 2 for d in depths):
         raise CgdbInputError("normalize_sensor_views: depths must be k images (H, W): pass a (k, H, W) array or a list")
     if len(depths) != len(Ts):
@@ -440,9 +457,10 @@ def normalize_sensor_views(
         raise CgdbInputError("normalize_sensor_views: the depth images have fewer than 3 valid pixels")
     if center is None or radius is None:
         c_est, r_est = sensed_bounding_sphere(pts, Ts[:, :3, 3])
-        center = c_est if center is None else np.asarray(center, dtype=float)
-        radius = r_est if radius is None else float(radius)
-    center = np.asarray(center, dtype=float)
+        center = c_est if center is None else center
+        radius = r_est if radius is None else radius
+    radius = float(radius)
+    center = _check_sphere(center, radius, "normalize_sensor_views")
     Kv = params.K
     dist = view_distance(radius, params)
     out_T, out_depth = [], []
@@ -671,23 +689,27 @@ class DepthRenderer:
         except (ImportError, RuntimeError, OSError) as exc:
             msg = f"cannot create a {self.backend} OpenGL context ({exc}): {_INSTALL_HINT}"
             raise RendererUnavailable(msg) from exc
-        self._con = mujoco.MjrContext(self._model, mujoco.mjtFontScale.mjFONTSCALE_50)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
-        # MuJoCo's own reading of the depth buffer (reversed: 1 at near, 0 at far), as mujoco.Renderer's.
-        self._con.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
-        self._scene = mujoco.MjvScene(self._model, maxgeom=8)
-        for flag in ("SHADOW", "REFLECTION", "SKYBOX", "HAZE", "FOG", "CULL_FACE", "POST_PROCESSING"):
-            self._scene.flags[getattr(mujoco.mjtRndFlag, f"mjRND_{flag}")] = False
-        # Segmentation mode: flat colours, no lighting or textures, which depth does not need.
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
-        mujoco.mjv_updateScene(
-            self._model, data, mujoco.MjvOption(), None, mujoco.MjvCamera(), mujoco.mjtCatBit.mjCAT_ALL, self._scene
-        )
-        self._rect = mujoco.MjrRect(0, 0, params.width, params.height)
-        self._buf = np.empty((params.height, params.width), dtype=np.float32)
-        from OpenGL import GL
+        try:
+            self._con = mujoco.MjrContext(self._model, mujoco.mjtFontScale.mjFONTSCALE_50)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+            # MuJoCo's own reading of the depth buffer (reversed: 1 at near, 0 at far), as mujoco.Renderer's.
+            self._con.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+            self._scene = mujoco.MjvScene(self._model, maxgeom=8)
+            for flag in ("SHADOW", "REFLECTION", "SKYBOX", "HAZE", "FOG", "CULL_FACE", "POST_PROCESSING"):
+                self._scene.flags[getattr(mujoco.mjtRndFlag, f"mjRND_{flag}")] = False
+            # Segmentation mode: flat colours, no lighting or textures, which depth does not need.
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+            mujoco.mjv_updateScene(
+                self._model, data, mujoco.MjvOption(), None, mujoco.MjvCamera(), mujoco.mjtCatBit.mjCAT_ALL, self._scene
+            )
+            self._rect = mujoco.MjrRect(0, 0, params.width, params.height)
+            self._buf = np.empty((params.height, params.width), dtype=np.float32)
+            from OpenGL import GL
 
-        self.gl_renderer = GL.glGetString(GL.GL_RENDERER).decode(errors="replace")
+            self.gl_renderer = GL.glGetString(GL.GL_RENDERER).decode(errors="replace")
+        except BaseException:
+            self.close()  # the GL context now, not whenever the garbage collector gets to it
+            raise
 
     def render(self, T_object_camera: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray:
         """Depth image (H, W) float32 metres (background 0) from camera pose ``T_object_camera``

@@ -203,6 +203,8 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise CgdbInputError(f"points must be (p, 3), got shape {p.shape}")
+    if not np.isfinite(p).all():
+        raise CgdbInputError("points must be finite: some are NaN or infinite")
     if len(p) and np.einsum("ij,ij->i", p, p).max() > 1.0 + 1e-9:
         raise CgdbInputError(
             "points must lie in the unit ball: normalise them first (normalize_to_unit_ball)"
@@ -371,6 +373,8 @@ def normalize_to_unit_ball(centres: np.ndarray) -> tuple[np.ndarray, float]:
     c = np.asarray(centres, dtype=np.float64)
     if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0:
         raise CgdbInputError(f"centres must be a non-empty (p, 3) array, got shape {c.shape}")
+    if not np.isfinite(c).all():
+        raise CgdbInputError("centres must be finite: some are NaN or infinite")
     d = c - c.mean(axis=0)
     r2 = np.einsum("ij,ij->i", d, d)
     scale = 2.0 * math.sqrt(r2.mean())

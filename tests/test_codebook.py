@@ -134,23 +134,30 @@ def test_kmeans_codebook_is_seeded_and_finds_the_centres():
         build_codebook(x, 16, method="som")
 
 
-def test_codebooks_are_cached_by_the_features_content_and_every_argument():
-    from cgdb_mj import cache
+def test_codebooks_are_cached_by_the_features_content_and_every_argument(monkeypatch, tmp_path):
+    from cgdb_mj import codebook
 
+    monkeypatch.setenv("CGDB_MJ_CACHE", str(tmp_path))  # an empty cache: the first build of each is a build
+    builds = []
+    for name in ("build_codebook_kmeans", "build_codebook_ap"):
+        real = getattr(codebook, name)
+        monkeypatch.setattr(codebook, name, lambda *a, _real=real, **kw: builds.append(1) or _real(*a, **kw))
     rng = np.random.default_rng(12)
     x, _ = blobs(rng, 8, 30, 128, 100.0, 3.0)
     x = np.abs(x)  # SIFT-like: non-negative
     built = build_codebook(x, 8, method="kmeans", seed=1)
-    entries = sorted((cache.cache_dir() / "codebook").glob("*.npz"))
     again = build_codebook(x, 8, method="kmeans", seed=1)
-    assert sorted((cache.cache_dir() / "codebook").glob("*.npz")) == entries  # read, not built again
+    assert len(builds) == 1  # read, not built again
     np.testing.assert_array_equal(again.words, built.words)
     assert (again.method, again.descriptor, dict(again.params)) == (built.method, built.descriptor, dict(built.params))
     fresh = build_codebook(x, 8, method="kmeans", seed=1, use_cache=False)
     np.testing.assert_array_equal(fresh.words, built.words)
-    build_codebook(x, 8, method="kmeans", seed=2)
-    build_codebook(x[:-1], 8, method="kmeans", seed=1)
-    assert len(list((cache.cache_dir() / "codebook").glob("*.npz"))) == len(entries) + 2
+    assert len(builds) == 2
+    variants = [(x, 8, "kmeans", 2, "rootsift"), (x[:-1], 8, "kmeans", 1, "rootsift"), (x, 9, "kmeans", 1, "rootsift"),
+                (x, 8, "kmeans", 1, "sift"), (x, 8, "affinity_propagation", 1, "rootsift")]
+    for features, words, method, seed, descriptor in variants + variants:
+        build_codebook(features, words, method=method, seed=seed, descriptor=descriptor)
+    assert len(builds) == 2 + len(variants)  # each built once, then read
 
 
 def test_quantize_returns_the_nearest_word():
@@ -223,6 +230,10 @@ def test_codebook_rejects_bad_words_and_descriptors():
         cb.quantize(np.zeros((5, 127)))
     with pytest.raises(CgdbInputError, match="n_words"):
         build_codebook_kmeans(np.zeros((5, 128)), 6)
+    # Falling offsets are refused in any integer type (unsigned ones would wrap round in np.diff).
+    for dtype in (np.int64, np.uint32, np.uint64):
+        with pytest.raises(CgdbInputError, match="must rise"):
+            cb.bags(np.zeros((3, 128)), np.array([0, 2, 1, 3], dtype=dtype))
 
 
 def test_ap_codebook_is_deterministic_for_a_seed():

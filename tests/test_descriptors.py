@@ -237,6 +237,10 @@ def test_match_with_an_empty_cap_and_bad_input():
         match(empty[:-1], store, 3)
     with pytest.raises(CgdbInputError, match="k=0"):
         match(empty, store, 0)
+    with pytest.raises(CgdbInputError, match="w >= 1"):
+        cardinality(np.zeros((3, 0), np.uint64))
+    with pytest.raises(CgdbInputError, match="view index"):
+        cap(store[0], VIEWS, 1.0, np.pi)
     with pytest.raises(CgdbInputError, match="sizes"):
         match(empty, store, 3, sizes=np.zeros((20, 59), int))
     with pytest.raises(CgdbInputError, match="same Ω"):

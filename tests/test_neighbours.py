@@ -125,6 +125,8 @@ def test_nearest_models_rejects_other_view_geometry_and_unknown_models(db):
     with pytest.raises(CgdbInputError, match="solid angle"):
         nearest_models(db, sensor, omega=20.0)
     assert "025_mug" not in nearest_models(db, sensor, k=3, exclude="025_mug").names
+    with pytest.raises(CgdbInputError, match="k=0"):
+        nearest_models(db, sensor, k=0, exclude="025_mug")
     obj = db.object_model("025_mug", 1.0)
     for bad in (np.zeros((1, 3)), np.zeros((0, 3))):
         with pytest.raises(CgdbInputError, match="non-zero"):

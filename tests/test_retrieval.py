@@ -110,9 +110,11 @@ def test_the_benchmark_cli_on_a_psb_subset_writes_its_report_and_reuses_its_code
     assert (first / "retrieval.png").stat().st_size > 0
     # A second run given the first run's codebook scores every descriptor the same.
     again = tmp_path / "again"
-    cmd = base + ["--out", str(again), "--codebook", str(first / "codebook.npz")]
+    # --words differs: only the given codebook can give the first run's words.
+    cmd = base + ["--out", str(again), "--codebook", str(first / "codebook.npz"), "--words", "20"]
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     second = json.loads((again / "retrieval.json").read_text())
+    assert second["codebook"]["words"] == report["codebook"]["words"] and second["codebook"]["given"]
     assert [d["nearest_neighbor"] for d in second["descriptors"]] == [d["nearest_neighbor"] for d in report["descriptors"]]
     bad = subprocess.run(base + ["--out", str(again), "--codebook", str(tmp_path / "none.npz")],
                          capture_output=True, text=True)
@@ -136,12 +138,14 @@ def test_the_benchmark_takes_other_solid_angles_and_refuses_impossible_ones(tmp_
 
 
 @needs_psb
-def test_the_benchmark_runs_on_a_dask_cluster_as_on_local_processes(tmp_path):
+def test_the_benchmark_runs_on_a_dask_cluster_as_on_local_processes(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     from cgdb_mj import retrieval
 
     kw = dict(n_words=30, method="kmeans", limit=8, prior=0.0, omegas=(0.0, np.pi))
     local = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "local"), workers=1, **kw)
+    # An empty cache for the cluster's workers: they render and describe every model themselves.
+    monkeypatch.setenv("CGDB_MJ_CACHE", str(tmp_path / "cache"))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         dask = retrieval.run(str(PSB_ROOT), "train", str(tmp_path / "dask"), scheduler=cluster.scheduler_address, **kw)
     assert dask["model_names"] == local["model_names"]
@@ -199,3 +203,47 @@ def test_resuming_keeps_only_this_runs_whole_lines(tmp_path):
     partial.write_text(f"{mine}\n{other}\n" + '{"key": "K", "ent')  # the last line cut short by a kill
     assert _finished_descriptors(partial, "K") == {"CapSet_0pi": {"descriptor": "CapSet_0pi", "nearest_neighbor": 0.5}}
     assert partial.read_text() == mine + "\n"  # the next append starts a line of its own
+
+
+def test_statistics_refuse_what_they_cannot_rank():
+    from cgdb_mj.errors import CgdbInputError
+
+    d = [[0.0, 1.0, 2.0], [1.0, 0.0, 1.5], [2.0, 1.5, 0.0]]
+    assert psb_statistics(d, ["a", "a", "b"]).nearest_neighbor == 1.0  # a nested list is a matrix too
+    bad = np.array(d)
+    bad[0, 2] = np.nan
+    with pytest.raises(CgdbInputError, match="non-finite"):
+        psb_statistics(bad, ["a", "a", "b"])
+    with pytest.raises(CgdbInputError, match="no query"):
+        psb_statistics(d, ["a", "b", "c"])
+    with pytest.raises(CgdbInputError, match=r"\(3, 3\)"):
+        psb_statistics(np.zeros((3, 3)), ["a", "a"])
+
+
+def test_the_benchmark_refuses_solid_angles_it_would_report_under_one_name_and_an_empty_limit(tmp_path):
+    from cgdb_mj import retrieval
+    from cgdb_mj.errors import CgdbInputError
+    from cgdb_mj.views import viewpoints
+
+    # Caps of 10 views and of 12 (a ring of views 0.6514π away), both CapSet_0.651pi at 3 significant digits.
+    ring = 2 * np.pi * (1 - np.sort(viewpoints() @ viewpoints()[0])[-11])
+    with pytest.raises(CgdbInputError, match="both be reported as CapSet_0.651pi"):
+        retrieval.run(str(tmp_path), "train", str(tmp_path / "out"), omegas=(ring * (1 - 1e-4), ring))
+    with pytest.raises(CgdbInputError, match="limit=0"):
+        retrieval.run(str(tmp_path), "train", str(tmp_path / "out"), limit=0)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_split_whose_models_all_fail_is_refused_with_their_errors(tmp_path):
+    from cgdb_mj import retrieval
+    from cgdb_mj.errors import CgdbInputError
+
+    cla = tmp_path / "benchmark" / "classification" / "v1" / "base" / "train.cla"
+    cla.parent.mkdir(parents=True)
+    cla.write_text("PSB 1\n1 2\n\nthing 0 2\n1\n2\n")
+    for i in (1, 2):
+        off = tmp_path / "benchmark" / "db" / "0" / f"m{i}" / f"m{i}.off"
+        off.parent.mkdir(parents=True)
+        off.write_text("OFF\n0 0 0\n")  # no vertices, no faces
+    with pytest.raises(CgdbInputError, match="0 of 2 models could be described; failures: m1: .*; m2: "):
+        retrieval.run(str(tmp_path), "train", str(tmp_path / "out"), workers=1, method="kmeans")

@@ -300,6 +300,21 @@ def test_bad_view_params_are_refused():
         ViewParams(margin=0.5)
 
 
+def test_bad_view_directions_spheres_and_sensor_input_are_named():
+    for bad in ([[0.0, 0.0, 0.0]], np.zeros((0, 3)), [[np.nan, 0.0, 1.0]]):
+        with pytest.raises(CgdbInputError, match="directions"):
+            views.view_poses(np.zeros(3), 0.1, directions=bad)
+    for center, radius in ((np.zeros(3), 0.0), (np.zeros(3), -0.2), (np.zeros(3), np.nan), (np.full(3, np.inf), 0.1)):
+        with pytest.raises(CgdbInputError, match="finite radius > 0"):
+            views.view_poses(center, radius)
+    K = views.camera_intrinsics(64, 48, 0.8)
+    depth = np.full((48, 64), 0.5)
+    with pytest.raises(CgdbInputError, match="no depth images"):
+        views.normalize_sensor_views([], K, np.zeros((0, 4, 4)))
+    with pytest.raises(CgdbInputError, match="finite radius > 0"):
+        views.normalize_sensor_views([depth], K, np.eye(4)[None], center=np.array([0.0, 0.0, 0.5]), radius=-0.2)
+
+
 # ---------------------------------------------------------------------------------------------
 # Backend choice (in fresh processes: PyOpenGL binds one platform per process)
 

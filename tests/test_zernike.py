@@ -262,5 +262,9 @@ def test_bad_input_is_rejected():
         solid_voxels(trimesh.creation.box(), grid=2)
     with pytest.raises(CgdbInputError, match="unit ball"):
         zernike_moments(np.array([[1.5, 0.0, 0.0]]), np.ones(1))
+    with pytest.raises(CgdbInputError, match="finite"):
+        zernike_moments(np.array([[np.nan, 0.0, 0.0]]), np.ones(1))
+    with pytest.raises(CgdbInputError, match="finite"):
+        normalize_to_unit_ball(np.array([[0.0, 0.0, 0.0], [np.nan, 1.0, 0.0]]))
     with pytest.raises(CgdbInputError, match="weights"):
         zernike_moments(np.zeros((3, 3)), np.ones(2))
