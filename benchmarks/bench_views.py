@@ -141,10 +141,15 @@ def main(argv: list[str] | None = None) -> None:
     sift = ap.add_mutually_exclusive_group()
     sift.add_argument("--opencv-windows", action="store_true", help="SIFT descriptors over OpenCV's own windows")
     sift.add_argument("--sift", type=json.loads, default={}, help="SiftParams fields as JSON, over the defaults")
-    ap.add_argument("--threads", type=int, default=None, help=f"threads per model (sets ${THREADS_ENV})")
+    ap.add_argument("--threads", type=int, default=None,
+                    help=f"threads per model (sets ${THREADS_ENV} and OpenCV's threads)")
     args = ap.parse_args(argv)
     if args.threads is not None:
         os.environ[THREADS_ENV] = str(args.threads)
+    import cv2
+
+    # OpenCV's own loops inside each SIFT call get the model's threads too, as in a build's workers.
+    cv2.setNumThreads(model_threads())
 
     view_params = ViewParams()
     sift_params = SiftParams(**(OPENCV_DESCRIPTORS if args.opencv_windows else args.sift))

@@ -72,12 +72,12 @@ class SiftParams:
     a default-database model find it first / among their 3 nearest in 47% / 73% of scans with
     the default, 41% / 69% with ``descriptor_min_octave=0`` (``benchmarks/bench_neighbours.py
     --seeds 5``), 36% / 62% with (3, 1) and 36% / 61% with (1, 0) (``--seeds 2``). The price is
-    time: on one thread views + SIFT take 1.26 s per model with the default (0.83 to 0.97 s on
-    two, ``views_features``'s threads), 0.58 s on two with ``descriptor_min_octave=0`` (the fast
-    setting: no upsampled pyramid for the descriptors, a quarter of the pixels in the finest
-    windows; the other descriptors move by a few units too, the pyramid then starting from the
-    image itself) and 0.38 s on two with OpenCV's windows
-    (``benchmarks/bench_views.py``). Wider windows take a second OpenCV pass, on the crop grown
+    time: views + SIFT take 0.83 to 0.97 s per model with the default on two threads
+    (``views_features``'s, OpenCV's too) and 1.8 to 1.9 s on one core; 0.58 to 0.68 s on two and
+    1.19 s on one with ``descriptor_min_octave=0`` (the fast setting: no upsampled pyramid for
+    the descriptors, a quarter of the pixels in the finest windows; the other descriptors move by
+    a few units too, the pyramid then starting from the image itself); 0.38 s on two and 0.80 s
+    on one with OpenCV's windows (``benchmarks/bench_views.py [--threads 1]``). Wider windows take a second OpenCV pass, on the crop grown
     by ``crop_pad`` times ``descriptor_scale``; ``OPENCV_DESCRIPTORS`` is OpenCV's one pass.
     Stores built before these settings existed read as OpenCV's.
     """
