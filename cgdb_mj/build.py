@@ -11,7 +11,8 @@ When every model of a step is staged, the step is compacted into the store's CSR
 collection order, its summary is recorded in the store's attrs, and the staging files go. The
 store is therefore the same whether the build ran once or was killed and resumed, and whatever
 order workers finished in. A model that cannot be made simulable is recorded with its reason;
-it never stops the batch.
+it never stops the batch, and neither does a worker dying on one (only that model is rejected,
+:func:`run_step`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import argparse
 import hashlib
 import json
 import logging
-import os
 import shutil
 import sys
 import time
@@ -31,6 +31,7 @@ import numpy as np
 import zarr
 from tqdm import tqdm
 
+from cgdb_mj.cache import save_npz_atomic
 from cgdb_mj.collections import Collection, ModelSpec, parse_source
 from cgdb_mj.database import (
     FORMAT,
@@ -45,7 +46,7 @@ from cgdb_mj.database import (
 )
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.objects import ObjectModel, repair_mesh
-from cgdb_mj.parallel import executor
+from cgdb_mj.parallel import available_cores, executor
 from cgdb_mj.planner import PlannerConfig
 from cgdb_mj.scales import approximate_radius, unit_scale
 
@@ -146,12 +147,9 @@ def _stage_path(store: Path, step: str, key: str) -> Path:
 
 
 def _write_stage(path: Path, record: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     meta = {k: v for k, v in record.items() if not isinstance(v, np.ndarray)}
     arrays = {k: v for k, v in record.items() if isinstance(v, np.ndarray)}
-    np.savez(tmp, _meta=np.array(json.dumps(meta)), **arrays)
-    os.replace(tmp, path)
+    save_npz_atomic(path, {"_meta": np.array(json.dumps(meta)), **arrays})
 
 
 def _read_stage(path: Path) -> dict:
@@ -172,50 +170,100 @@ def run_step(
     progress: bool = True,
 ) -> list[dict]:
     """Compute ``task(*args)`` for every ``(key, args)`` not yet staged under ``step``, writing each
-    result as it arrives; returns every item's record, in ``items`` order."""
+    result as it arrives; returns every item's record, in ``items`` order.
+
+    A local worker that dies (a crash inside coacd or MuJoCo, a kill) takes the whole pool with
+    it and fails every model still pending, through no fault of theirs: those are run again one
+    at a time until the one that kills its worker is found, which is rejected, and the rest go
+    back to a new pool. A task that raises is rejected with its error."""
     pending = [(k, a) for k, a in items if not _stage_path(store, step, k).exists()]
     if pending:
-        submit, as_completed, close = executor(workers, scheduler)
         bar = tqdm(total=len(items), initial=len(items) - len(pending), desc=step, unit="model", disable=not progress)
         try:
-            futures = {submit(task, *a): k for k, a in pending}
             with open(work_dir(store) / "log.jsonl", "a") as build_log:
-                for fut in as_completed(futures):
-                    key = futures[fut]
-                    record = _result_or_rejection(fut, key)
-                    t = time.perf_counter()
-                    _write_stage(_stage_path(store, step, key), record)
-                    record["seconds"]["write"] = time.perf_counter() - t
-                    build_log.write(json.dumps({"step": step, "key": key, "status": record["status"],
-                                                "parts": int(len(record.get("part_vertex_counts", []))),
-                                                "seconds": record["seconds"]}) + "\n")
-                    build_log.flush()
-                    bar.update()
+                def run(batch: list[tuple[str, tuple]], n: int) -> list[tuple[str, tuple]]:
+                    return _run_batch(store, step, batch, task, n, scheduler, build_log, bar)
+
+                broken = run(pending, workers)
+                while broken:
+                    for i, item in enumerate(broken):
+                        if run([item], 1):
+                            _stage(store, step, item[0], _rejection(item[0], "its worker died while building it "
+                                                                    "(a crash in native code, or killed)"),
+                                   build_log, bar)
+                            break
+                    broken = run(broken[i + 1 :], workers) if i + 1 < len(broken) else []
         finally:
             bar.close()
-            close()
     return [_read_stage(_stage_path(store, step, k)) for k, _ in items]
 
 
-def _result_or_rejection(future, key: str) -> dict:
+def _run_batch(store: Path, step: str, batch: list[tuple[str, tuple]], task: Callable, workers: int,
+               scheduler: str | None, build_log, bar) -> list[tuple[str, tuple]]:
+    """Run and stage ``batch`` on a new executor; returns the items, in ``batch`` order, that a
+    dying local pool failed instead of computing (staged: nothing of theirs)."""
+    from concurrent.futures import BrokenExecutor
+
+    submit, as_completed, close = executor(workers, scheduler)
+    broken = set()
     try:
-        return future.result()
-    except Exception as exc:  # a worker's unexpected failure is recorded, never fatal to the batch
-        log.warning("%s failed: %s: %s", key, type(exc).__name__, exc)
-        return {"name": key, "source": "", "status": "rejected", "seconds": {},
-                "reason": f"build error: {type(exc).__name__}: {exc}"}
+        futures = {submit(task, *a): k for k, a in batch}
+        for fut in as_completed(futures):
+            key = futures[fut]
+            try:
+                record = fut.result()
+            except BrokenExecutor:
+                broken.add(key)
+                continue
+            except Exception as exc:  # a worker's unexpected failure is recorded, never fatal to the batch
+                log.warning("%s failed: %s: %s", key, type(exc).__name__, exc)
+                record = _rejection(key, f"build error: {type(exc).__name__}: {exc}")
+            _stage(store, step, key, record, build_log, bar)
+    finally:
+        close()
+    return [item for item in batch if item[0] in broken]
+
+
+def _rejection(key: str, reason: str) -> dict:
+    return {"name": key, "source": "", "status": "rejected", "seconds": {}, "reason": reason}
+
+
+def _stage(store: Path, step: str, key: str, record: dict, build_log, bar) -> None:
+    """Stage one model's record, then log it (a kill in between leaves it staged and unlogged)."""
+    t = time.perf_counter()
+    _write_stage(_stage_path(store, step, key), record)
+    record["seconds"]["write"] = time.perf_counter() - t
+    build_log.write(json.dumps({"step": step, "key": key, "status": record["status"],
+                                "parts": int(len(record.get("part_vertex_counts", []))),
+                                "seconds": record["seconds"]}) + "\n")
+    build_log.flush()
+    bar.update()
+
+
+def _specs_sha1(collection: Collection) -> str:
+    """A digest of what each model is: name, source, labels, units and procedural parameters (not
+    the file's path, so that a collection may move; nor its content, which is not read here)."""
+    specs = [(s.name, s.source, s.labels, s.metric, s.params) for s in collection]
+    return hashlib.sha1(json.dumps(specs).encode()).hexdigest()
 
 
 def open_store(path: Path, collection: Collection, config: BuildConfig) -> zarr.Group:
-    """The store at ``path``, created if new; CgdbInputError if it was started with another
-    collection or configuration (resuming must not mix two builds)."""
+    """The store at ``path``, created if absent (or an empty folder), with no work folder left of
+    an earlier build; CgdbInputError if it was started with another collection, other model specs
+    or another configuration (resuming must not mix two builds), or if ``path`` is some other
+    non-empty folder or a file (never overwritten)."""
     names = "\n".join(spec.name for spec in collection).encode()
     meta = {"collection": collection.name, "models_sha1": hashlib.sha1(names).hexdigest(), "config": config.to_dict()}
+    specs_sha1 = _specs_sha1(collection)
     if (path / "zarr.json").exists():
         root = zarr.open_group(str(path), mode="a")
         if root.attrs.get("format") != FORMAT:
             raise CgdbInputError(f"{path} exists and is not a cgdb_mj store: choose another --out")
         old = {k: root.attrs.get(k) for k in meta}
+        # Stores from before the specs were recorded are checked by their names alone.
+        if root.attrs.get("specs_sha1", specs_sha1) != specs_sha1:
+            raise CgdbInputError(f"{path} was started with other model specs of the same names (another seed, other "
+                                 "labels or units): choose another --out or delete it")
         if isinstance(old["config"], dict):
             # A store written before a setting existed records no value for it: read it as
             # `BuildConfig.from_dict` does (the value it was built with).
@@ -227,8 +275,12 @@ def open_store(path: Path, collection: Collection, config: BuildConfig) -> zarr.
             raise CgdbInputError(f"{path} was started with another source or configuration ({old['collection']}): "
                                  "choose another --out or delete it")
         return root
+    if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        raise CgdbInputError(f"{path} exists and is not a cgdb_mj store: choose another --out (it is left as it is)")
+    # Staged results of an earlier build at this path (its store since deleted) are not this build's.
+    shutil.rmtree(work_dir(path), ignore_errors=True)
     root = zarr.open_group(str(path), mode="w")
-    root.attrs.update({"format": FORMAT, **meta, "steps": {}})
+    root.attrs.update({"format": FORMAT, **meta, "specs_sha1": specs_sha1, "steps": {}})
     return root
 
 
@@ -257,7 +309,7 @@ def build(
     root = open_store(path, collection, config)
     # Also for a store moved or copied without its work folder.
     work_dir(path).mkdir(parents=True, exist_ok=True)
-    run = dict(workers=workers or os.cpu_count() or 1, scheduler=scheduler, progress=progress)
+    run = dict(workers=workers or available_cores(), scheduler=scheduler, progress=progress)
 
     def done(step: str) -> bool:
         return bool(root.attrs.get("steps", {}).get(step, {}).get("complete"))
@@ -271,6 +323,10 @@ def build(
         records = run_step(path, "objects", [(spec.name, (spec, config)) for spec in collection], build_object, **run)
         ok = [r for r in records if r["status"] == "ok"]
         rejected = [r for r in records if r["status"] != "ok"]
+        if not ok:
+            raise CgdbInputError(f"no model of {collection.name!r} could be made simulable: "
+                                 + "; ".join(f"{r['name']}: {r['reason']}" for r in rejected[:3])
+                                 + (f"; and {len(rejected) - 3} more" if len(rejected) > 3 else ""))
         write_objects(root, ok, rejected)
         finish("objects", {"models": len(ok), "rejected": len(rejected), "missing_from_source": len(collection.missing)})
     names = Database(path).names
@@ -350,6 +406,8 @@ def main(argv: Iterable[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         coll = parse_source(args.source)
+        if (args.limit is not None and args.limit < 1) or (args.workers is not None and args.workers < 1):
+            raise CgdbInputError(f"--limit {args.limit} / --workers {args.workers}: give at least 1")
         if args.limit is not None:
             coll = Collection(coll.name, coll.models[: args.limit], coll.missing)
         config = BuildConfig(max_faces=args.max_faces, codebook_method=args.codebook_method, n_words=args.words,

@@ -8,15 +8,18 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 
 def cache_dir() -> Path:
-    """The cache root: ``$CGDB_MJ_CACHE`` if set, else ``$XDG_CACHE_HOME/cgdb_mj`` or ``~/.cache/cgdb_mj``."""
+    """The cache root: ``$CGDB_MJ_CACHE`` if set (and not empty), else ``$XDG_CACHE_HOME/cgdb_mj`` or
+    ``~/.cache/cgdb_mj``."""
     root = os.environ.get("CGDB_MJ_CACHE")
-    if root is None:
+    if not root:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         root = os.path.join(base, "cgdb_mj")
     return Path(root)
@@ -43,7 +46,7 @@ def load_arrays(kind: str, key: str) -> dict[str, np.ndarray] | None:
     try:
         with np.load(path) as z:
             out = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError):
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):  # a damaged entry is a miss
         return None
     for a in out.values():
         a.setflags(write=False)
@@ -52,8 +55,14 @@ def load_arrays(kind: str, key: str) -> dict[str, np.ndarray] | None:
 
 def store_arrays(kind: str, key: str, arrays: dict[str, np.ndarray]) -> None:
     """Store arrays under ``kind/key`` atomically (write to a temp file, then rename)."""
-    d = cache_dir() / kind
-    d.mkdir(parents=True, exist_ok=True)
-    tmp = d / f"{key}.{os.getpid()}.tmp.npz"
+    save_npz_atomic(cache_dir() / kind / f"{key}.npz", arrays)
+
+
+def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``np.savez`` to ``path`` (its folder made if need be) through a temporary file renamed over
+    it, so that a reader, or a kill, never sees half a file; safe from several processes and
+    threads at once (each writes its own temporary file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
     np.savez(tmp, **arrays)
-    os.replace(tmp, d / f"{key}.npz")
+    os.replace(tmp, path)

@@ -30,6 +30,7 @@ on the order in which parallel workers finished.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,27 @@ class BuildConfig:
     codebook_descriptor: str = "rootsift"
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
+    def __post_init__(self) -> None:
+        scales = tuple(self.scales)
+        if not scales or not all(math.isfinite(s) and s > 0 for s in scales) or len(set(scales)) < len(scales):
+            raise CgdbInputError(f"BuildConfig: scales {scales} must be distinct, finite and > 0, at least one")
+        if not (math.isfinite(self.reference_radius) and self.reference_radius > 0
+                and math.isfinite(self.density) and self.density > 0):
+            raise CgdbInputError(f"BuildConfig: reference_radius ({self.reference_radius} m) and density "
+                                 f"({self.density} kg/m³) must be finite and > 0")
+        if self.max_faces is not None and (type(self.max_faces) is not int or self.max_faces < 4):
+            raise CgdbInputError(f"BuildConfig: max_faces={self.max_faces!r}: give None or an int >= 4 (a tetrahedron)")
+        if type(self.n_words) is not int or self.n_words < 1:
+            raise CgdbInputError(f"BuildConfig: n_words={self.n_words!r}: give a positive int")
+        if self.codebook_method not in ("affinity_propagation", "kmeans"):
+            raise CgdbInputError(f"BuildConfig: codebook_method={self.codebook_method!r}: "
+                                 "use 'affinity_propagation' or 'kmeans'")
+        if self.codebook_descriptor not in ("rootsift", "sift"):
+            raise CgdbInputError(f"BuildConfig: codebook_descriptor={self.codebook_descriptor!r}: use 'rootsift' or 'sift'")
+        object.__setattr__(self, "scales", scales)
+
     def to_dict(self) -> dict:
+        """The configuration as plain JSON values (tuples as lists), as the store's attrs keep it."""
         return json.loads(json.dumps(asdict(self)))
 
     @classmethod
@@ -421,8 +442,14 @@ class Database:
         return np.diff(self.root["grasps/offsets"][:]).reshape(len(self), len(self.scales))
 
     def scalar(self, key: str) -> np.ndarray:
-        """A per-model-and-scale table from ``scales/`` (e.g. "mass", "max_radius"), (N, S, ...)."""
+        """A per-model-and-scale table from ``scales/``, (N, S, ...), object frame, SI units:
+        "approx_radius" and "max_radius" (m), "mass" (kg), "center_of_mass" (m, (3,)), "inertia"
+        (kg m², (3, 3) about the centre of mass)."""
+        tables = sorted(name for name in self.root["scales"].array_keys() if name != "factors")
+        if key not in tables:
+            raise CgdbInputError(f"no per-scale table {key!r} in {self.path}: the store has {tables}")
         return self.root["scales"][key][:]
 
     def summary(self) -> str:
+        """The store's path, model count, scales and build steps, as one JSON line."""
         return json.dumps({"path": str(self.path), "models": len(self), "scales": self.scales, "steps": self.steps})

@@ -12,7 +12,6 @@ bisection round of all fingers shares one collision query.
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -89,12 +88,11 @@ class GraspResult:
         return tuple(LINK_NAMES[i] for i in self.contact_links)
 
 
-_scenes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def static_scene(hand: BarrettHand, obj: ObjectModel) -> GraspScene:
     """The fixed-object scene of ``hand`` and ``obj``, built once and kept while ``obj`` lives."""
-    per_obj = _scenes.setdefault(obj, {})
+    # Kept in the object itself: a scene refers to its object, so a cache beside the object (even a
+    # weak-keyed one) would keep every object and its compiled model alive; this way both go together.
+    per_obj = obj.__dict__.setdefault("_static_scenes", {})
     scene = per_obj.get(id(hand))
     if scene is None or scene.hand is not hand:
         scene = per_obj[id(hand)] = GraspScene(hand, obj)

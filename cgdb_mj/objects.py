@@ -278,7 +278,7 @@ def mass_properties(
 def load_parts(key: str) -> tuple[tuple[np.ndarray, np.ndarray], ...] | None:
     """Convex parts cached under ``key``, or None."""
     z = cache.load_arrays("coacd", key)
-    if z is None:
+    if z is None or not {"vertices", "faces", "vertex_offsets", "face_offsets"} <= z.keys():
         return None
     return tuple(zip(np.split(z["vertices"], z["vertex_offsets"][1:-1]), np.split(z["faces"], z["face_offsets"][1:-1])))
 

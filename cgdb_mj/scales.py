@@ -3,7 +3,7 @@
 The CGDB's size measure is the *approximate radius*: the mean distance of the surface from its
 centroid plus two standard deviations (robust to a few far-flung vertices, unlike the max radius).
 A unit-less model (PSB) is scaled so that at scale 1.0 its approximate radius is
-``REFERENCE_RADIUS`` = 6 cm: a mug-sized object (the YCB mug's is 5.9 cm) that the Barrett hand
+``REFERENCE_RADIUS`` = 6 cm: a mug-sized object (the YCB mug's is 6.4 cm) that the Barrett hand
 (fingers 5 cm off its axis, 12.5 cm long) wraps comfortably; the four scales then span 4.5-9 cm.
 A metric model (YCB) keeps its real size as scale 1.0.
 """

@@ -16,9 +16,10 @@ import pytest
 import trimesh
 import zarr
 
-from cgdb_mj.build import build, main, work_dir
+from cgdb_mj.build import build, build_object, main, open_store, run_step, work_dir
 from cgdb_mj.collections import folder, primitives
-from cgdb_mj.database import Database
+from cgdb_mj.database import BuildConfig, Database
+from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.scales import approximate_radius
 
 
@@ -144,11 +145,68 @@ def test_killed_build_resumes_to_the_same_store(tmp_path):
 def test_resume_computes_only_what_is_missing(tmp_path):
     coll = primitives(1, seed=5)
     out = tmp_path / "db.zarr"
+    open_store(out, coll, BuildConfig())
+    work_dir(out).mkdir()
+    # A build that staged three models, then stopped.
+    run_step(out, "objects", [(s.name, (s, BuildConfig())) for s in coll.models[:3]], build_object,
+             workers=1, scheduler=None, progress=False)
     build(coll, out, steps=["objects"], workers=1, progress=False)
     log = work_dir(out) / "log.jsonl"
-    logged = log.read_text().count("\n")
+    keys = [json.loads(line)["key"] for line in log.read_text().splitlines()]
+    assert sorted(keys) == sorted(s.name for s in coll)  # each model computed once
     build(coll, out, steps=["objects"], workers=1, progress=False)  # already complete: nothing recomputed
-    assert log.read_text().count("\n") == logged == len(coll)
+    assert log.read_text().count("\n") == len(coll)
+    assert len(Database(out)) == len(coll)
+
+
+def _dies_on_two(i: int) -> dict:
+    """A build task whose worker dies on item 2, as a crash in native code would kill it."""
+    if i == 2:
+        os._exit(1)
+    return {"name": str(i), "status": "ok", "seconds": {}, "value": np.array([i])}
+
+
+def test_a_worker_that_dies_rejects_its_own_model_and_no_other(tmp_path):
+    out = tmp_path / "db.zarr"
+    work_dir(out).mkdir()
+    records = run_step(out, "crash", [(str(i), (i,)) for i in range(6)], _dies_on_two, workers=2, scheduler=None,
+                       progress=False)
+    assert [r["status"] for r in records] == ["ok", "ok", "rejected", "ok", "ok", "ok"]
+    assert "worker died" in records[2]["reason"]
+    assert [int(r["value"][0]) for r in records if r["status"] == "ok"] == [0, 1, 3, 4, 5]
+    keys = [json.loads(line)["key"] for line in (work_dir(out) / "log.jsonl").read_text().splitlines()]
+    assert sorted(keys) == [str(i) for i in range(6)]
+
+
+def test_a_store_refuses_other_specs_of_the_same_names_and_never_overwrites_a_folder(tmp_path):
+    out = tmp_path / "db.zarr"
+    build(primitives(1, seed=5), out, steps=["objects"], workers=1, progress=False)
+    with pytest.raises(CgdbInputError, match="other model specs"):
+        build(primitives(1, seed=6), out, steps=["objects"], workers=1, progress=False)  # same names, other shapes
+    theirs = tmp_path / "theirs"
+    (theirs / "sub").mkdir(parents=True)
+    (theirs / "thesis.txt").write_text("precious")
+    with pytest.raises(CgdbInputError, match="not a cgdb_mj store"):
+        build(primitives(1, seed=5), theirs, steps=["objects"], workers=1, progress=False)
+    assert (theirs / "thesis.txt").read_text() == "precious" and (theirs / "sub").is_dir()
+    # A new store at a path whose store was deleted does not take the old build's staged models.
+    stale = tmp_path / "again.zarr"
+    (work_dir(stale) / "staging" / "objects").mkdir(parents=True)
+    (work_dir(stale) / "staging" / "objects" / "old.npz").write_bytes(b"an earlier build's")
+    open_store(stale, primitives(1, seed=5), BuildConfig())
+    assert not work_dir(stale).exists()
+
+
+def test_a_collection_none_of_which_can_be_built_and_bad_settings_are_refused(tmp_path):
+    src = tmp_path / "models"
+    src.mkdir()
+    (src / "junk.off").write_text("OFF\n3 1 0\n0 0 0\n")
+    with pytest.raises(CgdbInputError, match="no model of .* could be made simulable: junk: "):
+        build(folder(src, metric=True), tmp_path / "db.zarr", steps=["objects"], workers=1, progress=False)
+    for bad in (dict(scales=()), dict(scales=(1.0, -1.0)), dict(max_faces=0), dict(density=0.0),
+                dict(n_words=0), dict(codebook_method="som")):
+        with pytest.raises(CgdbInputError, match="BuildConfig"):
+            BuildConfig(**bad)
 
 
 def test_an_older_store_copied_without_its_work_folder_takes_more_steps(tmp_path, small_store):
@@ -180,8 +238,8 @@ def test_dask_cluster_build_equals_process_pool_build(tmp_path, small_store):
         (["--source", "psb:/does/not/exist", "--out", "o.zarr"], "does not exist"),
     ],
 )
-def test_bad_sources_give_one_line_errors(tmp_path, capsys, args, message):
-    os.chdir(tmp_path)
+def test_bad_sources_give_one_line_errors(tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert message in err.lower() and "\n" not in err

@@ -60,6 +60,14 @@ def test_links_stop_touching_not_penetrating(hand, box):
     on_surface = np.isclose(np.abs(p), [0.03, 0.03, 0.05], atol=1.5e-3).any(axis=1)
     assert on_surface.all()
     assert np.all(np.einsum("ij,ij->i", r.contact_normals, -p) > 0)
+    # The hand posed as the grasp ended: every link touches or clears the box, none sinks in.
+    # (Closing bisects towards contact keeping the clear end: no link ends inside, even by a hair.)
+    from cgdb_mj.grasping import static_scene
+
+    scene = static_scene(hand, box)
+    scene.set_palm_pose(r.T_object_palm)
+    scene.set_joint_angles(r.joint_angles)
+    assert scene.link_distances().min() >= -1e-6
 
 
 @pytest.mark.parametrize(
@@ -96,3 +104,15 @@ def test_final_dofs_within_limits(hand, box):
         d = rng.uniform(barrett.DOF_LOWER, barrett.DOF_UPPER * [1, 0.3, 0.3, 0.3])
         r = static_grasp(hand, box, palm_above(rng.uniform(0.051, 0.09), rng.uniform(-3, 3)), d)
         assert np.all(r.dofs >= d - 1e-12) and np.all(r.dofs <= barrett.DOF_UPPER + 1e-12)
+
+
+def test_a_grasped_objects_scene_is_freed_with_it(hand):
+    import gc
+    import weakref
+
+    obj = make_object(trimesh.creation.box((0.05, 0.05, 0.05)), "dropped")
+    static_grasp(hand, obj, palm_above(0.1), np.zeros(4))
+    dropped = weakref.ref(obj)
+    del obj
+    gc.collect()
+    assert dropped() is None  # a build's workers grasp thousands of objects, one after the other

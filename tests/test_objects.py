@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from cgdb_mj import CgdbInputError, ObjectModel
-from cgdb_mj.objects import repair_mesh
+from cgdb_mj.objects import load_parts, repair_mesh
 
 
 def test_box_mass_properties_from_parts():
@@ -87,3 +87,16 @@ def test_ycb_mug_decomposes_once_then_loads_from_cache(caplog):
         np.testing.assert_array_equal(v1, v2)
         np.testing.assert_array_equal(f1, f2)
     assert again.mass == first.mass
+
+
+def test_a_damaged_cache_entry_is_a_miss_not_an_error(tmp_path, monkeypatch):
+    from cgdb_mj import cache
+
+    monkeypatch.setenv("CGDB_MJ_CACHE", str(tmp_path))
+    cache.store_arrays("coacd", "k", {"vertices": np.zeros((4, 3))})
+    assert load_parts("k") is None  # another layout at this key: no parts in it
+    path = tmp_path / "coacd" / "k.npz"
+    path.write_bytes(path.read_bytes()[:40])  # cut short, as a full disk would leave it
+    assert cache.load_arrays("coacd", "k") is None and load_parts("k") is None
+    monkeypatch.setenv("CGDB_MJ_CACHE", "")
+    assert cache.cache_dir().name == "cgdb_mj"  # an empty setting is no setting, not the working folder
