@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+import trimesh
 import zarr
 from tqdm import tqdm
 
@@ -108,7 +109,7 @@ def build_object(spec: ModelSpec, config: BuildConfig) -> dict:
     }
 
 
-def decimate(mesh, max_faces: int):
+def decimate(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
     """``mesh`` with at most ``max_faces`` faces (quadric decimation), shape kept."""
     return mesh.simplify_quadric_decimation(face_count=max_faces)
 

@@ -123,7 +123,7 @@ class BuildConfig:
         return cls(**kw)
 
 
-def csr(arrays: list[np.ndarray], dtype, width: int) -> tuple[np.ndarray, np.ndarray]:
+def csr(arrays: list[np.ndarray], dtype: np.typing.DTypeLike, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Stack ragged (n_i, width) arrays: values (sum n_i, width) and offsets (len + 1,) int64."""
     offsets = np.zeros(len(arrays) + 1, np.int64)
     offsets[1:] = np.cumsum([len(a) for a in arrays])

@@ -166,9 +166,13 @@ def epsilon(
     return epsilon_of_wrenches(grasp_wrenches(points, normals, center, max_radius, mu, edges))
 
 
-def grasp_wrenches(points, normals, center, max_radius: float, mu: float, edges: int = 8) -> np.ndarray | None:
+def grasp_wrenches(
+    points: np.ndarray, normals: np.ndarray, center: np.ndarray, max_radius: float, mu: float, edges: int = 8
+) -> np.ndarray | None:
     """The wrench set whose hull is the L1 GWS, (k, 6), or None when it cannot span a volume
-    (fewer than 7 wrenches, non-finite values, affine rank < 6)."""
+    (fewer than 7 wrenches, non-finite values, affine rank < 6). Arguments as for
+    :func:`friction_cone_wrenches` (object frame, metres, torques divided by ρ); without friction
+    one wrench per contact."""
     edges = _check_cone(mu, edges)
     with np.errstate(invalid="ignore", over="ignore"):  # non-finite input is answered below
         basis = _contact_basis(points, normals, center, max_radius)
