@@ -187,13 +187,14 @@ def run_step(
 
                 broken = run(pending, workers)
                 while broken:
-                    for i, item in enumerate(broken):
-                        if run([item], 1):
-                            _stage(store, step, item[0], _rejection(item[0], "its worker died while building it "
-                                                                    "(a crash in native code, or killed)"),
-                                   build_log, bar)
+                    # One at a time, until the model that kills its worker shows itself.
+                    while broken:
+                        key, args = broken.pop(0)
+                        if run([(key, args)], 1):
+                            reason = "its worker died while building it (a crash in native code, or killed)"
+                            _stage(store, step, key, _rejection(key, reason), build_log, bar)
                             break
-                    broken = run(broken[i + 1 :], workers) if i + 1 < len(broken) else []
+                    broken = run(broken, workers) if broken else []
         finally:
             bar.close()
     return [_read_stage(_stage_path(store, step, k)) for k, _ in items]

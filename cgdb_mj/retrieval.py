@@ -309,8 +309,8 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     failed = {r["name"]: r["error"] for r in results if "error" in r}
     results = [r for r in results if "error" not in r]
     if len(results) < 2:
-        raise CgdbInputError(f"{len(results)} of {len(coll)} models could be described; failures: "
-                             + "; ".join(f"{k}: {v}" for k, v in list(failed.items())[:3]))
+        raise CgdbInputError(f"{len(results)} of {len(coll)} models could be described, and retrieval needs two"
+                             + "".join(f"; {k}: {v}" for k, v in list(failed.items())[:3]))
     labels = [coll[r["name"]].labels[0] for r in results]
     t_views = time.perf_counter() - t0
 

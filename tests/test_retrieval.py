@@ -245,5 +245,5 @@ def test_a_split_whose_models_all_fail_is_refused_with_their_errors(tmp_path):
         off = tmp_path / "benchmark" / "db" / "0" / f"m{i}" / f"m{i}.off"
         off.parent.mkdir(parents=True)
         off.write_text("OFF\n0 0 0\n")  # no vertices, no faces
-    with pytest.raises(CgdbInputError, match="0 of 2 models could be described; failures: m1: .*; m2: "):
+    with pytest.raises(CgdbInputError, match="0 of 2 models could be described, and retrieval needs two; m1: .*; m2: "):
         retrieval.run(str(tmp_path), "train", str(tmp_path / "out"), workers=1, method="kmeans")
