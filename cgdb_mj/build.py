@@ -178,6 +178,7 @@ def run_step(
     at a time until the one that kills its worker is found, which is rejected, and the rest go
     back to a new pool. A task that raises is rejected with its error."""
     pending = [(k, a) for k, a in items if not _stage_path(store, step, k).exists()]
+    _log_unlogged(store, step, [k for k, _ in items if _stage_path(store, step, k).exists()])
     if pending:
         bar = tqdm(total=len(items), initial=len(items) - len(pending), desc=step, unit="model", disable=not progress)
         try:
@@ -231,15 +232,40 @@ def _rejection(key: str, reason: str) -> dict:
 
 
 def _stage(store: Path, step: str, key: str, record: dict, build_log, bar) -> None:
-    """Stage one model's record, then log it (a kill in between leaves it staged and unlogged)."""
+    """Stage one model's record, then log it (a kill in between is mended by `_log_unlogged`)."""
     t = time.perf_counter()
     _write_stage(_stage_path(store, step, key), record)
     record["seconds"]["write"] = time.perf_counter() - t
-    build_log.write(json.dumps({"step": step, "key": key, "status": record["status"],
-                                "parts": int(len(record.get("part_vertex_counts", []))),
-                                "seconds": record["seconds"]}) + "\n")
+    build_log.write(_log_line(step, key, record))
     build_log.flush()
     bar.update()
+
+
+def _log_line(step: str, key: str, record: dict) -> str:
+    return json.dumps({"step": step, "key": key, "status": record["status"],
+                       "parts": int(len(record.get("part_vertex_counts", []))), "seconds": record["seconds"]}) + "\n"
+
+
+def _log_unlogged(store: Path, step: str, staged: list[str]) -> None:
+    """Log the staged models of ``step`` that a kill left out of ``log.jsonl`` (staged, then killed
+    before their line was written), so that the log holds every model once."""
+    path = work_dir(store) / "log.jsonl"
+    text = path.read_text() if path.exists() else ""
+    logged = set()
+    for line in text.splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:  # a line a kill cut short
+            continue
+        if row.get("step") == step:
+            logged.add(row.get("key"))
+    missing = [k for k in staged if k not in logged]
+    if missing:
+        with open(path, "a") as build_log:
+            if text and not text.endswith("\n"):
+                build_log.write("\n")
+            for key in missing:
+                build_log.write(_log_line(step, key, _read_stage(_stage_path(store, step, key))))
 
 
 def _specs_sha1(collection: Collection) -> str:

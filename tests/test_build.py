@@ -106,6 +106,17 @@ def test_broken_meshes_are_repaired_or_rejected_with_a_reason(tmp_path):
     assert "flat" in rejected["flat"] and "junk.off" in rejected["junk"]
 
 
+def logged_keys(out: Path) -> list[str]:
+    """The models in a build's log, a line each (a line a kill cut short is no model)."""
+    keys = []
+    for line in (work_dir(out) / "log.jsonl").read_text().splitlines():
+        try:
+            keys.append(json.loads(line)["key"])
+        except json.JSONDecodeError:
+            continue
+    return keys
+
+
 def _staged(out: Path, step: str = "objects") -> int:
     d = work_dir(out) / "staging" / step
     return len(list(d.glob("*.npz"))) if d.exists() else 0
@@ -129,11 +140,9 @@ def test_killed_build_resumes_to_the_same_store(tmp_path):
 
     resumed = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
-    with open(work_dir(out) / "log.jsonl") as f:
-        keys = [json.loads(line)["key"] for line in f]
-    # Nothing finished before the kill was computed again, and every model was computed (a kill
-    # between staging a model and logging it can leave one model unlogged).
-    assert len(set(keys)) == len(keys) >= 20
+    keys = logged_keys(out)
+    # Nothing finished before the kill was computed again, and every model was computed and logged once.
+    assert len(set(keys)) == len(keys) == 21
     assert not (work_dir(out) / "staging" / "objects").exists()
 
     fresh = tmp_path / "fresh.zarr"
@@ -150,12 +159,14 @@ def test_resume_computes_only_what_is_missing(tmp_path):
     # A build that staged three models, then stopped.
     run_step(out, "objects", [(s.name, (s, BuildConfig())) for s in coll.models[:3]], build_object,
              workers=1, scheduler=None, progress=False)
-    build(coll, out, steps=["objects"], workers=1, progress=False)
+    # Killed after staging the third model, as its log line was being written.
     log = work_dir(out) / "log.jsonl"
-    keys = [json.loads(line)["key"] for line in log.read_text().splitlines()]
-    assert sorted(keys) == sorted(s.name for s in coll)  # each model computed once
+    lines = log.read_text().splitlines(keepends=True)
+    log.write_text("".join(lines[:2]) + lines[2][:15])
+    build(coll, out, steps=["objects"], workers=1, progress=False)
+    assert sorted(logged_keys(out)) == sorted(s.name for s in coll)  # each model computed and logged once
     build(coll, out, steps=["objects"], workers=1, progress=False)  # already complete: nothing recomputed
-    assert log.read_text().count("\n") == len(coll)
+    assert len(logged_keys(out)) == len(coll)
     assert len(Database(out)) == len(coll)
 
 
