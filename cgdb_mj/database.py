@@ -325,9 +325,10 @@ class Database:
         faces = self.root["parts/faces"][fo[0] : fo[-1]]
         parts = tuple(zip(np.split(verts, vo[1:-1] - vo[0]), np.split(faces, fo[1:-1] - fo[0])))
         m = self.root["models"]
+        repairs = str(m["repairs"][i])
         return ObjectModel.from_parts(
             self.mesh(i, s), parts, self.names[i], density=self.config.density, scale=s,
-            mesh_hash=str(m["mesh_hash"][i]),
+            mesh_hash=str(m["mesh_hash"][i]), repairs=tuple(repairs.split("; ")) if repairs else (),
         )
 
     def has(self, step: str) -> bool:

@@ -351,7 +351,7 @@ class _Archive:
     def add(self, cand: _Candidate, result: GraspResult, config: PlannerConfig) -> None:
         i = self.n
         T = result.T_object_palm
-        self.touch[i] = T[:3, 3] + cand.standoff * T[:3, 2]
+        self.touch[i] = touch_positions(T[None], np.array([cand.standoff]))[0]
         self.R[i] = T[:3, :3]
         self.epsilon[i] = result.epsilon
         dist = np.linalg.norm(self.touch[: i + 1] - self.touch[i], axis=1)

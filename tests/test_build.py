@@ -101,6 +101,7 @@ def test_broken_meshes_are_repaired_or_rejected_with_a_reason(tmp_path):
     assert "winding" in repairs and "filled holes" in repairs
     obj = db.object_model("open_flipped")
     assert obj.mass == pytest.approx(0.05 * 0.07 * 0.09 * 1000, rel=0.02)
+    assert "; ".join(obj.repairs) == repairs  # what was mended comes back with the object
     rejected = db.rejected
     assert set(rejected) == {"flat", "junk"}
     assert "flat" in rejected["flat"] and "junk.off" in rejected["junk"]
