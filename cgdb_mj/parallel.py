@@ -66,7 +66,11 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
             from distributed import Client, as_completed
         except ImportError as exc:
             raise CgdbInputError("--scheduler needs Dask distributed: pip install 'cgdb_mj[distributed]'") from exc
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except OSError as exc:  # distributed's connection timeout is an OSError too
+            raise CgdbInputError(
+                f"cannot reach the Dask scheduler at {scheduler!r} ({exc}): start it, or check the address") from exc
         client.register_plugin(_one_thread_per_task())
         return (lambda fn, *a: client.submit(fn, *a, pure=False)), as_completed, client.close
     # spawn: coacd, OpenCV and MuJoCo hold threads and GL state that a fork would copy half-made.

@@ -25,3 +25,13 @@ def test_a_dask_clusters_tasks_get_one_thread_each():
             assert submit(parallel.model_threads).result() == 1
         finally:
             close()
+
+
+def test_an_unreachable_scheduler_is_a_clear_error():
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("distributed")
+    from cgdb_mj.errors import CgdbInputError
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        with pytest.raises(CgdbInputError, match="cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
+            parallel.executor(1, "tcp://127.0.0.1:9")
