@@ -56,7 +56,6 @@ class GraspScene:
                 name=f"part{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"part{i}",
                 contype=1, conaffinity=2, condim=4, density=0 if free_object else obj.density,
             )
-        self.spec = spec
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -135,7 +134,7 @@ class GraspScene:
 
     def close(self) -> None:
         """Release the model and data."""
-        self.model = self.data = self.spec = None
+        self.model = self.data = None
 
     def __enter__(self) -> GraspScene:
         return self

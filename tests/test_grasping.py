@@ -116,3 +116,15 @@ def test_a_grasped_objects_scene_is_freed_with_it(hand):
     del obj
     gc.collect()
     assert dropped() is None  # a build's workers grasp thousands of objects, one after the other
+
+
+def test_a_free_object_scene_carries_the_objects_mass_properties(hand):
+    from cgdb_mj.scene import GraspScene
+
+    obj = make_object(trimesh.creation.box((0.04, 0.06, 0.10)), "free box")
+    with GraspScene(hand, obj, free_object=True) as scene:  # the scene the dynamic analysis steps
+        m, b = scene.model, scene.object_body
+        assert m.body_mass[b] == pytest.approx(obj.mass, rel=1e-9)
+        np.testing.assert_allclose(m.body_ipos[b], obj.center_of_mass, atol=1e-12)
+        np.testing.assert_allclose(np.sort(m.body_inertia[b]), np.linalg.eigvalsh(obj.inertia), rtol=1e-6)
+        assert m.nv == 8 + 6  # the hand's joints and the object's free joint
