@@ -25,6 +25,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import BrokenExecutor
 from pathlib import Path
 
 import numpy as np
@@ -177,8 +178,10 @@ def run_step(
     it and fails every model still pending, through no fault of theirs: those are run again one
     at a time until the one that kills its worker is found, which is rejected, and the rest go
     back to a new pool. A task that raises is rejected with its error."""
-    pending = [(k, a) for k, a in items if not _stage_path(store, step, k).exists()]
-    _log_unlogged(store, step, [k for k, _ in items if _stage_path(store, step, k).exists()])
+    staged = [k for k, _ in items if _stage_path(store, step, k).exists()]
+    _log_unlogged(store, step, staged)
+    done = set(staged)
+    pending = [(k, a) for k, a in items if k not in done]
     if pending:
         bar = tqdm(total=len(items), initial=len(items) - len(pending), desc=step, unit="model", disable=not progress)
         try:
@@ -205,8 +208,6 @@ def _run_batch(store: Path, step: str, batch: list[tuple[str, tuple]], task: Cal
                scheduler: str | None, build_log, bar) -> list[tuple[str, tuple]]:
     """Run and stage ``batch`` on a new executor; returns the items, in ``batch`` order, that a
     dying local pool failed instead of computing (staged: nothing of theirs)."""
-    from concurrent.futures import BrokenExecutor
-
     submit, as_completed, close = executor(workers, scheduler)
     broken = set()
     try:
@@ -250,6 +251,8 @@ def _log_unlogged(store: Path, step: str, staged: list[str]) -> None:
     """Log the staged models of ``step`` that a kill left out of ``log.jsonl`` (staged, then killed
     before their line was written), so that the log holds every model once."""
     path = work_dir(store) / "log.jsonl"
+    if not staged:
+        return
     text = path.read_text() if path.exists() else ""
     logged = set()
     for line in text.splitlines():

@@ -77,8 +77,9 @@ class SiftParams:
     1.19 s on one with ``descriptor_min_octave=0`` (the fast setting: no upsampled pyramid for
     the descriptors, a quarter of the pixels in the finest windows; the other descriptors move by
     a few units too, the pyramid then starting from the image itself); 0.38 s on two and 0.80 s
-    on one with OpenCV's windows (``benchmarks/bench_views.py [--threads 1]``). Wider windows take a second OpenCV pass, on the crop grown
-    by ``crop_pad`` times ``descriptor_scale``; ``OPENCV_DESCRIPTORS`` is OpenCV's one pass.
+    on one with OpenCV's windows (``benchmarks/bench_views.py [--threads 1]``). Wider windows
+    take a second OpenCV pass, on the crop grown by ``crop_pad`` times ``descriptor_scale``;
+    ``OPENCV_DESCRIPTORS`` is OpenCV's one pass.
     Stores built before these settings existed read as OpenCV's.
     """
 

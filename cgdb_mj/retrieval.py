@@ -72,7 +72,11 @@ def rank_order(distances: np.ndarray, seed: int = 0) -> np.ndarray:
     """(n, n-1) indices of the other models by increasing distance for every query (row), the
     query itself left out; ties broken by a seeded random permutation, so that a descriptor
     that cannot tell models apart is not credited with the input order."""
-    d = _check_distances(distances)
+    return _rank_order(_check_distances(distances), seed)
+
+
+def _rank_order(d: np.ndarray, seed: int) -> np.ndarray:
+    """`rank_order` of distances already checked by `_check_distances`."""
     n = len(d)
     perm = np.random.default_rng(seed).permutation(n)
     d = d[:, perm]
@@ -108,7 +112,7 @@ def psb_statistics(distances: np.ndarray, labels: list[str] | np.ndarray, seed: 
     queries = np.flatnonzero(relevant_count > 0)
     if len(queries) == 0:
         raise CgdbInputError(f"no query: none of the {n} models has another model of its class")
-    order = rank_order(distances, seed)[queries]
+    order = _rank_order(distances, seed)[queries]
     hit = cls[order] == cls[queries][:, None]  # (q, n-1)
     R = relevant_count[queries]
     ranks = np.arange(1, n)
@@ -265,7 +269,6 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     as they come (removed once the report is written). The models' views, features and baselines
     are computed by ``workers`` local processes, or by the Dask distributed cluster at
     ``scheduler`` (``parallel.executor``)."""
-    import itertools
     import json
     import time
     from pathlib import Path
@@ -288,9 +291,11 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     omega_values = distinguishable_omegas(directions, tuple(omegas))
     priors = (0.0, prior) if prior else (0.0,)
     names_by_omega = [_capset_names(omega, priors) for omega in omega_values]
-    for (omega, names), (other, others) in itertools.combinations(zip(omega_values, names_by_omega), 2):
-        if names[0] == others[0]:
-            raise CgdbInputError(f"solid angles {omega / np.pi:.6g}π and {other / np.pi:.6g}π would both be "
+    named: dict[str, float] = {}
+    for omega, names in zip(omega_values, names_by_omega):
+        other = named.setdefault(names[0], omega)
+        if other != omega:
+            raise CgdbInputError(f"solid angles {other / np.pi:.6g}π and {omega / np.pi:.6g}π would both be "
                                  f"reported as {names[0]}: give solid angles further apart")
     if limit is not None and limit < 1:
         raise CgdbInputError(f"limit={limit}: give at least 1 model")

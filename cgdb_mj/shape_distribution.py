@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy.spatial.distance import pdist
 
 from cgdb_mj.errors import CgdbInputError
 
@@ -27,7 +28,7 @@ def d2_histogram(mesh: trimesh.Trimesh, *, points: int = DEFAULT_POINTS, bins: i
                  max_ratio: float = DEFAULT_MAX_RATIO, seed: int = 0) -> np.ndarray:
     """(bins,) float64 D2 histogram of a mesh (any units: distances are in mean distances);
     invariant to rigid motion and uniform scale up to sampling noise. ``points`` (>= 2) points
-    make points·(points − 1)/2 distances, held in memory at once.
+    make points·(points − 1)/2 distances (``pdist``), held in memory at once.
 
     Raises:
         CgdbInputError: the mesh has no area or non-finite vertices, or a parameter is out of range.
@@ -39,8 +40,7 @@ def d2_histogram(mesh: trimesh.Trimesh, *, points: int = DEFAULT_POINTS, bins: i
     if len(mesh.faces) == 0 or not np.isfinite(vertices).all() or not mesh.area > 0:
         raise CgdbInputError("D2 needs a mesh with finite vertices and a positive surface area")
     samples, _ = trimesh.sample.sample_surface(mesh, points, seed=seed)
-    i, j = np.triu_indices(len(samples), 1)
-    d = np.linalg.norm(samples[i] - samples[j], axis=1)
+    d = pdist(samples)
     mean = d.mean()
     if not mean > 0:
         raise CgdbInputError("D2 needs a mesh whose surface points are not all coincident")
