@@ -22,14 +22,14 @@ import numpy as np
 import trimesh
 
 from cgdb_mj.hands.barrett import (
+    DISTAL_OFFSET,
     DOF_UPPER,
     LINK_NAMES,
+    PROXIMAL_OFFSET,
     BarrettHand,
     check_dofs,
     check_pose,
-    distal_angle,
     joint_angles,
-    proximal_angle,
 )
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.objects import ObjectModel
@@ -42,8 +42,8 @@ DEFAULT_MU = 0.5
 # for touching convex shapes can be a hair below zero).
 PENETRATION_TOLERANCE = 1e-4
 
-_PROXIMAL = np.array([LINK_NAMES.index(f"{f}_proximal") for f in ("f1", "f2", "f3")])
-_DISTAL = np.array([LINK_NAMES.index(f"{f}_distal") for f in ("f1", "f2", "f3")])
+_PROXIMAL = tuple(LINK_NAMES.index(f"{f}_proximal") for f in ("f1", "f2", "f3"))
+_DISTAL = tuple(LINK_NAMES.index(f"{f}_distal") for f in ("f1", "f2", "f3"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -266,46 +266,62 @@ def _check_positive(**values: float) -> None:
 
 
 def _close_fingers(sc: GraspScene, d0: np.ndarray, step: float, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
-    """autoGrasp for all three fingers at once: final finger DOFs (3,) and proximal DOFs (3,)."""
-    upper = DOF_UPPER[1:]
-    qd = d0[1:].copy()  # each finger's DOF (drives the distal joint)
-    qp = qd.copy()  # where each proximal joint is (it stops at breakaway)
-    breakaway = np.zeros(3, bool)
-    moving = qd < upper
-    while moving.any():
-        new_qd = np.where(moving, np.minimum(qd + step, upper), qd)
-        new_qp = np.where(moving & ~breakaway, new_qd, qp)
+    """autoGrasp for all three fingers at once: final finger DOFs (3,) and proximal DOFs (3,).
+
+    Plain Python floats per finger: with three fingers, numpy's per-call overhead cost twice the
+    collision queries themselves (the arithmetic is the same IEEE double, so the result is too)."""
+    upper = [float(u) for u in DOF_UPPER[1:]]
+    fingers = range(3)
+    qd = [float(q) for q in d0[1:]]  # each finger's DOF (drives the distal joint)
+    qp = qd[:]  # where each proximal joint is (it stops at breakaway)
+    breakaway = [False] * 3
+    moving = [qd[i] < upper[i] for i in fingers]
+    while any(moving):
+        new_qd = [min(qd[i] + step, upper[i]) if moving[i] else qd[i] for i in fingers]
+        new_qp = [new_qd[i] if moving[i] and not breakaway[i] else qp[i] for i in fingers]
         prox_pen, dist_pen = _penetration(sc, new_qd, new_qp)
-        blocked = (prox_pen | dist_pen) & moving
-        free = moving & ~blocked
-        qd, qp = np.where(free, new_qd, qd), np.where(free, new_qp, qp)
-        if blocked.any():
+        blocked = [moving[i] and (prox_pen[i] or dist_pen[i]) for i in fingers]
+        for i in fingers:
+            if moving[i] and not blocked[i]:
+                qd[i], qp[i] = new_qd[i], new_qp[i]
+        if any(blocked):
             # Bisect the blocked fingers' last step: lo is free, hi penetrates.
-            lo_d, lo_p, hi_d, hi_p = qd.copy(), qp.copy(), new_qd, new_qp
+            lo_d, lo_p, hi_d, hi_p = qd[:], qp[:], new_qd, new_qp
             hit_distal = dist_pen
-            while np.any(blocked & (hi_d - lo_d > tolerance)):
-                mid_d, mid_p = (lo_d + hi_d) / 2, (lo_p + hi_p) / 2
-                pp, dp = _penetration(sc, np.where(blocked, mid_d, qd), np.where(blocked, mid_p, qp))
-                pen = pp | dp
-                hi_d, hi_p = np.where(blocked & pen, mid_d, hi_d), np.where(blocked & pen, mid_p, hi_p)
-                lo_d, lo_p = np.where(blocked & ~pen, mid_d, lo_d), np.where(blocked & ~pen, mid_p, lo_p)
-                hit_distal = np.where(blocked & pen, dp, hit_distal)
-            qd, qp = np.where(blocked, lo_d, qd), np.where(blocked, lo_p, qp)
-            # The link that touched first decides: the distal link stops its finger, the proximal
-            # link alone triggers breakaway (and after breakaway only the distal link moves).
-            stop = blocked & (hit_distal | breakaway)
-            breakaway |= blocked & ~stop
-            moving &= ~stop
-        moving &= qd < upper - 1e-12
-    return qd, qp
+            while any(blocked[i] and hi_d[i] - lo_d[i] > tolerance for i in fingers):
+                mid_d = [(lo_d[i] + hi_d[i]) / 2 if blocked[i] else qd[i] for i in fingers]
+                mid_p = [(lo_p[i] + hi_p[i]) / 2 if blocked[i] else qp[i] for i in fingers]
+                pp, dp = _penetration(sc, mid_d, mid_p)
+                for i in fingers:
+                    if not blocked[i]:
+                        continue
+                    if pp[i] or dp[i]:
+                        hi_d[i], hi_p[i], hit_distal[i] = mid_d[i], mid_p[i], dp[i]
+                    else:
+                        lo_d[i], lo_p[i] = mid_d[i], mid_p[i]
+            for i in fingers:
+                if blocked[i]:
+                    qd[i], qp[i] = lo_d[i], lo_p[i]
+                    # The link that touched first decides: the distal link stops its finger, the
+                    # proximal link alone triggers breakaway (and after breakaway only the distal
+                    # link moves).
+                    if hit_distal[i] or breakaway[i]:
+                        moving[i] = False
+                    else:
+                        breakaway[i] = True
+        moving = [moving[i] and qd[i] < upper[i] - 1e-12 for i in fingers]
+    return np.array(qd), np.array(qp)
 
 
-def _penetration(sc: GraspScene, qd: np.ndarray, qp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per finger (3,), at finger DOFs ``qd`` with proximal joints at DOFs ``qp``: does its
-    proximal link, its distal link penetrate the object?"""
-    sc.set_finger_angles(proximal_angle(qp), distal_angle(qd))
-    dist = sc.link_distances()
-    return dist[_PROXIMAL] < 0, dist[_DISTAL] < 0
+_PROXIMAL_OFFSET, _DISTAL_OFFSET = float(PROXIMAL_OFFSET), float(DISTAL_OFFSET)
+
+
+def _penetration(sc: GraspScene, qd: list[float], qp: list[float]) -> tuple[list[bool], list[bool]]:
+    """Per finger, at finger DOFs ``qd`` with proximal joints at DOFs ``qp``: does its proximal
+    link, its distal link penetrate the object? (`proximal_angle`, `distal_angle` inlined.)"""
+    sc.set_finger_angles([q + _PROXIMAL_OFFSET for q in qp], [q / 3.0 + _DISTAL_OFFSET for q in qd])
+    links = sc.penetrating_links()
+    return [i in links for i in _PROXIMAL], [i in links for i in _DISTAL]
 
 
 def _result(T, d0, final, q, points, normals, links, *, valid: bool, mu: float, obj: ObjectModel) -> GraspResult:

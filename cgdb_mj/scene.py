@@ -122,8 +122,8 @@ class GraspScene:
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.qpos_adr = np.array([m.joint(HAND_PREFIX + n).qposadr[0] for n in JOINT_NAMES])
-        self._proximal_adr = self.qpos_adr[[1, 4, 6]]
-        self._distal_adr = self.qpos_adr[[2, 5, 7]]
+        self._proximal_adr = self.qpos_adr[[1, 4, 6]].tolist()
+        self._distal_adr = self.qpos_adr[[2, 5, 7]].tolist()
         self.mocap_id = m.body(HAND_PREFIX + "palm").mocapid[0]
         # geom -> hand link index (LINK_NAMES), -1 for object geoms.
         body_link = {m.body(HAND_PREFIX + n).id: i for i, n in enumerate(LINK_NAMES)}
@@ -155,8 +155,12 @@ class GraspScene:
 
     def set_finger_angles(self, proximal: np.ndarray, distal: np.ndarray) -> None:
         """Set the proximal and distal joint angles (3,) each, rad, fingers F1 F2 F3; the spread stays."""
-        self.data.qpos[self._proximal_adr] = proximal
-        self.data.qpos[self._distal_adr] = distal
+        qpos = self.data.qpos
+        # Six scalar stores: a fancy-indexed store costs 20 times as much, and closings call this
+        # tens of thousands of times.
+        for a, p, b, q in zip(self._proximal_adr, proximal, self._distal_adr, distal):
+            qpos[a] = p
+            qpos[b] = q
 
     def contacts(self, *, patches: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Hand-object contacts at the current configuration, within TOUCH_DISTANCE.
@@ -221,6 +225,22 @@ class GraspScene:
             mixed = self.is_object_geom[g[:, 0]] != self.is_object_geom[g[:, 1]]
             np.minimum.at(out, self.geom_link[g[mixed]].max(axis=1), con.dist[:n][mixed])
         return out
+
+    def penetrating_links(self) -> set[int]:
+        """The links (LINK_NAMES indices) that penetrate the object now (distance < 0): the one
+        question a closing asks per step, answered from the penetrating contacts alone."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if d.ncon == 0:
+            return set()
+        con = d.contact
+        dist = con.dist
+        if dist.min() >= 0:
+            return set()
+        g = con.geom[dist < 0]
+        mixed = self.is_object_geom[g[:, 0]] != self.is_object_geom[g[:, 1]]
+        return set(self.geom_link[g[mixed]].max(axis=1).tolist())
 
     def close(self) -> None:
         """Release the model and data."""
