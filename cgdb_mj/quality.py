@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.vectors import cross
 
 NO_CLOSURE: float = -1.0
 """GraspIt's ε for a grasp without force closure."""
@@ -92,17 +93,10 @@ def _contact_basis(points, normals, center, max_radius: float) -> np.ndarray:
     t1 /= np.sqrt(np.einsum("ij,ij->i", t1, t1))[:, None]
     basis = np.empty((len(n), 3, 6))
     frame = basis[:, :, :3]
-    frame[:, 0], frame[:, 1], frame[:, 2] = n, t1, _cross(n, t1)
-    basis[:, :, 3:] = _cross((p - c)[:, None, :], frame)
+    frame[:, 0], frame[:, 1], frame[:, 2] = n, t1, cross(n, t1)
+    basis[:, :, 3:] = cross((p - c)[:, None, :], frame)
     basis[:, :, 3:] /= max_radius
     return basis
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross costs several times more than this on the small arrays used here.
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
 def _edge_wrenches(basis: np.ndarray, mu: float, edges: int) -> np.ndarray:

@@ -58,6 +58,7 @@ import numpy as np
 
 from cgdb_mj.descriptors import unit_directions
 from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.vectors import cross
 
 if TYPE_CHECKING:  # importing this module must not start MuJoCo or a GL context
     import trimesh
@@ -198,11 +199,11 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -
     if up is None:
         up = np.array([0.0, 1.0, 0.0]) if abs(forward[2]) > _POLE_COS else np.array([0.0, 0.0, 1.0])
     up = np.asarray(up, dtype=float)
-    right = np.cross(forward, up)
+    right = cross(forward, up)
     if not np.linalg.norm(right) > 1e-9:
         raise CgdbInputError(f"look_at: up {up.tolist()} is parallel to the view direction: give another up")
     right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
+    down = cross(forward, right)
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, down, forward, eye
     return T
