@@ -197,8 +197,8 @@ def epsilon_of_wrenches(wrenches: np.ndarray | None) -> float:
       equals that facet's offset, the GWS lies in that facet's half-space too, so ε = ε(Q).
     - A facet of Q that leaves the origin outside, and whose normal's support value over all the
       wrenches is no larger, separates the origin from the GWS: no closure.
-    Each round is a small hull; rounds add at most ``_BATCH`` points, so Q stays a few dozen
-    points where the whole GWS has hundreds, and thousands of facets.
+    Each round adds at most ``_BATCH`` points to a small hull that Qhull grows in place, so Q
+    stays a few dozen points where the whole GWS has hundreds, and thousands of facets.
     """
     if wrenches is None:
         return NO_CLOSURE
@@ -206,30 +206,55 @@ def epsilon_of_wrenches(wrenches: np.ndarray | None) -> float:
     chosen = np.zeros(len(wrenches), bool)
     chosen[(wrenches @ _START_DIRECTIONS).argmax(axis=0)] = True
     rng = np.random.default_rng(0)  # only to unflatten a flat start; fixed, so ε is deterministic
-    while True:
-        hull = _hull(wrenches[chosen]) if chosen.sum() >= 7 else None
-        if hull is None:
-            if chosen.all():
-                return NO_CLOSURE
-            chosen[(wrenches @ rng.normal(size=(6, 6))).argmax(axis=0)] = True
+    hull = None
+    try:
+        while True:
+            if hull is None:
+                hull = _polytope(wrenches[chosen]) if chosen.sum() >= 7 else None
+                if hull is None:
+                    if chosen.all():
+                        return NO_CLOSURE
+                    chosen[(wrenches @ rng.normal(size=(6, 6))).argmax(axis=0)] = True
+                    continue
+            normal, offset = hull.equations[:, :6], -hull.equations[:, 6]
+            support = wrenches @ normal.T
+            reach = support.max(axis=0)
+            outside = offset <= tol
+            if outside.any():
+                if np.any(reach[outside] <= offset[outside] + tol):
+                    return NO_CLOSURE
+                facets = np.flatnonzero(outside)[:_BATCH]
+            else:
+                facets = np.argsort(offset)[:_BATCH]
+                if reach[facets[0]] <= offset[facets[0]] + tol:
+                    return float(offset[facets[0]])
+            grow = support[:, facets].argmax(axis=0)[reach[facets] > offset[facets] + tol]
+            if chosen[grow].all():
+                # Rounding left no point to add: the whole hull decides.
+                return _epsilon_of_hull(_hull(wrenches), tol)
+            new = np.unique(grow[~chosen[grow]])
+            chosen[new] = True
+            # Qhull adds the new points to the hull it has (a third faster than a fresh hull per
+            # round); where it cannot, the next round starts a fresh one.
+            try:
+                hull.add_points(wrenches[new])
+            except (QhullError, RuntimeError):
+                hull.close()
+                hull = None
+    finally:
+        if hull is not None:
+            hull.close()
+
+
+def _polytope(points: np.ndarray) -> ConvexHull | None:
+    """The hull of ``points`` (as `_hull` builds it), in Qhull's incremental mode so that it can
+    grow, except a joggled one ("QJ" cannot be incremental: it is rebuilt each round)."""
+    for options in _QHULL_OPTIONS:
+        try:
+            return ConvexHull(points, incremental=options != "QJ", qhull_options=options)
+        except QhullError:
             continue
-        normal, offset = hull.equations[:, :6], -hull.equations[:, 6]
-        support = wrenches @ normal.T
-        reach = support.max(axis=0)
-        outside = offset <= tol
-        if outside.any():
-            if np.any(reach[outside] <= offset[outside] + tol):
-                return NO_CLOSURE
-            facets = np.flatnonzero(outside)[:_BATCH]
-        else:
-            facets = np.argsort(offset)[:_BATCH]
-            if reach[facets[0]] <= offset[facets[0]] + tol:
-                return float(offset[facets[0]])
-        grow = support[:, facets].argmax(axis=0)[reach[facets] > offset[facets] + tol]
-        if chosen[grow].all():
-            # Rounding left no point to add: the whole hull decides.
-            return _epsilon_of_hull(_hull(wrenches), tol)
-        chosen[grow] = True
+    return None
 
 
 def _epsilon_of_hull(hull: ConvexHull | None, tol: float) -> float:
