@@ -19,7 +19,7 @@ import numpy as np
 
 from cgdb_mj import BarrettHand, ObjectModel, static_grasp
 from cgdb_mj.collections import ycb
-from cgdb_mj.grasping import sample_pregrasps
+from cgdb_mj.grasping import collision_seconds, sample_pregrasps
 
 
 def main() -> None:
@@ -42,7 +42,9 @@ def main() -> None:
     dt = time.perf_counter() - t
     closure = np.mean([r.form_closure for r in results])
     contacts = np.mean([r.n_contacts for r in results])
-    print(f"static grasps: {len(results)} in {dt:.3f} s = {len(results) / dt:.0f} grasps/s on one core")
+    reference = collision_seconds(hand)
+    print(f"static grasps: {len(results)} in {dt:.3f} s = {len(results) / dt:.0f} grasps/s on one core "
+          f"(same-run reference: mj_collision {reference * 1e6:.1f} µs on the reference box)")
     print(f"form closure {closure:.0%}, mean contacts {contacts:.1f}, mean ε of closures "
           f"{np.mean([r.epsilon for r in results if r.form_closure] or [0]):.4f}")
 
@@ -57,8 +59,10 @@ def main() -> None:
     def self_time(func: str) -> float:
         return sum(v[2] for (_, _, f), v in stats.items() if func in f)
 
-    # scipy's ConvexHull is compiled code cProfile cannot see into: count the whole `_hull` call.
-    qhull = sum(v[3] for (file, _, f), v in stats.items() if f == "_hull" and file.endswith("quality.py"))
+    # scipy's ConvexHull is compiled code cProfile cannot see into: count the whole calls that
+    # build hulls, and the growing of one in place.
+    qhull = sum(v[3] for (file, _, f), v in stats.items() if f in ("_hull", "_polytope") and file.endswith("quality.py"))
+    qhull += self_time("add_points")
     share = {
         "MuJoCo collision (mj_collision)": self_time("mj_collision"),
         "MuJoCo kinematics (mj_kinematics)": self_time("mj_kinematics"),
@@ -71,7 +75,8 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"object": args.object, "n": len(results), "seed": args.seed, "seconds": dt,
-                       "grasps_per_second": len(results) / dt, "form_closure": float(closure),
+                       "grasps_per_second": len(results) / dt,
+                       "mj_collision_us": reference * 1e6, "form_closure": float(closure),
                        "mean_contacts": float(contacts), "time_shares": {k: v / total for k, v in share.items()}},
                       f, indent=1)
 

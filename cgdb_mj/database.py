@@ -531,6 +531,13 @@ class Database:
             raise CgdbInputError(f"no per-scale table {key!r} in {self.path}: the store has {tables}")
         return self.root["scales"][key][:]
 
+    @property
+    def provenance(self) -> dict:
+        """Per build step, what wrote it: ``command`` (the command line, None when built from
+        Python), ``model_timeout`` (s) and ``versions`` (Python and the libraries that decide the
+        content); empty for a store built before steps recorded it."""
+        return dict(self.root.attrs.get("provenance", {}))
+
     def summary(self) -> str:
         """The store's path, model count, scales and build steps, as one JSON line."""
         return json.dumps({"path": str(self.path), "models": len(self), "scales": self.scales, "steps": self.steps})

@@ -429,8 +429,8 @@ def upgrade(path: Path | str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cgdb_mj.database verify|upgrade STORE``: 0 when the store is sound, 2 with one
-    line naming the problem otherwise."""
+    """``python -m cgdb_mj.database verify|upgrade|info STORE``: 0 when the store is sound, 2 with
+    one line naming the problem otherwise."""
     import argparse
     import sys
 
@@ -438,11 +438,13 @@ def main(argv: list[str] | None = None) -> int:
     from cgdb_mj.cli import HelpFormatter
 
     ap = argparse.ArgumentParser(prog="python -m cgdb_mj.database",
-                                 description="Check a whole store (verify) or rewrite an older one (upgrade).",
+                                 description="Check a whole store (verify), rewrite an older one (upgrade), or say what it "
+                                             "holds and which commands built it (info).",
                                  formatter_class=HelpFormatter)
-    ap.add_argument("command", choices=("verify", "upgrade"),
+    ap.add_argument("command", choices=("verify", "upgrade", "info"),
                     help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
-                         "of an older format in the current one")
+                         "of an older format in the current one; info: models, scales, steps and each step's "
+                         "provenance (command and library versions)")
     ap.add_argument("store", help="the store directory (STORE.zarr)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     args = ap.parse_args(argv)
@@ -452,7 +454,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             from cgdb_mj.database import Database
 
-            result = Database(args.store).verify()
+            db = Database(args.store)
+            result = db.verify() if args.command == "verify" else {**json.loads(db.summary()), "provenance": db.provenance}
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

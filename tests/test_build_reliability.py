@@ -3,6 +3,7 @@ deleted, Dask is checked before anything is written, each step records what wrot
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -56,6 +57,13 @@ def test_a_build_marks_its_work_folder_and_records_its_command(tmp_path, capsys)
     assert (work_dir(out) / WORK_MARKER).is_file()
     prov = Database(out).root.attrs["provenance"]["objects"]
     assert prov["command"][:3] == ["python -m cgdb_mj.build", "--source", "primitives:1:0"]
+    # `python -m cgdb_mj.database info` shows it to whoever finds the store.
+    from cgdb_mj.integrity import main as database_main
+
+    capsys.readouterr()
+    assert database_main(["info", str(out)]) == 0
+    info = json.loads(capsys.readouterr().out)["info"]
+    assert info["models"] == 2 and info["provenance"]["objects"]["command"] == prov["command"]
     # The store deleted, its own work folder is cleared for a new build at the same path.
     import shutil
 

@@ -31,8 +31,12 @@ def test_the_default_database_bags_are_its_codebooks_and_each_model_matches_itse
     assert (db.grasp_counts() == 15).all()
 
 
+# docs/database.md: the command that built it (--out aside: it was built elsewhere and moved in).
+DEFAULT_DATABASE_COMMAND = ["python -m cgdb_mj.build", "--source", "ycb:graspable", "--max-faces", "4000",
+                            "--steps", "objects,views,codebook,grasps,dynamics"]
+
+
 def test_the_default_database_is_ycb_graspable_decimated_to_4000_faces():
-    # How it was built: python -m cgdb_mj.build --source ycb:graspable --max-faces 4000 (README).
     from cgdb_mj.collections import YCB_LEFT_OUT, parse_source, ycb
 
     db = Database(DEFAULT_DATABASE)
@@ -42,6 +46,13 @@ def test_the_default_database_is_ycb_graspable_decimated_to_4000_faces():
     assert set(ycb().names()) - set(db.names) == set(YCB_LEFT_OUT)
     assert db.config.max_faces == 4000
     assert all(len(db.mesh(name, 1.0).faces) <= 4000 for name in db.names[::5])
+    # And the store says so itself: one documented command wrote every step (docs/database.md).
+    assert set(db.provenance) == set(db.steps) == {"objects", "views", "codebook", "grasps", "dynamics"}
+    for step, made in db.provenance.items():
+        cmd = made["command"]
+        out = cmd.index("--out")
+        assert cmd[:out] + cmd[out + 2:] == DEFAULT_DATABASE_COMMAND, step
+        assert made["versions"]["cgdb_mj"] and made["versions"]["mujoco"], step
 
 
 def test_the_default_databases_grasps_resimulate_to_their_stored_epsilon():
