@@ -223,7 +223,8 @@ def normalize_sensor_views(
     points are then reprojected into a virtual database camera placed on the ray from the centre
     through that image's real camera, at :func:`view_distance`, looking at the centre with the
     database's up rule (each point splatted over :func:`splat_footprints` so that a sparser sensor
-    leaves no holes), and mapped to grey over :func:`depth_range` like a database view.
+    leaves no holes), and mapped to grey over :func:`depth_range` like a database view. An image
+    already taken by that virtual camera (same pose, intrinsics and size) is kept as it is.
     """
     Ts = check_rigid(T_frame_cameras, "normalize_sensor_views: camera pose").reshape(-1, 4, 4)
     depths = [np.asarray(d) for d in depths]
@@ -250,12 +251,18 @@ def normalize_sensor_views(
     Kv = params.K
     dist = view_distance(radius, params)
     out_T, out_depth = [], []
+    same_camera = depths[0].shape == (params.height, params.width) and np.allclose(K, Kv, rtol=1e-12, atol=0)
     for depth, cloud, T in zip(depths, clouds, Ts):
         ray = T[:3, 3] - center
         Tv = look_at(center + dist * ray / np.linalg.norm(ray), center)
-        cam = (cloud - Tv[:3, 3]) @ Tv[:3, :3]
-        footprint = splat_footprints(depth, K, T, Tv, Kv)
-        out_depth.append(points_to_depth(cam, Kv, params.width, params.height, footprint=footprint))
+        if same_camera and depth.shape == depths[0].shape and np.allclose(T, Tv, rtol=0, atol=1e-9 * dist):
+            # Already a database view of this sphere (the database's own views, as the evaluation
+            # queries them): reprojecting it onto itself could only blur it.
+            out_depth.append(np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32))
+        else:
+            cam = (cloud - Tv[:3, 3]) @ Tv[:3, :3]
+            footprint = splat_footprints(depth, K, T, Tv, Kv)
+            out_depth.append(points_to_depth(cam, Kv, params.width, params.height, footprint=footprint))
         out_T.append(Tv)
     depth = np.stack(out_depth)
     near, far = depth_range(radius, params)

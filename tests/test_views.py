@@ -260,6 +260,21 @@ def test_sensed_sphere_normalises_to_its_database_view(sphere, sphere_renderer):
     assert np.median(np.abs(sv.gray[0][both].astype(int) - db_gray[both])) < 12
 
 
+def test_a_database_view_normalises_to_itself(sphere):
+    # The evaluation queries the database's own views through the sensor path: they come back
+    # as they were, pixel for pixel (a reprojection onto itself would dilate their rims).
+    params = ViewParams()
+    dirs = np.array([[0.0, -0.6, 0.8], [0.6, 0.0, 0.8]])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    poses = views.view_poses(sphere.center_of_mass, sphere.max_radius, params, dirs)
+    with DepthRenderer(sphere, params=params) as r:
+        depths = np.stack([r.render(T) for T in poses])
+    sv = normalize_sensor_views(depths, params.K, poses, params=params, center=sphere.center_of_mass,
+                                radius=sphere.max_radius)
+    np.testing.assert_array_equal(sv.depth, depths)
+    np.testing.assert_allclose(sv.T_frame_camera, poses, atol=1e-12)
+
+
 def test_nearby_sensed_views_share_one_bounding_sphere(sphere):
     params = ViewParams(width=160, height=120, fovy=math.radians(55))
     dirs = np.array([[0.0, -0.6, 0.8], [0.15, -0.6, 0.78], [-0.15, -0.65, 0.75]])
