@@ -276,12 +276,40 @@ def _angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return math.acos(max(-1.0, min(1.0, (np.trace(Ra.T @ Rb) - 1.0) / 2.0)))
 
 
+def _memo(sensor: SensorViews) -> dict:
+    """What alignment derives from a scan alone, kept with the scan (frozen: it holds while the
+    scan lives), since a plan aligns every neighbour at every scale to the same scan."""
+    return sensor.__dict__.setdefault("_align_memo", {})
+
+
 def _sensed_sphere(sensor: SensorViews) -> tuple[np.ndarray, float]:
-    pts = np.asarray(sensor.points, dtype=float)
-    if pts.ndim != 2 or len(pts) < MIN_POINTS:
-        raise CgdbInputError(f"the scan has {len(pts)} points, fewer than {MIN_POINTS}: too little to align")
-    # Every 8th point: the same sphere to a fraction of a millimetre, for an eighth of the cost.
-    return sensed_bounding_sphere(pts[::8] if len(pts) >= 8 * MIN_POINTS else pts, np.asarray(sensor.T_frame_camera)[:, :3, 3])
+    memo = _memo(sensor)
+    if "sphere" not in memo:
+        pts = np.asarray(sensor.points, dtype=float)
+        if pts.ndim != 2 or len(pts) < MIN_POINTS:
+            raise CgdbInputError(f"the scan has {len(pts)} points, fewer than {MIN_POINTS}: too little to align")
+        # Every 8th point: the same sphere to a fraction of a millimetre, for an eighth of the cost.
+        memo["sphere"] = sensed_bounding_sphere(pts[::8] if len(pts) >= 8 * MIN_POINTS else pts,
+                                                np.asarray(sensor.T_frame_camera)[:, :3, 3])
+    return memo["sphere"]
+
+
+def _scan(sensor: SensorViews, params: AlignParams) -> tuple:
+    """The scan's side of an alignment: its sphere (centre, radius), the points ICP uses (all, and
+    the coarse round's few), the camera centres, the silhouette camera on the Cap's central
+    direction and the polar silhouette seen from it."""
+    memo = _memo(sensor)
+    if params not in memo:
+        c_s, r_s = _sensed_sphere(sensor)
+        points = _downsample(np.asarray(sensor.points, float), params.max_points, params.seed)
+        few = points[:: max(1, len(points) // params.coarse_points)]
+        eyes = np.asarray(sensor.T_frame_camera, float)[:, :3, 3]
+        u, _ = smallest_cap(eyes - c_s)
+        geo = params.silhouette
+        Ts = look_at(c_s + view_distance(r_s, geo) * u, c_s)
+        polar = polar_silhouette(points_silhouette(sensor.points, Ts, geo), params.roll_step)
+        memo[params] = (c_s, r_s, points, few, eyes, Ts, polar)
+    return memo[params]
 
 
 def _visibility_scales(n_samples: int, radius: float) -> tuple[float, float]:
@@ -362,14 +390,9 @@ def align(
     t0 = time.perf_counter()
     if not 0 <= int(best_view) < len(surface.directions):
         raise CgdbInputError(f"best_view {best_view} is not one of the model's {len(surface.directions)} viewpoints")
-    c_s, r_s = _sensed_sphere(sensor)
-    points = _downsample(np.asarray(sensor.points, float), params.max_points, params.seed)
-    few = points[:: max(1, len(points) // params.coarse_points)]
-    eyes = np.asarray(sensor.T_frame_camera, float)[:, :3, 3]
-    u, _ = smallest_cap(eyes - c_s)
+    c_s, r_s, points, few, eyes, Ts, polar = _scan(sensor, params)
     geo = params.silhouette
-    Ts = look_at(c_s + view_distance(r_s, geo) * u, c_s)
-    iou = roll_iou(polar_silhouette(points_silhouette(sensor.points, Ts, geo), params.roll_step), surface.polar)
+    iou = roll_iou(polar, surface.polar)
     n_roll = iou.shape[1]
 
     def pose(view: int, k: int) -> np.ndarray:

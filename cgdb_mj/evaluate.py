@@ -135,6 +135,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
         seed = config.seed * 1_000_003 + (zlib.crc32(name.encode()) % 100_000) * 10 + f
         try:
             scan = query_scan(db, obj, directions[members], config, seed)
+            t_scan = time.perf_counter() - t0
             cap = capsets[i, centre] if capsets is not None else None
             plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
                                   clearance=config.clearance)
@@ -143,9 +144,12 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             continue
         cands = plan.transferred
         orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
+        t = time.perf_counter()
         static = [static_grasp(hand, obj, c.T_sensor_palm, c.pregrasp_dofs, mu=mu) for c in cands]
+        t_static = time.perf_counter() - t
         evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
         dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
+        t = time.perf_counter()
         if config.dynamic:
             dynamic.update(reason_paper=[], reason_squeeze=[])
             from cgdb_mj.dynamics import dynamic_grasp
@@ -167,7 +171,11 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             "orders": {k: [int(j) for j in v] for k, v in orders.items()},
             "static": [bool(r.form_closure) for r in static], "static_epsilon": [float(r.epsilon) for r in static],
             "evaluated": evaluated, **dynamic,
-            "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "query": round(time.perf_counter() - t0, 4)},
+            # The plan's own stages, and the judging: the scan, every candidate closed on the
+            # model, the evaluated ones simulated dynamically.
+            "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4),
+                        "judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4),
+                        "query": round(time.perf_counter() - t0, 4)},
             "mj_collision_us": reference,
         })
     return records
@@ -243,8 +251,11 @@ def report(records: list[dict], config: EvaluateConfig) -> dict:
         out["success"][analysis] = table
     secs = [r["seconds"]["query"] for r in ok]
     refs = [r["mj_collision_us"] for r in ok]
+    stages = sorted({k for r in ok for k in r["seconds"]} - {"query", "total"})
     out["seconds_per_query"] = {"median": float(np.median(secs)) if secs else None, "total": float(np.sum(secs)),
-                                "reference_mj_collision_us": float(np.median(refs)) if refs else None}
+                                "reference_mj_collision_us": float(np.median(refs)) if refs else None,
+                                # Summed over the queries: where a sweep's worker time goes.
+                                "stages_total": {k: float(sum(r["seconds"].get(k, 0.0) for r in ok)) for k in stages}}
     return out
 
 
