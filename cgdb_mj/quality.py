@@ -217,18 +217,20 @@ def epsilon_of_wrenches(wrenches: np.ndarray | None) -> float:
                     chosen[(wrenches @ rng.normal(size=(6, 6))).argmax(axis=0)] = True
                     continue
             normal, offset = hull.equations[:, :6], -hull.equations[:, 6]
-            support = wrenches @ normal.T
-            reach = support.max(axis=0)
-            outside = offset <= tol
-            if outside.any():
-                if np.any(reach[outside] <= offset[outside] + tol):
+            # Support values only where they decide (facets leaving the origin out, or the nearest
+            # few): a contact patch gives hundreds of wrenches and Q thousands of facets.
+            outside = np.flatnonzero(offset <= tol)
+            if len(outside):
+                if np.any((wrenches @ normal[outside].T).max(axis=0) <= offset[outside] + tol):
                     return NO_CLOSURE
-                facets = np.flatnonzero(outside)[:_BATCH]
+                facets = outside[:_BATCH]
             else:
                 facets = np.argsort(offset)[:_BATCH]
-                if reach[facets[0]] <= offset[facets[0]] + tol:
-                    return float(offset[facets[0]])
-            grow = support[:, facets].argmax(axis=0)[reach[facets] > offset[facets] + tol]
+            support = wrenches @ normal[facets].T
+            reach = support.max(axis=0)
+            if not len(outside) and reach[0] <= offset[facets[0]] + tol:
+                return float(offset[facets[0]])
+            grow = support.argmax(axis=0)[reach > offset[facets] + tol]
             if chosen[grow].all():
                 # Rounding left no point to add: the whole hull decides.
                 return _epsilon_of_hull(_hull(wrenches), tol)
