@@ -580,18 +580,11 @@ def build(
 
 def provenance(command: Sequence[str] | None, model_timeout: float | None) -> dict:
     """What wrote a step: the command line (None when called as a function), the per-model time
-    limit, and the versions of Python and of the libraries that decide the content."""
-    from importlib import metadata
+    limit, and `provenance.versions` (Python, the libraries that decide the content, the commit)."""
+    from cgdb_mj.provenance import versions
 
-    versions = {"python": sys.version.split()[0]}
-    for dist in ("cgdb_mj", "numpy", "scipy", "trimesh", "coacd", "mujoco", "opencv-python-headless",
-                 "scikit-learn", "zarr"):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
     return {"command": list(command) if command is not None else None, "model_timeout": model_timeout,
-            "versions": versions}
+            "versions": versions()}
 
 
 def _build_codebook(root: zarr.Group, db: Database, config: BuildConfig) -> None:

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.provenance import versions
 
 MARKER = ".cgdb_mj-evaluate"
 ORDERS = ("cross_test", "own_epsilon", "random")
@@ -382,22 +383,10 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
     rep = report(records, config)
     rep["configuration"] = settings
-    rep["versions"] = _versions()
+    rep["versions"] = versions()
     (out / "evaluate.json").write_text(json.dumps(rep, indent=1))
     plot(rep, out / "evaluate.png", config.top)
     return rep
-
-
-def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for pkg in ("cgdb_mj", "mujoco", "numpy", "scipy", "opencv-python-headless", "kiss-icp", "zarr"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = None
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

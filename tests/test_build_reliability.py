@@ -4,7 +4,9 @@ deleted, Dask is checked before anything is written, each step records what wrot
 from __future__ import annotations
 
 import json
+import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +40,13 @@ def test_a_model_that_hangs_coacd_is_rejected_for_its_time_limit_and_the_build_g
     assert not (work_dir(out) / "running").exists()
     prov = db.root.attrs["provenance"]["objects"]
     assert prov["model_timeout"] == 8.0 and prov["versions"]["coacd"] and prov["versions"]["zarr"]
+    # Run from a git checkout (an editable install, as here and in CI), the step names the commit.
+    import cgdb_mj
+
+    repo = Path(cgdb_mj.__file__).resolve().parent.parent
+    if (repo / ".git").exists():
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        assert prov["versions"]["cgdb_mj_commit"].split("+")[0] == head
 
 
 def test_a_foreign_work_folder_is_never_deleted(tmp_path):

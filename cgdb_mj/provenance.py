@@ -1,0 +1,41 @@
+"""What produced a result: the versions of Python and of the libraries that decide its content,
+and the git commit of the source checkout the package runs from, when it runs from one."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+DISTRIBUTIONS = ("cgdb_mj", "numpy", "scipy", "trimesh", "coacd", "mujoco", "opencv-python-headless",
+                 "scikit-learn", "kiss-icp", "zarr")
+
+
+def versions() -> dict:
+    """``python``, each of DISTRIBUTIONS (None where not installed) and ``cgdb_mj_commit``
+    (`source_commit`)."""
+    out: dict = {"python": sys.version.split()[0]}
+    for dist in DISTRIBUTIONS:
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    out["cgdb_mj_commit"] = source_commit()
+    return out
+
+
+def source_commit() -> str | None:
+    """The commit of the git checkout holding this package, with ``+dirty`` when the package's
+    tracked files differ from it; None for an installed copy or where git cannot tell."""
+    package = Path(__file__).resolve().parent
+    if not (package.parent / ".git").exists():
+        return None
+    try:
+        head = subprocess.run(["git", "-C", str(package.parent), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(package.parent), "status", "--porcelain", "--untracked-files=no",
+                                "--", package.name], capture_output=True, text=True, timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty.strip() else "")
