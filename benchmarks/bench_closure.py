@@ -59,10 +59,8 @@ def main() -> None:
     def self_time(func: str) -> float:
         return sum(v[2] for (_, _, f), v in stats.items() if func in f)
 
-    # scipy's ConvexHull is compiled code cProfile cannot see into: count the whole calls that
-    # build hulls, and the growing of one in place.
-    qhull = sum(v[3] for (file, _, f), v in stats.items() if f in ("_hull", "_polytope") and file.endswith("quality.py"))
-    qhull += self_time("add_points")
+    # scipy's ConvexHull is compiled code cProfile cannot see into: count the whole `_hull` call.
+    qhull = sum(v[3] for (file, _, f), v in stats.items() if f == "_hull" and file.endswith("quality.py"))
     share = {
         "MuJoCo collision (mj_collision)": self_time("mj_collision"),
         "MuJoCo kinematics (mj_kinematics)": self_time("mj_kinematics"),

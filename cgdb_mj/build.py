@@ -53,7 +53,7 @@ from cgdb_mj.database import (
 )
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.objects import ObjectModel, repair_mesh
-from cgdb_mj.parallel import available_cores, executor
+from cgdb_mj.parallel import available_cores, executor, isolate_crashes
 from cgdb_mj.planner import PlannerConfig
 from cgdb_mj.scales import approximate_radius, unit_scale
 
@@ -252,16 +252,11 @@ def run_step(
                                                        model_timeout)
                     return broken
 
-                broken = run(pending, workers)
-                while broken:
-                    # One at a time, until the model that kills its worker shows itself.
-                    while broken:
-                        key, args = broken.pop(0)
-                        if run([(key, args)], 1):
-                            reason = "its worker died while building it (a crash in native code, or killed)"
-                            _stage(store, step, key, _rejection(key, reason), build_log, bar)
-                            break
-                    broken = run(broken, workers) if broken else []
+                def died(item: tuple[str, tuple]) -> None:
+                    reason = "its worker died while building it (a crash in native code, or killed)"
+                    _stage(store, step, item[0], _rejection(item[0], reason), build_log, bar)
+
+                isolate_crashes(pending, run, workers, died)
         finally:
             bar.close()
     return [_read_stage(_stage_path(store, step, k)) for k, _ in items]

@@ -34,6 +34,7 @@ import os
 import sys
 import time
 import zlib
+from concurrent.futures import BrokenExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -321,7 +322,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     (a store model of the same name is left out of matching)."""
     from tqdm import tqdm
 
-    from cgdb_mj.parallel import available_cores, executor
+    from cgdb_mj.parallel import available_cores, executor, isolate_crashes
 
     db = _database(store)
     for step in ("views", "codebook", "grasps"):
@@ -359,25 +360,39 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     workers = workers or max(1, available_cores())
     bar = tqdm(total=len(names), initial=len(names) - len(pending), desc="evaluate", unit="model", disable=not progress)
     if pending:
-        submit, as_completed, close = executor(workers, scheduler)
-        try:
-            futures = [submit(evaluate_model, str(store), n, config, objects) for n in pending]
-            with open(path, "a") as f:
-                for fut in as_completed(futures):
-                    try:
-                        recs = fut.result()
-                    except Exception as exc:  # noqa: BLE001 - one bad model records why and the sweep goes on
-                        name = pending[futures.index(fut)]
-                        recs = [{"model": name, "view_set": v, "status": "error", "reason": f"{type(exc).__name__}: {exc}"}
-                                for v in range(VIEW_SETS)]
-                    # One write per model, flushed and synced: a kill leaves whole models or a cut line.
-                    f.write("".join(json.dumps(r) + "\n" for r in recs))
-                    f.flush()
-                    os.fsync(f.fileno())
-                    records += recs
-                    bar.update(1)
-        finally:
-            close()
+        with open(path, "a") as f:
+            def write(name: str, recs: list[dict]) -> None:
+                # One write per model, flushed and synced: a kill leaves whole models or a cut line.
+                f.write("".join(json.dumps(r) + "\n" for r in recs))
+                f.flush()
+                os.fsync(f.fileno())
+                records.extend(recs)
+                bar.update(1)
+
+            def failed(name: str, reason: str) -> list[dict]:
+                return [{"model": name, "view_set": v, "status": "error", "reason": reason} for v in range(VIEW_SETS)]
+
+            def run_batch(batch: list[str], n: int) -> list[str]:
+                submit, as_completed, close = executor(n, scheduler)
+                broken = []
+                try:
+                    futures = {submit(evaluate_model, str(store), name, config, objects): name for name in batch}
+                    for fut in as_completed(futures):
+                        name = futures[fut]
+                        try:
+                            recs = fut.result()
+                        except BrokenExecutor:
+                            broken.append(name)
+                            continue
+                        except Exception as exc:  # noqa: BLE001 - one bad model records why and the sweep goes on
+                            recs = failed(name, f"{type(exc).__name__}: {exc}")
+                        write(name, recs)
+                finally:
+                    close()
+                return [name for name in batch if name in broken]
+
+            isolate_crashes(pending, run_batch, workers, lambda name: write(name, failed(
+                name, "its worker died while evaluating it (a crash in native code, or killed)")))
     bar.close()
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))

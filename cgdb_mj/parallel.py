@@ -95,3 +95,20 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_share_cores,
                                initargs=(max(1, available_cores() // workers), os.getpid()))
     return pool.submit, pool_as_completed, lambda: pool.shutdown(cancel_futures=True)
+
+
+def isolate_crashes(items: list, run_batch: Callable[[list, int], list], workers: int,
+                    died: Callable[[object], None]) -> None:
+    """Run ``items`` through ``run_batch(batch, n)`` on ``n`` workers, which handles what it
+    computes and returns the items a dying local pool failed instead (a worker that crashes in
+    native code, or is killed, takes the whole pool and every pending item with it, through no
+    fault of theirs). Those run again one at a time until the item that kills its worker shows
+    itself, which goes to ``died``, and the rest go back to a new pool of ``workers``."""
+    broken = run_batch(items, workers)
+    while broken:
+        while broken:
+            item = broken.pop(0)
+            if run_batch([item], 1):
+                died(item)
+                break
+        broken = run_batch(broken, workers) if broken else []

@@ -197,8 +197,8 @@ def epsilon_of_wrenches(wrenches: np.ndarray | None) -> float:
       equals that facet's offset, the GWS lies in that facet's half-space too, so ε = ε(Q).
     - A facet of Q that leaves the origin outside, and whose normal's support value over all the
       wrenches is no larger, separates the origin from the GWS: no closure.
-    Each round adds at most ``_BATCH`` points to a small hull that Qhull grows in place, so Q
-    stays a few dozen points where the whole GWS has hundreds, and thousands of facets.
+    Each round is a small hull; rounds add at most ``_BATCH`` points, so Q stays a few dozen
+    points where the whole GWS has hundreds, and thousands of facets.
     """
     if wrenches is None:
         return NO_CLOSURE
@@ -206,57 +206,35 @@ def epsilon_of_wrenches(wrenches: np.ndarray | None) -> float:
     chosen = np.zeros(len(wrenches), bool)
     chosen[(wrenches @ _START_DIRECTIONS).argmax(axis=0)] = True
     rng = np.random.default_rng(0)  # only to unflatten a flat start; fixed, so ε is deterministic
-    hull = None
-    try:
-        while True:
-            if hull is None:
-                hull = _polytope(wrenches[chosen]) if chosen.sum() >= 7 else None
-                if hull is None:
-                    if chosen.all():
-                        return NO_CLOSURE
-                    chosen[(wrenches @ rng.normal(size=(6, 6))).argmax(axis=0)] = True
-                    continue
-            normal, offset = hull.equations[:, :6], -hull.equations[:, 6]
-            # Support values only where they decide (facets leaving the origin out, or the nearest
-            # few): a contact patch gives hundreds of wrenches and Q thousands of facets.
-            outside = np.flatnonzero(offset <= tol)
-            if len(outside):
-                if np.any((wrenches @ normal[outside].T).max(axis=0) <= offset[outside] + tol):
-                    return NO_CLOSURE
-                facets = outside[:_BATCH]
-            else:
-                facets = np.argsort(offset)[:_BATCH]
-            support = wrenches @ normal[facets].T
-            reach = support.max(axis=0)
-            if not len(outside) and reach[0] <= offset[facets[0]] + tol:
-                return float(offset[facets[0]])
-            grow = support.argmax(axis=0)[reach > offset[facets] + tol]
-            if chosen[grow].all():
-                # Rounding left no point to add: the whole hull decides.
-                return _epsilon_of_hull(_hull(wrenches), tol)
-            new = np.unique(grow[~chosen[grow]])
-            chosen[new] = True
-            # Qhull adds the new points to the hull it has (a third faster than a fresh hull per
-            # round); where it cannot, the next round starts a fresh one.
-            try:
-                hull.add_points(wrenches[new])
-            except (QhullError, RuntimeError):
-                hull.close()
-                hull = None
-    finally:
-        if hull is not None:
-            hull.close()
-
-
-def _polytope(points: np.ndarray) -> ConvexHull | None:
-    """The hull of ``points`` (as `_hull` builds it), in Qhull's incremental mode so that it can
-    grow, except a joggled one ("QJ" cannot be incremental: it is rebuilt each round)."""
-    for options in _QHULL_OPTIONS:
-        try:
-            return ConvexHull(points, incremental=options != "QJ", qhull_options=options)
-        except QhullError:
+    while True:
+        # A fresh hull each round: Qhull's incremental mode (add_points) was a third faster, but on
+        # a precision failure it can exit the process (exit code 7, a topology error) where scipy
+        # has no error handler to turn it into a QhullError.
+        hull = _hull(wrenches[chosen]) if chosen.sum() >= 7 else None
+        if hull is None:
+            if chosen.all():
+                return NO_CLOSURE
+            chosen[(wrenches @ rng.normal(size=(6, 6))).argmax(axis=0)] = True
             continue
-    return None
+        normal, offset = hull.equations[:, :6], -hull.equations[:, 6]
+        # Support values only where they decide (facets leaving the origin out, or the nearest
+        # few): a contact patch gives hundreds of wrenches and Q thousands of facets.
+        outside = np.flatnonzero(offset <= tol)
+        if len(outside):
+            if np.any((wrenches @ normal[outside].T).max(axis=0) <= offset[outside] + tol):
+                return NO_CLOSURE
+            facets = outside[:_BATCH]
+        else:
+            facets = np.argsort(offset)[:_BATCH]
+        support = wrenches @ normal[facets].T
+        reach = support.max(axis=0)
+        if not len(outside) and reach[0] <= offset[facets[0]] + tol:
+            return float(offset[facets[0]])
+        grow = support.argmax(axis=0)[reach > offset[facets] + tol]
+        if chosen[grow].all():
+            # Rounding left no point to add: the whole hull decides.
+            return _epsilon_of_hull(_hull(wrenches), tol)
+        chosen[grow] = True
 
 
 def _epsilon_of_hull(hull: ConvexHull | None, tol: float) -> float:

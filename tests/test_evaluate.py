@@ -110,26 +110,47 @@ def test_objects_the_store_has_never_seen_are_made_simulable_and_judged_on_their
         run(str(store), tmp_path / "new2", EvaluateConfig(), objects="primitives:1:7", models=["nope"], progress=False)
 
 
+def children(pid: int, only_workers: bool = False) -> set[int]:
+    """The child processes of ``pid`` (with ``only_workers``, a spawned pool's workers alone)."""
+    kids = set()
+    for d in os.listdir("/proc"):
+        try:
+            if d.isdigit() and open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()[1] == str(pid):
+                if not only_workers or b"spawn_main" in open(f"/proc/{d}/cmdline", "rb").read():
+                    kids.add(int(d))
+        except OSError:
+            pass
+    return kids
+
+
+def test_a_worker_killed_mid_sweep_costs_no_model(store, tmp_path):
+    # As the kernel's OOM killer would: one pool worker dies, taking the pool with it. The models
+    # the pool failed run again (one at a time until the one that kills its worker shows itself).
+    out = tmp_path / "oom"
+    cmd = [sys.executable, "-m", "cgdb_mj.evaluate", "--db", str(store), "--out", str(out), "--models", *MODELS,
+           "--k", "2", "--top", "2", "--workers", "2", "--no-dynamic"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while len(children(proc.pid, only_workers=True)) < 2 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(2.0)  # the workers have their models
+    assert proc.poll() is None, "the sweep finished before a worker could be killed"
+    os.kill(min(children(proc.pid, only_workers=True)), signal.SIGKILL)
+    assert proc.wait(timeout=600) == 0
+    lines = [json.loads(x) for x in (out / "records.jsonl").read_text().splitlines()]
+    assert sorted((r["model"], r["view_set"]) for r in lines) == sorted((m, v) for m in MODELS for v in range(6))
+    assert all(r["status"] == "ok" for r in lines)
+
+
 def test_a_sweep_stopped_with_sigterm_leaves_no_worker_running(store, tmp_path):
     out = tmp_path / "stopped"
     cmd = [sys.executable, "-m", "cgdb_mj.evaluate", "--db", str(store), "--out", str(out), "--models", *MODELS,
            "--workers", "2", "--no-dynamic"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-    def children() -> set[int]:
-        kids = set()
-        for d in os.listdir("/proc"):
-            try:
-                if d.isdigit() and open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()[1] == str(proc.pid):
-                    kids.add(int(d))
-            except OSError:
-                pass
-        return kids
-
     deadline = time.time() + 120
-    while len(children()) < 2 and proc.poll() is None and time.time() < deadline:
+    while len(children(proc.pid)) < 2 and proc.poll() is None and time.time() < deadline:
         time.sleep(0.1)
-    workers = children()
+    workers = children(proc.pid)
     assert len(workers) >= 2 and proc.poll() is None
     proc.send_signal(signal.SIGTERM)
     proc.wait()
