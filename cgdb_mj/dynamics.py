@@ -63,7 +63,7 @@ import mujoco
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.grasping import DEFAULT_MU, PENETRATION_TOLERANCE, static_grasp
+from cgdb_mj.grasping import DEFAULT_MU, PENETRATION_TOLERANCE, GraspResult, static_grasp
 from cgdb_mj.hands.barrett import (
     DISTAL_OFFSET,
     LINK_NAMES,
@@ -246,11 +246,14 @@ def dynamic_grasp(
     config: DynamicsConfig = DynamicsConfig(),
     time_limit: float | None = None,
     disturb: bool = False,
+    closed: GraspResult | None = None,
 ) -> DynamicResult:
     """Close the hand's motors from the pre-grasp (palm pose (4, 4) in the object frame, DOFs (4,)
     rad) on the free object and time-step until it settles; with ``disturb``, run
     :func:`disturbance_test` on a held grasp too. ``mu`` overrides ``config.physics.mu`` (one μ for
-    the simulation and for ε); ``time_limit`` (s) overrides ``config.time_limit``."""
+    the simulation and for ε); ``time_limit`` (s) overrides ``config.time_limit``. ``closed``: the
+    `static_grasp` of this very pre-grasp on ``obj``'s geometry, when the caller has it already
+    (the squeeze protocol starts from it; the mass does not change a static closing)."""
     if not isinstance(config, DynamicsConfig):
         raise CgdbInputError(f"config must be a DynamicsConfig, got {type(config).__name__}")
     if time_limit is not None:
@@ -265,7 +268,11 @@ def dynamic_grasp(
     if protocol == "paper":
         q0, broken = joint_angles(d0), np.zeros(3, bool)
     else:
-        closed = static_grasp(hand, obj, T, d0, mu=mu)
+        if closed is None:
+            closed = static_grasp(hand, obj, T, d0, mu=mu)
+        elif not (np.array_equal(closed.T_object_palm, T) and np.array_equal(closed.pregrasp_dofs, d0)
+                  and closed.mu == mu):
+            raise CgdbInputError("dynamic_grasp: closed is the static closing of another pre-grasp or μ")
         q0 = closed.joint_angles
         # A finger whose distal joint is past its proximal joint's coupled angle broke away.
         broken = q0[[2, 5, 7]] > distal_angle(q0[[1, 4, 6]] - PROXIMAL_OFFSET) + 1e-9

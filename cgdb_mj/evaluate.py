@@ -86,9 +86,12 @@ def query_views(directions: np.ndarray, mesh) -> list[tuple[int, np.ndarray]]:
     return [(int(v), np.flatnonzero(members[v])) for v in np.argmax(faces @ directions.T, axis=1)]
 
 
-def query_scan(db, obj, directions: np.ndarray, config: EvaluateConfig, seed: int):
+def query_scan(db, obj, directions: np.ndarray, config: EvaluateConfig, seed: int, renderer=None):
     """What a query sees: the database views from ``directions`` (k, 3) (clean, object frame), or
-    a noisy simulated scan from them."""
+    a noisy simulated scan from them. ``renderer``: a `DepthRenderer` of ``obj`` with the store's
+    view parameters to reuse (a model's 6 queries share one; made here when None)."""
+    from contextlib import nullcontext
+
     from cgdb_mj.sensor import normalize_sensor_views, simulated_scan
     from cgdb_mj.views import DepthRenderer, view_poses
 
@@ -96,7 +99,7 @@ def query_scan(db, obj, directions: np.ndarray, config: EvaluateConfig, seed: in
         return simulated_scan(obj, directions, seed=seed, params=db.config.views)
     params = db.config.views
     poses = view_poses(obj.center_of_mass, obj.max_radius, params, directions)
-    with DepthRenderer(obj, params=params) as r:
+    with nullcontext(renderer) if renderer is not None else DepthRenderer(obj, params=params) as r:
         depths = np.stack([r.render(T) for T in poses])
     return normalize_sensor_views(depths, params.K, poses, params=params, center=obj.center_of_mass, radius=obj.max_radius)
 
@@ -105,6 +108,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     """The records of one model's 6 queries (a worker's task): each its plan, orders and outcomes,
     or its error. ``objects``: the collection source ``name`` comes from when it is not a model of
     the store (made simulable here as the build would, its Caps computed from its scans)."""
+    from cgdb_mj.dynamics import dynamic_grasp
     from cgdb_mj.grasping import collision_seconds, static_grasp
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
     from cgdb_mj.plan import plan_from_scan
@@ -131,56 +135,65 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     reference = round(collision_seconds(hand, calls=500) * 1e6, 3)  # this worker's speed, now
     records = []
     directions = db.root["views/directions"][:]  # read once for the model's 6 queries
-    for f, (centre, members) in enumerate(query_views(directions, obj.mesh)):
-        rec = {"model": name, "view_set": f, "center_view": centre}
-        t0 = time.perf_counter()
-        seed = config.seed * 1_000_003 + (zlib.crc32(name.encode()) % 100_000) * 10 + f
-        try:
-            scan = query_scan(db, obj, directions[members], config, seed)
-            t_scan = time.perf_counter() - t0
-            cap = capsets[i, centre] if capsets is not None else None
-            plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
-                                  clearance=config.clearance)
-        except CgdbInputError as exc:
-            records.append({**rec, "status": "error", "reason": str(exc)})
-            continue
-        cands = plan.transferred
-        orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
-        t = time.perf_counter()
-        static = [static_grasp(hand, obj, c.T_sensor_palm, c.pregrasp_dofs, mu=mu) for c in cands]
-        t_static = time.perf_counter() - t
-        evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
-        dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
-        t = time.perf_counter()
-        if config.dynamic:
-            dynamic.update(reason_paper=[], reason_squeeze=[])
-            from cgdb_mj.dynamics import dynamic_grasp
-
-            for j in evaluated:
-                for protocol in ("paper", "squeeze"):
-                    r = dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
-                                      mu=mu, disturb=True)
-                    dynamic[f"dynamic_{protocol}"].append(bool(r.held))
-                    dynamic[f"disturbance_{protocol}"].append(bool(r.held and r.directions_held == 6))
-                    dynamic[f"reason_{protocol}"].append(r.reason)
-        records.append({
-            **rec, "status": "ok",
-            "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
-            "scales": {n: list(s) for n, s in plan.scales.items()},
-            "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
-            "skipped": [list(x) for x in plan.skipped],
-            "candidates": [[c.neighbour, c.scale, c.grasp, c.own_epsilon] for c in cands],
-            "orders": {k: [int(j) for j in v] for k, v in orders.items()},
-            "static": [bool(r.form_closure) for r in static], "static_epsilon": [float(r.epsilon) for r in static],
-            "evaluated": evaluated, **dynamic,
-            # The plan's own stages, and the judging: the scan, every candidate closed on the
-            # model, the evaluated ones simulated dynamically.
-            "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4),
-                        "judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4),
-                        "query": round(time.perf_counter() - t0, 4)},
-            "mj_collision_us": reference,
-        })
+    with _renderer(db, obj, config) as renderer:
+        for f, (centre, members) in enumerate(query_views(directions, obj.mesh)):
+            rec = {"model": name, "view_set": f, "center_view": centre}
+            t0 = time.perf_counter()
+            seed = config.seed * 1_000_003 + (zlib.crc32(name.encode()) % 100_000) * 10 + f
+            try:
+                scan = query_scan(db, obj, directions[members], config, seed, renderer)
+                t_scan = time.perf_counter() - t0
+                cap = capsets[i, centre] if capsets is not None else None
+                plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
+                                      clearance=config.clearance)
+            except CgdbInputError as exc:
+                records.append({**rec, "status": "error", "reason": str(exc)})
+                continue
+            cands = plan.transferred
+            orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
+            t = time.perf_counter()
+            static = [static_grasp(hand, obj, c.T_sensor_palm, c.pregrasp_dofs, mu=mu) for c in cands]
+            t_static = time.perf_counter() - t
+            evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
+            dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
+            t = time.perf_counter()
+            if config.dynamic:
+                dynamic.update(reason_paper=[], reason_squeeze=[])
+                for j in evaluated:
+                    for protocol in ("paper", "squeeze"):
+                        # The squeeze protocol starts from the static closing judged above: same geometry.
+                        r = dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
+                                          mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None)
+                        dynamic[f"dynamic_{protocol}"].append(bool(r.held))
+                        dynamic[f"disturbance_{protocol}"].append(bool(r.held and r.directions_held == 6))
+                        dynamic[f"reason_{protocol}"].append(r.reason)
+            records.append({
+                **rec, "status": "ok",
+                "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
+                "scales": {n: list(s) for n, s in plan.scales.items()},
+                "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
+                "skipped": [list(x) for x in plan.skipped],
+                "candidates": [[c.neighbour, c.scale, c.grasp, c.own_epsilon] for c in cands],
+                "orders": {k: [int(j) for j in v] for k, v in orders.items()},
+                "static": [bool(r.form_closure) for r in static], "static_epsilon": [float(r.epsilon) for r in static],
+                "evaluated": evaluated, **dynamic,
+                # The plan's own stages, and the judging: the scan, every candidate closed on the
+                # model, the evaluated ones simulated dynamically.
+                "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4),
+                            "judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4),
+                            "query": round(time.perf_counter() - t0, 4)},
+                "mj_collision_us": reference,
+            })
     return records
+
+
+def _renderer(db, obj, config: EvaluateConfig):
+    """One renderer for a model's 6 clean queries (a GL context costs more than its renders)."""
+    from contextlib import nullcontext
+
+    from cgdb_mj.views import DepthRenderer
+
+    return DepthRenderer(obj, params=db.config.views) if config.sensor == "clean" else nullcontext()
 
 
 def _spec(objects: str, name: str):

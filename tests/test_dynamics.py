@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from cgdb_mj import CgdbInputError, disturbance_test, dynamic_grasp
+from cgdb_mj import CgdbInputError, disturbance_test, dynamic_grasp, static_grasp
 from cgdb_mj.dynamics import DynamicsConfig, dynamic_scene
 from cgdb_mj.hands import barrett
 from cgdb_mj.masses import YCB_MASSES, dynamic_mass, with_mass
@@ -74,6 +74,17 @@ def test_same_inputs_give_the_same_result_bit_for_bit(hand, cylinder, box):
                 "disturbance_displacement", "disturbance_rotation"):
         assert np.array_equal(getattr(first, key), getattr(again, key)), key
     assert first.epsilon == again.epsilon and first.max_penetration == again.max_penetration
+
+
+def test_the_squeeze_protocol_reuses_a_static_closing_only_of_its_own_pregrasp(hand, cylinder):
+    # The evaluation closes every candidate statically anyway; the squeeze starts from that closing.
+    pose, dofs = palm_above(0.04, roll=0.3), np.array([0.2, 0.3, 0.3, 0.3])
+    closing = static_grasp(hand, cylinder, pose, dofs)
+    own = dynamic_grasp(hand, cylinder, pose, dofs, protocol="squeeze")
+    reused = dynamic_grasp(hand, cylinder, pose, dofs, protocol="squeeze", closed=closing)
+    assert own.steps == reused.steps and np.array_equal(own.settled_state, reused.settled_state)
+    with pytest.raises(CgdbInputError, match="another pre-grasp"):
+        dynamic_grasp(hand, cylinder, WRAP, np.zeros(4), protocol="squeeze", closed=closing)
 
 
 @pytest.mark.parametrize("protocol", ["paper", "squeeze"])
