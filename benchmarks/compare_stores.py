@@ -12,15 +12,11 @@ import argparse
 import numpy as np
 import zarr
 
+from cgdb_mj.integrity import walk
 
-def arrays(group: zarr.Group, prefix: str = "") -> dict[str, zarr.Array]:
-    out = {}
-    for name, member in group.members():
-        if isinstance(member, zarr.Group):
-            out.update(arrays(member, f"{prefix}{name}/"))
-        else:
-            out[prefix + name] = member
-    return out
+
+def arrays(path: str) -> dict[str, zarr.Array]:
+    return {name: m for name, m in walk(zarr.open_group(path, mode="r")) if isinstance(m, zarr.Array)}
 
 
 def main() -> None:
@@ -28,7 +24,7 @@ def main() -> None:
     ap.add_argument("old")
     ap.add_argument("new")
     args = ap.parse_args()
-    a, b = arrays(zarr.open_group(args.old, mode="r")), arrays(zarr.open_group(args.new, mode="r"))
+    a, b = arrays(args.old), arrays(args.new)
     print("only in", args.old, sorted(set(a) - set(b)))
     print("only in", args.new, sorted(set(b) - set(a)))
     same = 0

@@ -28,7 +28,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import BrokenExecutor
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +52,7 @@ from cgdb_mj.database import (
 )
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.objects import ObjectModel, repair_mesh
-from cgdb_mj.parallel import available_cores, executor, isolate_crashes
+from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
 from cgdb_mj.planner import PlannerConfig
 from cgdb_mj.scales import approximate_radius, unit_scale
 
@@ -268,33 +267,20 @@ def _run_batch(store: Path, step: str, batch: list[tuple[str, tuple]], task: Cal
     """Run and stage ``batch`` on a new executor; returns the items, in ``batch`` order, that a
     dying local pool failed instead of computing (staged: nothing of theirs), and how many
     models it rejected for their time limit."""
-    submit, as_completed, close = executor(workers, scheduler)
-    broken = set()
     running = work_dir(store) / "running"
     if model_timeout is not None and not scheduler:
         running.mkdir(parents=True, exist_ok=True)
-
-        def start(k: str, a: tuple):
-            return submit(_timed_task, task, float(model_timeout), str(_running_path(store, k)), *a)
+        calls = [(k, _timed_task, (task, float(model_timeout), str(_running_path(store, k)), *a)) for k, a in batch]
     else:
-        def start(k: str, a: tuple):
-            return submit(task, *a)
+        calls = [(k, task, a) for k, a in batch]
+
+    def failed(key: str, exc: Exception) -> None:  # a worker's unexpected failure is recorded
+        log.warning("%s failed: %s: %s", key, type(exc).__name__, exc)
+        _stage(store, step, key, _rejection(key, f"build error: {type(exc).__name__}: {exc}"), build_log, bar)
+
+    broken = run_tasks(calls, workers, scheduler, lambda key, record: _stage(store, step, key, record, build_log, bar),
+                       failed)
     timed_out = 0
-    try:
-        futures = {start(k, a): k for k, a in batch}
-        for fut in as_completed(futures):
-            key = futures[fut]
-            try:
-                record = fut.result()
-            except BrokenExecutor:
-                broken.add(key)
-                continue
-            except Exception as exc:  # a worker's unexpected failure is recorded, never fatal to the batch
-                log.warning("%s failed: %s: %s", key, type(exc).__name__, exc)
-                record = _rejection(key, f"build error: {type(exc).__name__}: {exc}")
-            _stage(store, step, key, record, build_log, bar)
-    finally:
-        close()
     for key in sorted(broken):
         if model_timeout is not None and _ran_out_of_time(_running_path(store, key), model_timeout):
             reason = (f"exceeded the per-model time limit of {model_timeout:g} s in the {step} step "

@@ -34,7 +34,7 @@ import os
 import sys
 import time
 import zlib
-from concurrent.futures import BrokenExecutor
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -90,8 +90,6 @@ def query_scan(db, obj, directions: np.ndarray, config: EvaluateConfig, seed: in
     """What a query sees: the database views from ``directions`` (k, 3) (clean, object frame), or
     a noisy simulated scan from them. ``renderer``: a `DepthRenderer` of ``obj`` with the store's
     view parameters to reuse (a model's 6 queries share one; made here when None)."""
-    from contextlib import nullcontext
-
     from cgdb_mj.sensor import normalize_sensor_views, simulated_scan
     from cgdb_mj.views import DepthRenderer, view_poses
 
@@ -189,8 +187,6 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
 
 def _renderer(db, obj, config: EvaluateConfig):
     """One renderer for a model's 6 clean queries (a GL context costs more than its renders)."""
-    from contextlib import nullcontext
-
     from cgdb_mj.views import DepthRenderer
 
     return DepthRenderer(obj, params=db.config.views) if config.sensor == "clean" else nullcontext()
@@ -335,7 +331,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     (a store model of the same name is left out of matching)."""
     from tqdm import tqdm
 
-    from cgdb_mj.parallel import available_cores, executor, isolate_crashes
+    from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
 
     db = _database(store)
     for step in ("views", "codebook", "grasps"):
@@ -386,22 +382,8 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
                 return [{"model": name, "view_set": v, "status": "error", "reason": reason} for v in range(VIEW_SETS)]
 
             def run_batch(batch: list[str], n: int) -> list[str]:
-                submit, as_completed, close = executor(n, scheduler)
-                broken = []
-                try:
-                    futures = {submit(evaluate_model, str(store), name, config, objects): name for name in batch}
-                    for fut in as_completed(futures):
-                        name = futures[fut]
-                        try:
-                            recs = fut.result()
-                        except BrokenExecutor:
-                            broken.append(name)
-                            continue
-                        except Exception as exc:  # noqa: BLE001 - one bad model records why and the sweep goes on
-                            recs = failed(name, f"{type(exc).__name__}: {exc}")
-                        write(name, recs)
-                finally:
-                    close()
+                broken = run_tasks([(name, evaluate_model, (str(store), name, config, objects)) for name in batch], n,
+                                   scheduler, write, lambda name, exc: write(name, failed(name, f"{type(exc).__name__}: {exc}")))
                 return [name for name in batch if name in broken]
 
             isolate_crashes(pending, run_batch, workers, lambda name: write(name, failed(

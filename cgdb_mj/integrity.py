@@ -370,12 +370,12 @@ def verify(root: StoreGroup, path: Path) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Rewriting a store of an older format.
 
-def _walk(group: zarr.Group, prefix: str = ""):
+def walk(group: zarr.Group, prefix: str = ""):
     """(name, member) of every group and array under ``group``, depth first, sorted."""
     for name, member in sorted(group.members(), key=lambda kv: kv[0]):
         yield prefix + name, member
         if isinstance(member, zarr.Group):
-            yield from _walk(member, prefix + name + "/")
+            yield from walk(member, prefix + name + "/")
 
 
 def upgrade(path: Path | str) -> dict:
@@ -397,7 +397,7 @@ def upgrade(path: Path | str) -> dict:
     new = zarr.open_group(str(tmp), mode="w")
     new.attrs.update({**dict(old.attrs), "format": FORMAT})
     n = 0
-    for name, member in _walk(old):
+    for name, member in walk(old):
         if isinstance(member, zarr.Group):
             new.require_group(name).attrs.update(dict(member.attrs))
             continue
@@ -410,7 +410,7 @@ def upgrade(path: Path | str) -> dict:
         n += 1
     # Value for value: the rewritten store holds what the old one held.
     check = zarr.open_group(str(tmp), mode="r")
-    for name, member in _walk(old):
+    for name, member in walk(old):
         other = check[name]
         if isinstance(member, zarr.Group):
             if dict(other.attrs) != dict(member.attrs) and name:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Hashable, Iterable
+from concurrent.futures import BrokenExecutor, ProcessPoolExecutor
 from concurrent.futures import as_completed as pool_as_completed
 from multiprocessing import get_context
 
@@ -95,6 +95,31 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_share_cores,
                                initargs=(max(1, available_cores() // workers), os.getpid()))
     return pool.submit, pool_as_completed, lambda: pool.shutdown(cancel_futures=True)
+
+
+def run_tasks(calls: Iterable[tuple[Hashable, Callable, tuple]], workers: int, scheduler: str | None,
+              done: Callable[[Hashable, object], None], failed: Callable[[Hashable, Exception], None]) -> set:
+    """Run each ``(key, fn, args)`` on a new `executor`, calling ``done(key, result)`` or
+    ``failed(key, exception)`` as each finishes; returns the keys a dying local pool failed instead
+    of computing (nothing of theirs was handed on), for `isolate_crashes`."""
+    submit, as_completed, close = executor(workers, scheduler)
+    broken = set()
+    try:
+        futures = {submit(fn, *args): key for key, fn, args in calls}
+        for fut in as_completed(futures):
+            key = futures[fut]
+            try:
+                result = fut.result()
+            except BrokenExecutor:
+                broken.add(key)
+                continue
+            except Exception as exc:  # noqa: BLE001 - one task's failure is the caller's record, never the batch's end
+                failed(key, exc)
+                continue
+            done(key, result)
+    finally:
+        close()
+    return broken
 
 
 def isolate_crashes(items: list, run_batch: Callable[[list, int], list], workers: int,

@@ -251,11 +251,12 @@ def normalize_sensor_views(
     Kv = params.K
     dist = view_distance(radius, params)
     out_T, out_depth = [], []
-    same_camera = depths[0].shape == (params.height, params.width) and np.allclose(K, Kv, rtol=1e-12, atol=0)
+    same_intrinsics = np.allclose(K, Kv, rtol=1e-12, atol=0)
     for depth, cloud, T in zip(depths, clouds, Ts):
         ray = T[:3, 3] - center
         Tv = look_at(center + dist * ray / np.linalg.norm(ray), center)
-        if same_camera and depth.shape == depths[0].shape and np.allclose(T, Tv, rtol=0, atol=1e-9 * dist):
+        if (same_intrinsics and depth.shape == (params.height, params.width)
+                and np.allclose(T, Tv, rtol=0, atol=1e-9 * dist)):
             # Already a database view of this sphere (the database's own views, as the evaluation
             # queries them): reprojecting it onto itself could only blur it.
             out_depth.append(np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32))
