@@ -1,0 +1,62 @@
+"""recode: a store copied with another codebook keeps everything else and can be resumed."""
+
+import numpy as np
+import pytest
+import zarr
+
+from cgdb_mj.build import build
+from cgdb_mj.collections import primitives
+from cgdb_mj.database import BuildConfig, Database
+from cgdb_mj.descriptors import pack_bags
+from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.planner import PlannerConfig
+from cgdb_mj.recode import main, recode
+
+CONFIG = BuildConfig(codebook_method="kmeans", n_words=64, planner=PlannerConfig(max_candidates=40))
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("recode") / "prims.zarr"
+    return build(primitives(1, seed=2), out, CONFIG, workers=2, progress=False)
+
+
+def test_recoded_store_has_new_words_and_the_same_grasps(store, tmp_path):
+    out = recode(store, tmp_path / "k32.zarr", n_words=32, command=["python -m cgdb_mj.recode", "..."])
+    old, new = Database(store), Database(out)
+    assert old.codebook().words.shape[0] == 64, "the source store is left as it was"
+    assert new.codebook().words.shape == (32, 128) and new.config.n_words == 32
+    for i in (0, len(new) - 1):
+        expected = pack_bags(new.codebook().bags(*new.view_features(i)))
+        np.testing.assert_array_equal(new.bags()[i], expected)
+    for name in new.names:
+        a, b = old.grasps(name), new.grasps(name)
+        np.testing.assert_array_equal(a["T_object_palm"], b["T_object_palm"])
+        np.testing.assert_array_equal(a["epsilon"], b["epsilon"])
+    assert new.provenance["codebook"]["recoded_from"] == str(store)
+    assert new.provenance["grasps"] == old.provenance["grasps"]
+    assert new.verify()["arrays"] == old.verify()["arrays"]
+
+
+def test_a_build_resumed_on_the_recoded_store_takes_its_new_settings(store, tmp_path):
+    from dataclasses import replace
+
+    out = recode(store, tmp_path / "k32.zarr", n_words=32)
+    stamp = zarr.open_group(str(out), mode="r")["codebook/words"][:]
+    build(primitives(1, seed=2), out, replace(CONFIG, n_words=32), workers=1, progress=False)
+    np.testing.assert_array_equal(zarr.open_group(str(out), mode="r")["codebook/words"][:], stamp)
+    with pytest.raises(CgdbInputError, match="another source or configuration"):
+        build(primitives(1, seed=2), out, CONFIG, workers=1, progress=False)
+
+
+def test_bad_recodes_are_one_line_errors_and_leave_nothing(store, tmp_path, capsys):
+    assert main([str(store), "--out", str(store)]) == 2
+    assert "exists" in capsys.readouterr().err
+    with pytest.raises(CgdbInputError, match="n_words"):
+        recode(store, tmp_path / "bad.zarr", n_words=0)
+    assert not (tmp_path / "bad.zarr").exists()
+    assert main([str(tmp_path / "nowhere.zarr"), "--out", str(tmp_path / "x.zarr")]) == 2
+    assert "nowhere.zarr" in capsys.readouterr().err
+    bare = build(primitives(1, seed=2), tmp_path / "bare.zarr", CONFIG, steps=["objects"], workers=1, progress=False)
+    with pytest.raises(CgdbInputError, match="no views"):
+        recode(bare, tmp_path / "y.zarr", n_words=8)
