@@ -88,6 +88,12 @@ def check_dofs(dofs: np.ndarray) -> np.ndarray:
     return d
 
 
+_EYE3 = np.eye(3)
+_ORTHO_TOL = 1e-6 + 1e-5 * _EYE3
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_LAST_ROW_TOL = 1e-8 + 1e-5 * _LAST_ROW
+
+
 def check_pose(T: np.ndarray, what: str = "T_object_palm") -> np.ndarray:
     """A rigid 4x4 transform as float64, or CgdbInputError saying what is wrong with it."""
     try:
@@ -97,7 +103,10 @@ def check_pose(T: np.ndarray, what: str = "T_object_palm") -> np.ndarray:
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise CgdbInputError(f"{what} must be a finite 4x4 matrix, got shape {T.shape}")
     R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
+    # np.allclose's tests (atol 1e-6 and 1e-8, rtol 1e-5) written out: ten times cheaper on 3x3
+    # arrays, and this runs once or twice per grasp.
+    if (not (np.abs(R @ R.T - _EYE3) <= _ORTHO_TOL).all() or np.linalg.det(R) < 0
+            or not (np.abs(T[3] - _LAST_ROW) <= _LAST_ROW_TOL).all()):
         raise CgdbInputError(f"{what} must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
     return T
 
