@@ -1,6 +1,7 @@
 """The evaluate sweep on a local process pool and on Dask distributed (a LocalCluster of the same
-number of single-threaded worker processes): wall time of each, and whether the two reports are
-identical. A same-run reference (one mj_collision call on the reference box scene) is printed
+number of single-threaded worker processes, its scheduler sending a worker one task per thread,
+``worker-saturation`` 1.0, as docs/evaluate.md advises for any cluster): wall time of each, and
+whether the two reports are identical. A same-run reference (one mj_collision call on the reference box scene) is printed
 beside the times. Run:
 
     python benchmarks/bench_evaluate.py [--db STORE] [--limit 8] [--workers 2] --out DIR
@@ -30,7 +31,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args()
+    import dask
     from dask.distributed import Client, LocalCluster
+
+    dask.config.set({"distributed.scheduler.worker-saturation": 1.0})
 
     config = EvaluateConfig()
     for sub in ("pool", "dask"):
@@ -50,7 +54,8 @@ def main() -> None:
     same = dask["success"] == pool["success"]
     result = {
         "models": pool["models"], "workers": args.workers, "pool_seconds": pool_s, "dask_seconds": dask_s,
-        "dask_over_pool": dask_s / pool_s, "identical_report": same,
+        "dask_over_pool": dask_s / pool_s, "identical_report": same, "worker_saturation": 1.0,
+        "worker_seconds": {"pool": pool["seconds_per_query"]["total"], "dask": dask["seconds_per_query"]["total"]},
         "mj_collision_us_before_after": [ref_before * 1e6, ref_after * 1e6],
     }
     (args.out / "bench_evaluate.json").write_text(json.dumps(result, indent=1))

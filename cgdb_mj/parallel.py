@@ -3,6 +3,7 @@ the views of one model. No scheduler of our own."""
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -12,6 +13,8 @@ from concurrent.futures import as_completed as pool_as_completed
 from multiprocessing import get_context
 
 from cgdb_mj.errors import CgdbInputError
+
+log = logging.getLogger(__name__)
 
 THREADS_ENV = "CGDB_MJ_THREADS"
 
@@ -55,20 +58,58 @@ def _exit_with_parent(parent: int, every: float = 0.5) -> None:
     os._exit(1)
 
 
-def _one_thread_per_task():
-    """A Dask worker plugin giving each task one thread for its model unless the worker's
-    environment sets ``$CGDB_MJ_THREADS``: a cluster's parallelism is over models, as Dask's nanny
-    pins ``OMP_NUM_THREADS`` to 1 for the same reason (the workers of an in-process cluster are
-    threads of the client's process, which then takes the setting too)."""
+def _worker_settings():
+    """A Dask worker plugin that sets up a worker as a local pool's workers are.
+
+    - One thread per task for its model unless the worker's environment sets ``$CGDB_MJ_THREADS``:
+      a cluster's parallelism is over models, as Dask's nanny pins ``OMP_NUM_THREADS`` to 1 for
+      the same reason (the workers of an in-process cluster are threads of the client's process,
+      which then takes the setting too).
+    - glibc's mmap threshold at 32 MiB: the nanny sets ``MALLOC_TRIM_THRESHOLD_`` (to hand freed
+      memory back to the system), and setting it freezes glibc's otherwise adaptive mmap threshold
+      at 128 KiB, so every larger numpy temporary (the wrench-facet products of ε, contact
+      arrays) becomes a fresh mmap zeroed page by page: 5-8% of a query's time, measured. 32 MiB
+      is the ceiling glibc's adaptive threshold would reach itself; the trim threshold stays as
+      the nanny set it.
+    """
     from distributed import WorkerPlugin
 
-    class OneThreadPerTask(WorkerPlugin):
-        name = "cgdb_mj-one-thread-per-task"
+    class WorkerSettings(WorkerPlugin):
+        name = "cgdb_mj-worker-settings"
 
         def setup(self, worker) -> None:
             _share_cores(1)
+            _raise_mmap_threshold()
 
-    return OneThreadPerTask()
+    return WorkerSettings()
+
+
+def _check_saturation(client) -> None:
+    """Say so when the scheduler sends a worker more tasks than it has threads: with tasks of
+    seconds to minutes (a model each), a task queued behind a busy worker waits there while
+    another worker idles at the end of a run (on 8 models: 12% longer than a local pool, and
+    equal with 1.0)."""
+    try:
+        saturation = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.WORKER_SATURATION)
+    except Exception:  # noqa: BLE001 - a scheduler that cannot answer loses the hint, not the run
+        return
+    if isinstance(saturation, (int, float)) and saturation > 1.0:
+        log.info("the Dask scheduler sends each worker up to %.3g tasks per thread: start it with "
+                 "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 so that no model waits behind a busy worker",
+                 saturation)
+
+
+def _raise_mmap_threshold(nbytes: int = 32 << 20) -> None:
+    """Set glibc's M_MMAP_THRESHOLD (see `_worker_settings`); nothing where libc is not glibc."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(-3, nbytes)  # -3: M_MMAP_THRESHOLD in glibc's malloc.h
 
 
 def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Callable, Callable]:
@@ -88,7 +129,8 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
         except (OSError, ValueError, TypeError) as exc:  # a timeout is an OSError, a malformed address a ValueError
             raise CgdbInputError(
                 f"cannot reach the Dask scheduler at {scheduler!r} ({exc}): start it, or check the address") from exc
-        client.register_plugin(_one_thread_per_task())
+        client.register_plugin(_worker_settings())
+        _check_saturation(client)
         return (lambda fn, *a: client.submit(fn, *a, pure=False)), as_completed, client.close
     # spawn: coacd, OpenCV and MuJoCo hold threads and GL state that a fork would copy half-made.
     # Each worker's threads get its share of the cores, so that the pool does not oversubscribe them.

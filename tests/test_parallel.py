@@ -17,14 +17,37 @@ def test_a_local_pools_workers_share_the_cores(monkeypatch):
         close()
 
 
-def test_a_dask_clusters_tasks_get_one_thread_each():
+def test_a_dask_clusters_tasks_get_one_thread_each_and_a_pools_malloc(caplog):
     distributed = pytest.importorskip("distributed")
+
+    def mmapped_bytes_of_a_1mib_array() -> int | None:
+        """What a 1 MiB numpy array adds to glibc's mmapped bytes (0: it came from the heap)."""
+        import ctypes
+
+        import numpy as np
+
+        class MallInfo2(ctypes.Structure):
+            _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                       "fsmblks", "uordblks", "fordblks", "keepcost")]
+        try:
+            info = ctypes.CDLL("libc.so.6").mallinfo2
+        except (OSError, AttributeError):
+            return None  # not glibc >= 2.33
+        info.restype = MallInfo2
+        before = info().hblkhd
+        a = np.ones(1 << 17)
+        return int(info().hblkhd - before + 0 * a[0])
+
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
-        submit, _, close = parallel.executor(1, cluster.scheduler_address)
+        with caplog.at_level("INFO", logger="cgdb_mj.parallel"):
+            submit, _, close = parallel.executor(1, cluster.scheduler_address)
         try:
             assert submit(parallel.model_threads).result() == 1
+            # The nanny's MALLOC_TRIM_THRESHOLD_ would make this array an mmap of its own.
+            assert submit(mmapped_bytes_of_a_1mib_array).result() in (0, None)
         finally:
             close()
+    assert "WORKER_SATURATION=1.0" in caplog.text, "the default saturation (1.1) gets the hint"
 
 
 def test_an_unreachable_scheduler_is_a_clear_error():
