@@ -110,7 +110,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     from cgdb_mj.grasping import collision_seconds, static_grasp
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
     from cgdb_mj.plan import plan_from_scan
-    from cgdb_mj.ranking import own_epsilon_order, random_order
+    from cgdb_mj.ranking import cross_test_scores, own_epsilon_order, random_order
 
     db = _database(store)
     hand = _hand()
@@ -172,6 +172,13 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
                 "skipped": [list(x) for x in plan.skipped],
                 "candidates": [[c.neighbour, c.scale, c.grasp, c.own_epsilon] for c in cands],
+                "backoff": [round(float(c.backoff), 5) for c in cands],
+                # The cross-test itself, so that a ranking can be recomputed or another one tried
+                # from the records: each candidate's ε on each test model (null: its own neighbour).
+                "cross_test": {"models": [[n, s] for n, s in zip(plan.table.models, plan.table.scales)],
+                               "epsilon": [[float(e) if t else None for e, t in zip(er, tr)]
+                                           for er, tr in zip(plan.table.epsilon, plan.table.tested)]},
+                "scores": [[float(v), float(e)] for v, e in zip(*cross_test_scores(cands, plan.table))],
                 "orders": {k: [int(j) for j in v] for k, v in orders.items()},
                 "static": [bool(r.form_closure) for r in static], "static_epsilon": [float(r.epsilon) for r in static],
                 "evaluated": evaluated, **dynamic,
