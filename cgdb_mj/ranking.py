@@ -14,6 +14,15 @@ Counting each scaled model as its own neighbour would let a neighbour found at t
 one found at a single scale for the same evidence of shape. A candidate is never tested on its own
 neighbour (at either scale): that is not another shape.
 
+**Candidates moved out of the scan** (`plan.clear_of_scan`, not in the paper, which had no such
+step): a transferred pre-grasp that put the hand inside what the sensor saw came from a
+neighbour whose shape differs from the object's just there, and backing it out leaves its fingers
+further from the object. Among candidates of equal votes, those not moved rank first, then mean
+ε decides. From the records of the grasping experiment alone (`benchmarks/ranking_study.py`):
+static top-1 / top-2 0.674 / 0.795 → 0.688 / 0.821 on the default database, 0.512 / 0.667 →
+0.517 / 0.696 on 40 PSB models (top-4 there 0.879 → 0.854; docs/evaluate.md). Without clearing
+(``clearance=0``) no candidate is moved and the order is the paper's.
+
 Baselines the evaluation compares against: `own_epsilon_order` (the stored ε of the grasp on the
 model it was planned on) and `random_order` (seeded).
 """
@@ -144,10 +153,12 @@ def cross_test_scores(candidates: Sequence[Candidate], table: CrossTest) -> tupl
 
 
 def cross_test_order(candidates: Sequence[Candidate], table: CrossTest) -> np.ndarray:
-    """Candidate indices best first: most neighbours closed on, then highest mean ε of the closures
-    (own stored ε included), then the candidates' given order."""
+    """Candidate indices best first: most neighbours closed on; among equal votes, the candidates
+    that were not moved back out of the scan (``backoff`` 0) before those that were; then highest
+    mean ε of the closures (own stored ε included), then the candidates' given order."""
     votes, mean_eps = cross_test_scores(candidates, table)
-    return np.lexsort((np.arange(len(candidates)), -mean_eps, -votes))
+    moved = np.array([c.backoff > 0 for c in candidates], dtype=float)
+    return np.lexsort((np.arange(len(candidates)), -mean_eps, moved, -votes))
 
 
 def own_epsilon_order(candidates: Sequence[Candidate]) -> np.ndarray:

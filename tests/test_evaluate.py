@@ -51,7 +51,7 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             assert sorted(r["orders"]["cross_test"]) == list(range(len(r["candidates"])))
             assert len(r["static"]) == len(r["candidates"])
             # The recorded cross-test gives the recorded ranking back.
-            cands = [Candidate(np.eye(4), np.zeros(4), n, s, g, e) for n, s, g, e in r["candidates"]]
+            cands = [Candidate(np.eye(4), np.zeros(4), n, s, g, e, b) for (n, s, g, e), b in zip(r["candidates"], r["backoff"])]
             eps = np.array([[np.nan if e is None else e for e in row] for row in r["cross_test"]["epsilon"]], float)
             eps = eps.reshape(len(cands), len(r["cross_test"]["models"]))
             table = CrossTest(eps > 0, eps, ~np.isnan(eps), tuple(n for n, _ in r["cross_test"]["models"]),

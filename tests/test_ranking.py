@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+from dataclasses import replace
+
 import numpy as np
 
 from cgdb_mj.ranking import (
@@ -46,6 +48,9 @@ def test_rank_is_neighbours_closed_then_mean_epsilon_with_own():
     # Two closures each for a1 and b0; b0's mean ε is higher. Then c0 (mean 0.55) before a0 (0.2).
     assert cross_test_order(cands, table).tolist() == [2, 1, 3, 0]
     assert own_epsilon_order(cands).tolist() == [0, 3, 1, 2]
+    # Moved out of the scan, b0 falls behind a1 of the same votes, never behind fewer votes.
+    moved = [replace(c, backoff=0.004) if c.neighbour == "b" else c for c in cands]
+    assert cross_test_order(moved, table).tolist() == [1, 2, 3, 0]
 
 
 def test_two_scales_of_a_neighbour_share_one_vote_and_own_neighbour_is_never_tested():
