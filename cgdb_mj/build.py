@@ -142,10 +142,11 @@ def view_features(store: str, name: str, config: BuildConfig) -> dict:
     from cgdb_mj.features import object_features
     from cgdb_mj.views import face_directions
 
+    t = time.perf_counter()
     obj = Database(store).object_model(name, 1.0)
     desc, offsets = object_features(obj, config.views, config.sift)
     face_desc, face_offsets = object_features(obj, config.views, config.sift, directions=face_directions(obj.mesh))
-    return {"name": name, "status": "ok", "seconds": {}, "descriptors": np.asarray(desc, np.uint8),
+    return {"name": name, "status": "ok", "seconds": {"features": time.perf_counter() - t}, "descriptors": np.asarray(desc, np.uint8),
             "offsets": np.asarray(offsets), "face_descriptors": np.asarray(face_desc, np.uint8),
             "face_offsets": np.asarray(face_offsets)}
 
