@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from cgdb_mj.build import STEPS, work_dir
+from cgdb_mj.build import OPTIONAL_STEPS, STEPS, work_dir
 
 
 def progress(store: Path) -> dict:
@@ -29,11 +29,13 @@ def progress(store: Path) -> dict:
     by_step: dict[str, list[dict]] = defaultdict(list)
     if log.exists():
         for line in log.read_text().splitlines():
-            if line.strip():
+            try:
                 r = json.loads(line)
-                by_step[r["step"]].append(r)
+            except json.JSONDecodeError:
+                continue  # blank, or cut short by a kill (the build skips it too)
+            by_step[r["step"]].append(r)
     out = {"store": str(store), "models": n_models, "steps": {}}
-    for step in STEPS + ("dynamics",):
+    for step in STEPS + OPTIONAL_STEPS:
         recs = by_step.get(step, [])
         seconds = np.array([sum(r.get("seconds", {}).values()) for r in recs])
         if step == "codebook":  # one computation for the store, not a task per model

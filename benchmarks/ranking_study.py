@@ -17,39 +17,36 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-
-def _table(rec: dict) -> tuple[np.ndarray, list[tuple[str, float]]]:
-    eps = np.array([[np.nan if e is None else e for e in row] for row in rec["cross_test"]["epsilon"]], float)
-    models = [(n, float(s)) for n, s in rec["cross_test"]["models"]]
-    return eps.reshape(len(rec["candidates"]), len(models)), models
+from cgdb_mj.evaluate import record_cross_test
+from cgdb_mj.ranking import cross_test_scores
 
 
-def _votes(rec: dict, weight: Callable[[str, float], float] | None = None) -> np.ndarray:
-    """Each other neighbour one vote (times ``weight(name, scale)``), shared between its scales."""
-    eps, models = _table(rec)
-    votes = np.zeros(len(eps))
-    for name in sorted({n for n, _ in models}):
-        cols = [j for j, (n, _) in enumerate(models) if n == name]
-        tested = ~np.isnan(eps[:, cols])
-        w = np.array([weight(name, models[j][1]) if weight else 1.0 for j in cols])
-        hit = ((eps[:, cols] > 0) & tested) * w
-        votes += np.where(tested.any(axis=1), hit.sum(axis=1) / np.maximum((tested * w).sum(axis=1), 1e-12), 0.0)
+def _scores(rec: dict, own: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's votes and mean ε (`ranking.cross_test_scores`); ``own=False``: the mean ε of
+    the tests alone."""
+    cands, table = record_cross_test(rec)
+    if not own:
+        cands = [replace(c, own_epsilon=-1.0) for c in cands]
+    return cross_test_scores(cands, table)
+
+
+def _weighted_votes(rec: dict, weight: Callable[[str, float], float]) -> np.ndarray:
+    """Votes with each test model's closure counted ``weight(name, scale)`` times (a neighbour's
+    weights normalised over its tested scales, as the paper's vote is shared between them)."""
+    _, table = record_cross_test(rec)
+    w = np.array([weight(n, s) for n, s in zip(table.models, table.scales)])
+    votes = np.zeros(len(table.closed))
+    for name in sorted(set(table.models)):
+        cols = np.array(table.models) == name
+        tested, hits = table.tested[:, cols], table.closed[:, cols] & table.tested[:, cols]
+        norm = (tested * w[cols]).sum(axis=1)
+        votes += np.where(tested.any(axis=1), (hits * w[cols]).sum(axis=1) / np.maximum(norm, 1e-12), 0.0)
     return votes
-
-
-def _mean_eps(rec: dict, own: bool = True) -> np.ndarray:
-    eps, _ = _table(rec)
-    good = eps > 0
-    total = np.where(good, eps, 0.0).sum(axis=1)
-    n = good.sum(axis=1).astype(float)
-    if own:
-        own_eps = np.array([max(c[3], 0.0) for c in rec["candidates"]])
-        total, n = total + own_eps, n + (own_eps > 0)
-    return np.where(n > 0, total / np.maximum(n, 1), 0.0)
 
 
 def _order(*keys: np.ndarray) -> np.ndarray:
@@ -72,20 +69,29 @@ def rules() -> dict[str, Callable[[dict], np.ndarray]]:
         return np.array([fit.get((c[0], float(c[1])), 0.0) for c in rec["candidates"]])
 
     def min_eps(rec):
-        eps, _ = _table(rec)
-        return np.where(np.isnan(eps), np.inf, eps).min(axis=1)
+        _, table = record_cross_test(rec)
+        return np.where(table.tested, table.epsilon, np.inf).min(axis=1)
+
+    def votes(rec):
+        return _scores(rec)[0]
+
+    def mean_eps(rec):
+        return _scores(rec)[1]
+
+    def moved(rec):
+        return (np.array(rec["backoff"]) > 0).astype(float)
 
     return {
-        "paper (votes, mean ε with own)": lambda r: _order(_votes(r), _mean_eps(r)),
-        "votes, mean ε of the tests alone": lambda r: _order(_votes(r), _mean_eps(r, own=False)),
-        "votes, own ε": lambda r: _order(_votes(r), np.array([c[3] for c in r["candidates"]])),
-        "votes, lowest tested ε": lambda r: _order(_votes(r), min_eps(r)),
-        "votes weighted by fitness, mean ε": lambda r: _order(_votes(r, fitness(r)), _mean_eps(r)),
-        "votes weighted by closeness, mean ε": lambda r: _order(_votes(r, closeness(r)), _mean_eps(r)),
-        "votes, source fitness, mean ε": lambda r: _order(_votes(r), source_fitness(r), _mean_eps(r)),
-        "votes x source fitness, mean ε": lambda r: _order(_votes(r) * source_fitness(r), _mean_eps(r)),
-        "votes, less back-off, mean ε": lambda r: _order(_votes(r), -np.array(r["backoff"]), _mean_eps(r)),
-        "votes, not backed off, mean ε": lambda r: _order(_votes(r), -(np.array(r["backoff"]) > 0).astype(float), _mean_eps(r)),
+        "paper (votes, mean ε with own)": lambda r: _order(votes(r), mean_eps(r)),
+        "votes, mean ε of the tests alone": lambda r: _order(votes(r), _scores(r, own=False)[1]),
+        "votes, own ε": lambda r: _order(votes(r), np.array([c[3] for c in r["candidates"]])),
+        "votes, lowest tested ε": lambda r: _order(votes(r), min_eps(r)),
+        "votes weighted by fitness, mean ε": lambda r: _order(_weighted_votes(r, fitness(r)), mean_eps(r)),
+        "votes weighted by closeness, mean ε": lambda r: _order(_weighted_votes(r, closeness(r)), mean_eps(r)),
+        "votes, source fitness, mean ε": lambda r: _order(votes(r), source_fitness(r), mean_eps(r)),
+        "votes x source fitness, mean ε": lambda r: _order(votes(r) * source_fitness(r), mean_eps(r)),
+        "votes, less back-off, mean ε": lambda r: _order(votes(r), -np.array(r["backoff"]), mean_eps(r)),
+        "votes, not backed off, mean ε (the library's rank)": lambda r: _order(votes(r), -moved(r), mean_eps(r)),
     }
 
 
@@ -107,7 +113,7 @@ def study(records: list[dict], top: int) -> dict[str, list[float]]:
         known = [(r["dynamic_squeeze"][r["evaluated"].index(int(rule(r)[0]))]) for r in ok
                  if len(r["static"]) and int(rule(r)[0]) in r["evaluated"]]
         out[name].append(f"squeeze top-1 {np.mean(known):.3f} on {len(known)}")
-    # The sweep's own order, to check that the first rule is the one it used.
+    # The sweep's own order: the library's rank gives it back (the paper's, when nothing was cleared).
     out["(recorded order, static)"] = [round(float(x), 3) for x in np.mean(
         [np.mean([[bool(np.array(r["static"], bool)[r["orders"]["cross_test"][:n]].any()) for n in range(1, top + 1)]
                   for r in ok if r["view_set"] == f], axis=0) for f in sets], axis=0)]

@@ -172,7 +172,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
                 "skipped": [list(x) for x in plan.skipped],
                 "candidates": [[c.neighbour, c.scale, c.grasp, c.own_epsilon] for c in cands],
-                "backoff": [round(float(c.backoff), 5) for c in cands],
+                "backoff": [float(c.backoff) for c in cands],
                 # The cross-test itself, so that a ranking can be recomputed or another one tried
                 # from the records: each candidate's ε on each test model (null: its own neighbour).
                 "cross_test": {"models": [[n, s] for n, s in zip(plan.table.models, plan.table.scales)],
@@ -239,6 +239,20 @@ def _outcomes(rec: dict, analysis: str, top: int) -> dict[str, list[bool]]:
         values = dict(zip(rec["evaluated"], rec[analysis])) if rec[analysis] else {}
         lookup = lambda j: values.get(j, False)  # noqa: E731
     return {o: [bool(lookup(j)) for j in rec["orders"][o][:top]] for o in ORDERS}
+
+
+def record_cross_test(rec: dict):
+    """A record's candidates (their source and back-off; poses are not recorded) and its
+    cross-test table, as `cgdb_mj.ranking` takes them: a statistic or another ranking rule
+    recomputed from ``records.jsonl`` alone. ``closed`` is ε > 0, as the static judging has it."""
+    from cgdb_mj.ranking import Candidate, CrossTest
+
+    cands = [Candidate(np.eye(4), np.zeros(4), n, float(s), int(g), float(e), float(b))
+             for (n, s, g, e), b in zip(rec["candidates"], rec["backoff"])]
+    models = rec["cross_test"]["models"]
+    eps = np.array([[np.nan if e is None else e for e in row] for row in rec["cross_test"]["epsilon"]], float)
+    eps = eps.reshape(len(cands), len(models))
+    return cands, CrossTest(eps > 0, eps, ~np.isnan(eps), tuple(n for n, _ in models), tuple(float(s) for _, s in models))
 
 
 def report(records: list[dict], config: EvaluateConfig) -> dict:

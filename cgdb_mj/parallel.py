@@ -94,7 +94,7 @@ def _check_saturation(client) -> None:
     except Exception:  # noqa: BLE001 - a scheduler that cannot answer loses the hint, not the run
         return
     if isinstance(saturation, (int, float)) and saturation > 1.0:
-        log.info("the Dask scheduler sends each worker up to %.3g tasks per thread: start it with "
+        log.warning("the Dask scheduler sends each worker up to %.3g tasks per thread: start it with "
                  "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 so that no model waits behind a busy worker",
                  saturation)
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.evaluate import EvaluateConfig, main, report, run
-from cgdb_mj.ranking import Candidate, CrossTest, cross_test_order, cross_test_scores
+from cgdb_mj.evaluate import EvaluateConfig, main, record_cross_test, report, run
+from cgdb_mj.ranking import cross_test_order, cross_test_scores
 from tests.conftest import store_without_step
 
 MODELS = ["box_000", "cylinder_000"]
@@ -50,15 +50,10 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             assert r["model"] not in r["neighbours"]
             assert sorted(r["orders"]["cross_test"]) == list(range(len(r["candidates"])))
             assert len(r["static"]) == len(r["candidates"])
-            # The recorded cross-test gives the recorded ranking back.
-            cands = [Candidate(np.eye(4), np.zeros(4), n, s, g, e, b) for (n, s, g, e), b in zip(r["candidates"], r["backoff"])]
-            eps = np.array([[np.nan if e is None else e for e in row] for row in r["cross_test"]["epsilon"]], float)
-            eps = eps.reshape(len(cands), len(r["cross_test"]["models"]))
-            table = CrossTest(eps > 0, eps, ~np.isnan(eps), tuple(n for n, _ in r["cross_test"]["models"]),
-                              tuple(s for _, s in r["cross_test"]["models"]))
+            # The recorded cross-test gives the recorded ranking and scores back.
+            cands, table = record_cross_test(r)
             assert cross_test_order(cands, table).tolist() == r["orders"]["cross_test"]
-            votes, _ = cross_test_scores(cands, table)
-            assert [v for v, _ in r["scores"]] == votes.tolist()
+            assert np.array(r["scores"]).reshape(-1, 2).T.tolist() == [x.tolist() for x in cross_test_scores(cands, table)]
     for analysis, table in rep["success"].items():
         for order in ("cross_test", "own_epsilon", "random"):
             mean = table[order]["mean"]

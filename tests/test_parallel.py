@@ -36,10 +36,12 @@ def test_a_dask_clusters_tasks_get_one_thread_each_and_a_pools_malloc(caplog):
         info.restype = MallInfo2
         before = info().hblkhd
         a = np.ones(1 << 17)
-        return int(info().hblkhd - before + 0 * a[0])
+        after = info().hblkhd
+        del a
+        return int(after - before)
 
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
-        with caplog.at_level("INFO", logger="cgdb_mj.parallel"):
+        with caplog.at_level("WARNING", logger="cgdb_mj.parallel"):
             submit, _, close = parallel.executor(1, cluster.scheduler_address)
         try:
             assert submit(parallel.model_threads).result() == 1

@@ -1,5 +1,7 @@
 """recode: a store copied with another codebook keeps everything else and can be resumed."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import zarr
@@ -33,14 +35,12 @@ def test_recoded_store_has_new_words_and_the_same_grasps(store, tmp_path):
         a, b = old.grasps(name), new.grasps(name)
         np.testing.assert_array_equal(a["T_object_palm"], b["T_object_palm"])
         np.testing.assert_array_equal(a["epsilon"], b["epsilon"])
-    assert new.provenance["codebook"]["recoded_from"] == str(store)
+    assert new.provenance["codebook"]["recoded_from"] == str(store.resolve())
     assert new.provenance["grasps"] == old.provenance["grasps"]
     assert new.verify()["arrays"] == old.verify()["arrays"]
 
 
 def test_a_build_resumed_on_the_recoded_store_takes_its_new_settings(store, tmp_path):
-    from dataclasses import replace
-
     out = recode(store, tmp_path / "k32.zarr", n_words=32)
     stamp = zarr.open_group(str(out), mode="r")["codebook/words"][:]
     build(primitives(1, seed=2), out, replace(CONFIG, n_words=32), workers=1, progress=False)
@@ -60,3 +60,18 @@ def test_bad_recodes_are_one_line_errors_and_leave_nothing(store, tmp_path, caps
     bare = build(primitives(1, seed=2), tmp_path / "bare.zarr", CONFIG, steps=["objects"], workers=1, progress=False)
     with pytest.raises(CgdbInputError, match="no views"):
         recode(bare, tmp_path / "y.zarr", n_words=8)
+    assert main([str(store), "--out", str(store / "inner.zarr")]) == 2
+    assert "inside" in capsys.readouterr().err
+
+
+def test_a_recode_that_fails_midway_leaves_no_store(store, tmp_path, monkeypatch):
+    import cgdb_mj.build
+
+    def fail(*args, **kwargs):
+        raise MemoryError("the codebook did not fit")
+
+    monkeypatch.setattr(cgdb_mj.build, "_build_codebook", fail)
+    with pytest.raises(MemoryError):
+        recode(store, tmp_path / "half.zarr", n_words=16)
+    assert list(tmp_path.iterdir()) == []
+    assert Database(store).codebook().words.shape[0] == 64
