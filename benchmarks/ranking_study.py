@@ -55,7 +55,12 @@ def _order(*keys: np.ndarray) -> np.ndarray:
     return np.lexsort((np.arange(n),) + tuple(-k for k in reversed(keys)))
 
 
-def rules() -> dict[str, Callable[[dict], np.ndarray]]:
+Rule = Callable[[dict, np.ndarray, np.ndarray], np.ndarray]
+RECORDED = "(recorded order, static)"
+
+
+def rules() -> dict[str, Rule]:
+    """Each rule: (record, the paper's votes, its mean ε) -> candidate indices, best first."""
     def fitness(rec):
         fit = {(n, float(s)): f for n, s, f in rec["fitness"]}
         return lambda name, scale: fit.get((name, scale), 0.0)
@@ -72,51 +77,40 @@ def rules() -> dict[str, Callable[[dict], np.ndarray]]:
         _, table = record_cross_test(rec)
         return np.where(table.tested, table.epsilon, np.inf).min(axis=1)
 
-    def votes(rec):
-        return _scores(rec)[0]
-
-    def mean_eps(rec):
-        return _scores(rec)[1]
-
     def moved(rec):
         return (np.array(rec["backoff"]) > 0).astype(float)
 
     return {
-        "paper (votes, mean ε with own)": lambda r: _order(votes(r), mean_eps(r)),
-        "votes, mean ε of the tests alone": lambda r: _order(votes(r), _scores(r, own=False)[1]),
-        "votes, own ε": lambda r: _order(votes(r), np.array([c[3] for c in r["candidates"]])),
-        "votes, lowest tested ε": lambda r: _order(votes(r), min_eps(r)),
-        "votes weighted by fitness, mean ε": lambda r: _order(_weighted_votes(r, fitness(r)), mean_eps(r)),
-        "votes weighted by closeness, mean ε": lambda r: _order(_weighted_votes(r, closeness(r)), mean_eps(r)),
-        "votes, source fitness, mean ε": lambda r: _order(votes(r), source_fitness(r), mean_eps(r)),
-        "votes x source fitness, mean ε": lambda r: _order(votes(r) * source_fitness(r), mean_eps(r)),
-        "votes, less back-off, mean ε": lambda r: _order(votes(r), -np.array(r["backoff"]), mean_eps(r)),
-        "votes, not backed off, mean ε (the library's rank)": lambda r: _order(votes(r), -moved(r), mean_eps(r)),
+        "paper (votes, mean ε with own)": lambda r, v, e: _order(v, e),
+        "votes, mean ε of the tests alone": lambda r, v, e: _order(v, _scores(r, own=False)[1]),
+        "votes, own ε": lambda r, v, e: _order(v, np.array([c[3] for c in r["candidates"]])),
+        "votes, lowest tested ε": lambda r, v, e: _order(v, min_eps(r)),
+        "votes weighted by fitness, mean ε": lambda r, v, e: _order(_weighted_votes(r, fitness(r)), e),
+        "votes weighted by closeness, mean ε": lambda r, v, e: _order(_weighted_votes(r, closeness(r)), e),
+        "votes, source fitness, mean ε": lambda r, v, e: _order(v, source_fitness(r), e),
+        "votes x source fitness, mean ε": lambda r, v, e: _order(v * source_fitness(r), e),
+        "votes, less back-off, mean ε": lambda r, v, e: _order(v, -np.array(r["backoff"]), e),
+        "votes, not backed off, mean ε (the library's rank)": lambda r, v, e: _order(v, -moved(r), e),
+        # The sweep's own order: the library's rank gives it back (the paper's, when nothing was cleared).
+        RECORDED: lambda r, v, e: np.asarray(r["orders"]["cross_test"], int),
     }
 
 
-def study(records: list[dict], top: int) -> dict[str, list[float]]:
+def study(records: list[dict], top: int) -> dict[str, list]:
     ok = [r for r in records if r["status"] == "ok" and "cross_test" in r]
-    sets = sorted({r["view_set"] for r in ok})
-    out = {}
+    scores = [_scores(r) if r["static"] else None for r in ok]  # once per record, for every rule
+    in_set = {f: np.array([r["view_set"] == f for r in ok]) for f in sorted({r["view_set"] for r in ok})}
+    out: dict[str, list] = {}
     for name, rule in rules().items():
-        per_set = []
-        for f in sets:
-            hits = []
-            for r in (r for r in ok if r["view_set"] == f):
-                static = np.array(r["static"], bool)
-                order = rule(r) if len(static) else np.zeros(0, int)
-                hits.append([bool(static[order[:n]].any()) for n in range(1, top + 1)])
-            per_set.append(np.mean(hits, axis=0))
-        out[name] = [round(float(x), 3) for x in np.mean(per_set, axis=0)]
-        # The squeeze protocol's top-1 where the sweep judged that candidate dynamically.
-        known = [(r["dynamic_squeeze"][r["evaluated"].index(int(rule(r)[0]))]) for r in ok
-                 if len(r["static"]) and int(rule(r)[0]) in r["evaluated"]]
-        out[name].append(f"squeeze top-1 {np.mean(known):.3f} on {len(known)}")
-    # The sweep's own order: the library's rank gives it back (the paper's, when nothing was cleared).
-    out["(recorded order, static)"] = [round(float(x), 3) for x in np.mean(
-        [np.mean([[bool(np.array(r["static"], bool)[r["orders"]["cross_test"][:n]].any()) for n in range(1, top + 1)]
-                  for r in ok if r["view_set"] == f], axis=0) for f in sets], axis=0)]
+        orders = [rule(r, *sc) if sc is not None else np.zeros(0, int) for r, sc in zip(ok, scores)]
+        hits = np.array([[bool(np.asarray(r["static"], bool)[o[:n]].any()) for n in range(1, top + 1)]
+                         for r, o in zip(ok, orders)])
+        out[name] = [round(float(x), 3) for x in np.mean([hits[m].mean(axis=0) for m in in_set.values()], axis=0)]
+        if name != RECORDED:
+            # The squeeze protocol's top-1 where the sweep judged that candidate dynamically.
+            known = [r["dynamic_squeeze"][r["evaluated"].index(int(o[0]))] for r, o in zip(ok, orders)
+                     if len(o) and int(o[0]) in r["evaluated"]]
+            out[name].append(f"squeeze top-1 {np.mean(known):.3f} on {len(known)}")
     return out
 
 

@@ -110,7 +110,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     from cgdb_mj.grasping import collision_seconds, static_grasp
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
     from cgdb_mj.plan import plan_from_scan
-    from cgdb_mj.ranking import cross_test_scores, own_epsilon_order, random_order
+    from cgdb_mj.ranking import own_epsilon_order, random_order
 
     db = _database(store)
     hand = _hand()
@@ -148,6 +148,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 records.append({**rec, "status": "error", "reason": str(exc)})
                 continue
             cands = plan.transferred
+            ranked = dict(zip(plan.order.tolist(), plan.candidates))  # transfer index -> its scores
             orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
             t = time.perf_counter()
             static = [static_grasp(hand, obj, c.T_sensor_palm, c.pregrasp_dofs, mu=mu) for c in cands]
@@ -178,7 +179,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 "cross_test": {"models": [[n, s] for n, s in zip(plan.table.models, plan.table.scales)],
                                "epsilon": [[float(e) if t else None for e, t in zip(er, tr)]
                                            for er, tr in zip(plan.table.epsilon, plan.table.tested)]},
-                "scores": [[float(v), float(e)] for v, e in zip(*cross_test_scores(cands, plan.table))],
+                "scores": [[ranked[j].votes, ranked[j].mean_epsilon] for j in range(len(cands))],
                 "orders": {k: [int(j) for j in v] for k, v in orders.items()},
                 "static": [bool(r.form_closure) for r in static], "static_epsilon": [float(r.epsilon) for r in static],
                 "evaluated": evaluated, **dynamic,

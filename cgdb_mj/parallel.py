@@ -95,19 +95,17 @@ def _check_saturation(client) -> None:
         return
     if isinstance(saturation, (int, float)) and saturation > 1.0:
         log.warning("the Dask scheduler sends each worker up to %.3g tasks per thread: start it with "
-                 "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 so that no model waits behind a busy worker",
-                 saturation)
+                    "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 so that no model waits behind a busy worker",
+                    saturation)
 
 
 def _raise_mmap_threshold(nbytes: int = 32 << 20) -> None:
     """Set glibc's M_MMAP_THRESHOLD (see `_worker_settings`); nothing where libc is not glibc."""
     import ctypes
-    import ctypes.util
 
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
+        mallopt = ctypes.CDLL(None).mallopt  # the process's own symbols: libc's, without a library search
+    except (OSError, AttributeError, TypeError):
         return
     mallopt(-3, nbytes)  # -3: M_MMAP_THRESHOLD in glibc's malloc.h
 
