@@ -347,7 +347,8 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
         workers: int | None = None, scheduler: str | None = None, progress: bool = True,
         objects: str | None = None) -> dict:
     """Evaluate ``models`` (default: every model, or every (len / limit)-th) of ``store`` into
-    ``out``, resuming what a killed run left; returns the report (also written to
+    ``out``, resuming what a killed run left and reusing the models an earlier sweep with the
+    same settings evaluated there; the report covers ``models`` only. Returns the report (also written to
     ``out/evaluate.json`` with ``out/evaluate.png``). ``objects``: a collection source
     (`collections.parse_source`) whose models are evaluated against the whole store instead
     (a store model of the same name is left out of matching)."""
@@ -379,11 +380,18 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     if out.exists() and any(out.iterdir()) and not (out / MARKER).exists():
         raise CgdbInputError(f"{out} is a folder this command did not make: give a new or empty --out")
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"store": str(Path(store).resolve()), "objects": objects, "config": asdict(config), "models": names}
+    # The models are not part of the marker: a model's records depend only on the store, the
+    # objects and the config, so a sweep of more models (a --limit run, then every model) in the
+    # same folder reuses those already done.
+    settings = {"store": str(Path(store).resolve()), "objects": objects, "config": asdict(config)}
     marker = out / MARKER
-    if marker.exists() and json.loads(marker.read_text() or "{}") != settings:
-        raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
+    if marker.exists():
+        held = json.loads(marker.read_text() or "{}")
+        held.pop("models", None)  # a marker written before sweeps could grow
+        if held != settings:
+            raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
+    settings["models"] = names
     path = out / "records.jsonl"
     records = _read_records(path)
     done = {r["model"] for r in records}

@@ -31,9 +31,9 @@ def store(tmp_path_factory):
     return out
 
 
-def sweep_args(store, out) -> list[str]:
+def sweep_args(store, out, models=MODELS) -> list[str]:
     # Static only: resuming does not depend on the analyses, and the dynamic ones are tested above.
-    return ["--db", str(store), "--out", str(out), "--models", *MODELS, "--k", "2", "--top", "2", "--workers", "1",
+    return ["--db", str(store), "--out", str(out), "--models", *models, "--k", "2", "--top", "2", "--workers", "1",
             "--no-dynamic"]
 
 
@@ -84,6 +84,20 @@ def test_a_killed_sweep_resumes_to_the_same_report(store, tmp_path):
     fresh = tmp_path / "fresh"
     assert main(sweep_args(store, fresh)) == 0
     assert json.loads((out / "evaluate.json").read_text())["success"] == json.loads((fresh / "evaluate.json").read_text())["success"]
+
+
+def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, tmp_path):
+    out = tmp_path / "grown"
+    assert main(sweep_args(store, out, MODELS[:1])) == 0
+    first = (out / "records.jsonl").read_text()
+    assert first.count("\n") == 6
+    assert main(sweep_args(store, out)) == 0
+    both = (out / "records.jsonl").read_text()
+    assert both.startswith(first) and both.count("\n") == 12  # the first model's lines untouched, not redone
+    rep = json.loads((out / "evaluate.json").read_text())
+    assert rep["models"] == 2 and rep["configuration"]["models"] == MODELS
+    # Other settings in the same folder are refused.
+    assert main([*sweep_args(store, out), "--seed", "1"]) == 2
 
 
 def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
