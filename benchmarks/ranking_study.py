@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cgdb_mj.evaluate import record_cross_test
+from cgdb_mj.evaluate import load_sweep, record_cross_test
 from cgdb_mj.ranking import cross_test_scores
 
 
@@ -122,7 +122,7 @@ def main() -> None:
     args = ap.parse_args()
     result = {}
     for d in args.dirs:
-        records = [json.loads(x) for x in (d / "records.jsonl").read_text().splitlines() if x.strip()]
+        records, _ = load_sweep(d)
         result[str(d)] = study(records, args.top)
         print(f"\n{d} ({sum(r['status'] == 'ok' for r in records)} queries): static success within the first n")
         for name, row in result[str(d)].items():

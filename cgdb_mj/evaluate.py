@@ -321,26 +321,42 @@ def plot(rep: dict, path: Path, top: int) -> None:
     plt.close(fig)
 
 
-def _read_records(path: Path) -> list[dict]:
-    """The whole lines of ``records.jsonl``; a line a kill cut short is dropped (and the file
-    rewritten without it), so it is computed again."""
-    if not path.exists():
-        return []
-    text = path.read_text()
-    lines = text.split("\n")
-    good, bad = [], False
-    for line in lines:
+def _parse_records(text: str) -> tuple[list[dict], bool]:
+    """The whole lines of a records.jsonl text, and whether a line was cut short (a kill)."""
+    good, bad = [], bool(text) and not text.endswith("\n")
+    for line in text.split("\n"):
         if not line.strip():
             continue
         try:
             good.append(json.loads(line))
         except json.JSONDecodeError:
             bad = True
-    if bad or (text and not text.endswith("\n")):
+    return good, bad
+
+
+def _read_records(path: Path) -> list[dict]:
+    """The whole lines of ``records.jsonl``; a line a kill cut short is dropped (and the file
+    rewritten without it), so it is computed again."""
+    if not path.exists():
+        return []
+    good, bad = _parse_records(path.read_text())
+    if bad:
         tmp = path.with_suffix(".tmp")
         tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
         os.replace(tmp, path)
     return good
+
+
+def load_sweep(out: str | Path) -> tuple[list[dict], EvaluateConfig]:
+    """A sweep folder's records (every whole line of ``records.jsonl``, in the order written; the
+    folder is not changed) and its configuration: what `report`, `record_cross_test` and another
+    ranking rule need to recompute or extend its statistics."""
+    out = Path(out)
+    path, marker = out / "records.jsonl", out / MARKER
+    if not path.is_file() or not marker.is_file():
+        raise CgdbInputError(f"{out} is not a sweep's folder: it has no records.jsonl or {MARKER}")
+    records, _ = _parse_records(path.read_text())
+    return records, EvaluateConfig(**json.loads(marker.read_text())["config"])
 
 
 def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | None = None, limit: int | None = None,

@@ -43,8 +43,21 @@ def _check_explore_database(ns: dict) -> None:
     assert np.ptp(rgb.reshape(-1, 3), axis=0).min() > 100
 
 
+def _check_sweep_records(ns: dict) -> None:
+    # What the notebook shows: the committed sweep's report comes back from its records alone, the
+    # library's rule gives every recorded order back from the recorded cross-test, a rule written in
+    # the notebook agrees with the report where it is the library's, and a model run again
+    # reproduces its records.
+    assert ns["recomputed"]
+    assert ns["recorded_order_agrees"] == len(ns["ok"]) > 400
+    static = ns["rep"]["success"]["static"]["cross_test"]["mean"]
+    assert ns["static_by_rule"]["cross-test (the library)"].tolist() == pytest.approx([static[0], static[1], static[3]], abs=1e-3)
+    assert ns["replay_agrees"]
+
+
 CHECKS = {"neighbours_and_alignment.ipynb": _check_neighbours_and_alignment,
-          "explore_database.ipynb": _check_explore_database}
+          "explore_database.ipynb": _check_explore_database,
+          "sweep_records.ipynb": _check_sweep_records}
 
 
 def test_there_are_notebooks():
