@@ -348,14 +348,17 @@ def _read_records(path: Path) -> list[dict]:
 
 
 def load_sweep(out: str | Path) -> tuple[list[dict], EvaluateConfig]:
-    """A sweep folder's records (every whole line of ``records.jsonl``, in the order written; the
-    folder is not changed) and its configuration: what `report`, `record_cross_test` and another
-    ranking rule need to recompute or extend its statistics."""
+    """A sweep folder's records (every whole line of ``records.jsonl``, in the order written, or of
+    ``records.jsonl.gz``, a finished sweep archived; the folder is not changed) and its
+    configuration: what `report`, `record_cross_test` and another ranking rule need to recompute
+    or extend its statistics."""
+    import gzip
+
     out = Path(out)
-    path, marker = out / "records.jsonl", out / MARKER
-    if not path.is_file() or not marker.is_file():
-        raise CgdbInputError(f"{out} is not a sweep's folder: it has no records.jsonl or {MARKER}")
-    records, _ = _parse_records(path.read_text())
+    path, packed, marker = out / "records.jsonl", out / "records.jsonl.gz", out / MARKER
+    if not (path.is_file() or packed.is_file()) or not marker.is_file():
+        raise CgdbInputError(f"{out} is not a sweep's folder: it has no records.jsonl(.gz) or {MARKER}")
+    records, _ = _parse_records(path.read_text() if path.is_file() else gzip.decompress(packed.read_bytes()).decode())
     return records, EvaluateConfig(**json.loads(marker.read_text())["config"])
 
 

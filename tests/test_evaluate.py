@@ -3,6 +3,7 @@ the report recomputed from records.jsonl, resume after SIGKILL, bad input."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import signal
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.evaluate import EvaluateConfig, main, record_cross_test, report, run
+from cgdb_mj.evaluate import EvaluateConfig, load_sweep, main, record_cross_test, report, run
 from cgdb_mj.ranking import cross_test_order, cross_test_scores
 from tests.conftest import store_without_step
 
@@ -64,6 +65,13 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
     assert (tmp_path / "run" / "evaluate.png").stat().st_size > 5_000
     saved = json.loads((tmp_path / "run" / "evaluate.json").read_text())
     assert saved["success"] == rep["success"] and saved["configuration"]["config"]["k"] == 2
+    # Read back by users, also once archived (gzip), with the configuration it ran with.
+    assert load_sweep(tmp_path / "run") == (lines, config)
+    (tmp_path / "run" / "records.jsonl.gz").write_bytes(gzip.compress((tmp_path / "run" / "records.jsonl").read_bytes()))
+    (tmp_path / "run" / "records.jsonl").unlink()
+    assert load_sweep(tmp_path / "run") == (lines, config)
+    with pytest.raises(CgdbInputError, match="not a sweep's folder"):
+        load_sweep(tmp_path)
 
 
 def test_a_killed_sweep_resumes_to_the_same_report(store, tmp_path):
