@@ -1,0 +1,104 @@
+"""Two evaluate sweeps of the same models, compared query by query (e.g. one store with two
+codebooks): per analysis the success within the first n cross-tested candidates of each, their
+difference with a 95% interval from a seeded bootstrap over models (the 6 queries of a model stay
+together), and how often the nearest neighbour shares the query's most specific class label. Run:
+
+    python benchmarks/compare_sweeps.py DIR_A DIR_B [--n 1 2 4] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from cgdb_mj.database import Database
+from cgdb_mj.evaluate import ANALYSES, load_sweep
+
+BOOTSTRAP = 2000
+
+
+def _successes(records: list[dict], analysis: str, n: int) -> dict[tuple[str, int], bool]:
+    """Per (model, view set): a success among the first ``n`` cross-tested candidates (a failed
+    query counts as none, as in the report)."""
+    out = {}
+    for r in records:
+        ok = False
+        if r["status"] == "ok":
+            first = r["orders"]["cross_test"][:n]
+            if analysis == "static":
+                ok = any(r["static"][j] for j in first)
+            else:
+                held = dict(zip(r["evaluated"], r[analysis]))
+                ok = any(held.get(j, False) for j in first)
+        out[(r["model"], r["view_set"])] = ok
+    return out
+
+
+def _same_class(records: list[dict], labels: dict[str, str]) -> float:
+    """Share of planned queries whose nearest neighbour has the query's most specific label."""
+    hits = [labels.get(r["neighbours"][0]) == labels.get(r["model"]) for r in records if r["status"] == "ok" and r["neighbours"]]
+    return float(np.mean(hits)) if hits else float("nan")
+
+
+def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
+    ra, ca = load_sweep(a)
+    rb, cb = load_sweep(b)
+    keys = sorted({(r["model"], r["view_set"]) for r in ra} & {(r["model"], r["view_set"]) for r in rb})
+    models = sorted({m for m, _ in keys})
+    if not models:
+        raise SystemExit(f"{a} and {b} share no model")
+    index = {m: i for i, m in enumerate(models)}
+    of_model = np.array([index[m] for m, _ in keys])
+    per = np.bincount(of_model, minlength=len(models)).astype(float)
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(models), size=(BOOTSTRAP, len(models)))
+    out: dict = {"a": str(a), "b": str(b), "models": len(models), "queries": len(keys), "n": ns, "success": {}}
+    analyses = [x for x in ANALYSES if ca.dynamic and cb.dynamic or x == "static"]
+    for analysis in analyses:
+        rows = {}
+        for n in ns:
+            sa, sb = _successes(ra, analysis, n), _successes(rb, analysis, n)
+            # Per model: its share of successful queries, so the bootstrap resamples whole models.
+            pa = np.bincount(of_model, [sa[k] for k in keys], len(models)) / per
+            pb = np.bincount(of_model, [sb[k] for k in keys], len(models)) / per
+            diff = (pb - pa)[draws].mean(axis=1)
+            rows[f"top {n}"] = {"a": round(float(pa.mean()), 3), "b": round(float(pb.mean()), 3),
+                                "b - a": round(float((pb - pa).mean()), 3),
+                                "95% interval": [round(float(x), 3) for x in np.percentile(diff, [2.5, 97.5])]}
+        out["success"][analysis] = rows
+    store_a = Path(json.loads((a / ".cgdb_mj-evaluate").read_text())["store"])
+    store_b = Path(json.loads((b / ".cgdb_mj-evaluate").read_text())["store"])
+    shared = set(keys)
+    for name, store, recs in (("a", store_a, ra), ("b", store_b, rb)):
+        if store.exists():
+            db = Database(store)
+            labels = {n: lab[0] if lab else "" for n, lab in zip(db.names, db.labels)}
+            out[f"nearest_same_class_{name}"] = round(_same_class([r for r in recs if (r["model"], r["view_set"]) in shared], labels), 3)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("a", type=Path)
+    ap.add_argument("b", type=Path)
+    ap.add_argument("--n", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    res = compare(args.a, args.b, args.n)
+    print(f"{res['models']} models, {res['queries']} queries; a = {args.a}, b = {args.b}")
+    for analysis, rows in res["success"].items():
+        print(f"  {analysis:20s} " + "   ".join(
+            f"{k}: {v['a']:.3f} → {v['b']:.3f} ({v['b - a']:+.3f}, {v['95% interval'][0]:+.3f}…{v['95% interval'][1]:+.3f})"
+            for k, v in rows.items()))
+    for k in ("nearest_same_class_a", "nearest_same_class_b"):
+        if k in res:
+            print(f"  {k}: {res[k]:.3f}")
+    if args.out:
+        args.out.write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
