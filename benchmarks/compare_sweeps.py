@@ -15,37 +15,34 @@ from pathlib import Path
 import numpy as np
 
 from cgdb_mj.database import Database
-from cgdb_mj.evaluate import ANALYSES, load_sweep
+from cgdb_mj.evaluate import ANALYSES, MARKER, _outcomes, load_sweep
 
 BOOTSTRAP = 2000
 
 
 def _successes(records: list[dict], analysis: str, n: int) -> dict[tuple[str, int], bool]:
-    """Per (model, view set): a success among the first ``n`` cross-tested candidates (a failed
-    query counts as none, as in the report)."""
-    out = {}
-    for r in records:
-        ok = False
-        if r["status"] == "ok":
-            first = r["orders"]["cross_test"][:n]
-            if analysis == "static":
-                ok = any(r["static"][j] for j in first)
-            else:
-                held = dict(zip(r["evaluated"], r[analysis]))
-                ok = any(held.get(j, False) for j in first)
-        out[(r["model"], r["view_set"])] = ok
-    return out
+    """Per (model, view set): a success among the first ``n`` cross-tested candidates. A failed
+    query counts as a miss here (the report leaves it out), so that both sweeps count the same
+    queries."""
+    return {(r["model"], r["view_set"]): r["status"] == "ok" and any(_outcomes(r, analysis, n)["cross_test"])
+            for r in records}
 
 
 def _same_class(records: list[dict], labels: dict[str, str]) -> float:
-    """Share of planned queries whose nearest neighbour has the query's most specific label."""
-    hits = [labels.get(r["neighbours"][0]) == labels.get(r["model"]) for r in records if r["status"] == "ok" and r["neighbours"]]
+    """Share of planned queries whose nearest neighbour has the query's most specific label
+    (queries whose model or neighbour has no label left out)."""
+    hits = [labels[r["neighbours"][0]] == labels[r["model"]] for r in records
+            if r["status"] == "ok" and r["neighbours"] and labels.get(r["neighbours"][0]) and labels.get(r["model"])]
     return float(np.mean(hits)) if hits else float("nan")
 
 
 def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
+    """The comparison of sweep folders ``a`` and ``b`` on the queries both hold, at each n of
+    ``ns`` (dynamic analyses only up to the sweeps' ``top``: beyond it nothing was simulated)."""
     ra, ca = load_sweep(a)
     rb, cb = load_sweep(b)
+    if min(ns) < 1:
+        raise SystemExit("--n: give positive numbers of candidates")
     keys = sorted({(r["model"], r["view_set"]) for r in ra} & {(r["model"], r["view_set"]) for r in rb})
     models = sorted({m for m, _ in keys})
     if not models:
@@ -55,11 +52,14 @@ def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
     per = np.bincount(of_model, minlength=len(models)).astype(float)
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, len(models), size=(BOOTSTRAP, len(models)))
-    out: dict = {"a": str(a), "b": str(b), "models": len(models), "queries": len(keys), "n": ns, "success": {}}
-    analyses = [x for x in ANALYSES if ca.dynamic and cb.dynamic or x == "static"]
+    out: dict = {"a": str(a), "b": str(b), "models": len(models), "queries": len(keys), "n": ns, "success": {},
+                 "queries_only_in_a": len(ra) - len(keys), "queries_only_in_b": len(rb) - len(keys)}
+    analyses = [x for x in ANALYSES if (ca.dynamic and cb.dynamic) or x == "static"]
     for analysis in analyses:
         rows = {}
         for n in ns:
+            if analysis != "static" and n > min(ca.top, cb.top):
+                continue
             sa, sb = _successes(ra, analysis, n), _successes(rb, analysis, n)
             # Per model: its share of successful queries, so the bootstrap resamples whole models.
             pa = np.bincount(of_model, [sa[k] for k in keys], len(models)) / per
@@ -69,11 +69,15 @@ def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
                                 "b - a": round(float((pb - pa).mean()), 3),
                                 "95% interval": [round(float(x), 3) for x in np.percentile(diff, [2.5, 97.5])]}
         out["success"][analysis] = rows
-    store_a = Path(json.loads((a / ".cgdb_mj-evaluate").read_text())["store"])
-    store_b = Path(json.loads((b / ".cgdb_mj-evaluate").read_text())["store"])
     shared = set(keys)
-    for name, store, recs in (("a", store_a, ra), ("b", store_b, rb)):
-        if store.exists():
+    for name, folder, recs in (("a", a, ra), ("b", b, rb)):
+        settings = json.loads((folder / MARKER).read_text())
+        store = Path(settings["store"])
+        if settings.get("objects"):
+            out[f"nearest_same_class_{name}"] = "not measured: the queries are objects outside the store"
+        elif not store.exists():
+            out[f"nearest_same_class_{name}"] = f"not measured: {store} is not on this machine"
+        else:
             db = Database(store)
             labels = {n: lab[0] if lab else "" for n, lab in zip(db.names, db.labels)}
             out[f"nearest_same_class_{name}"] = round(_same_class([r for r in recs if (r["model"], r["view_set"]) in shared], labels), 3)
@@ -88,14 +92,14 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     res = compare(args.a, args.b, args.n)
-    print(f"{res['models']} models, {res['queries']} queries; a = {args.a}, b = {args.b}")
+    print(f"{res['models']} models, {res['queries']} queries in both (only in a: {res['queries_only_in_a']}, "
+          f"only in b: {res['queries_only_in_b']}); a = {args.a}, b = {args.b}")
     for analysis, rows in res["success"].items():
         print(f"  {analysis:20s} " + "   ".join(
             f"{k}: {v['a']:.3f} → {v['b']:.3f} ({v['b - a']:+.3f}, {v['95% interval'][0]:+.3f}…{v['95% interval'][1]:+.3f})"
             for k, v in rows.items()))
     for k in ("nearest_same_class_a", "nearest_same_class_b"):
-        if k in res:
-            print(f"  {k}: {res[k]:.3f}")
+        print(f"  {k}: {res[k]}")
     if args.out:
         args.out.write_text(json.dumps(res, indent=1))
 

@@ -29,11 +29,13 @@ goes on.
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import os
 import sys
 import time
 import zlib
+from collections.abc import Iterable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -347,19 +349,29 @@ def _read_records(path: Path) -> list[dict]:
     return good
 
 
-def load_sweep(out: str | Path) -> tuple[list[dict], EvaluateConfig]:
-    """A sweep folder's records (every whole line of ``records.jsonl``, in the order written, or of
-    ``records.jsonl.gz``, a finished sweep archived; the folder is not changed) and its
-    configuration: what `report`, `record_cross_test` and another ranking rule need to recompute
-    or extend its statistics."""
-    import gzip
-
+def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[list[dict], EvaluateConfig]:
+    """A sweep folder's records and configuration: what `report`, `record_cross_test` and another
+    ranking rule need to recompute or extend its statistics. The records are every whole line of
+    ``records.jsonl`` in the order written (or of ``records.jsonl.gz``, a finished sweep archived),
+    of every model evaluated in the folder; ``models`` keeps only those (the ones a report covered:
+    its ``configuration.models``). The folder is not changed."""
     out = Path(out)
     path, packed, marker = out / "records.jsonl", out / "records.jsonl.gz", out / MARKER
-    if not (path.is_file() or packed.is_file()) or not marker.is_file():
-        raise CgdbInputError(f"{out} is not a sweep's folder: it has no records.jsonl(.gz) or {MARKER}")
-    records, _ = _parse_records(path.read_text() if path.is_file() else gzip.decompress(packed.read_bytes()).decode())
-    return records, EvaluateConfig(**json.loads(marker.read_text())["config"])
+    if not marker.is_file():
+        raise CgdbInputError(f"{out} is not a sweep's folder: it has no {MARKER}")
+    try:
+        config = EvaluateConfig(**json.loads(marker.read_text())["config"])
+        if path.is_file():
+            text = path.read_text()
+        else:  # archived, or killed before its first model finished
+            text = gzip.decompress(packed.read_bytes()).decode() if packed.is_file() else ""
+    except (ValueError, KeyError, TypeError, EOFError, OSError) as exc:
+        raise CgdbInputError(f"{out}: cannot read the sweep ({type(exc).__name__}: {exc})") from exc
+    records, _ = _parse_records(text)
+    if models is not None:
+        keep = set(models)
+        records = [r for r in records if r["model"] in keep]
+    return records, config
 
 
 def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | None = None, limit: int | None = None,
@@ -367,8 +379,8 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
         objects: str | None = None) -> dict:
     """Evaluate ``models`` (default: every model, or every (len / limit)-th) of ``store`` into
     ``out``, resuming what a killed run left and reusing the models an earlier sweep with the
-    same settings evaluated there; the report covers ``models`` only. Returns the report (also written to
-    ``out/evaluate.json`` with ``out/evaluate.png``). ``objects``: a collection source
+    same settings evaluated there; the report covers ``models`` only. Returns the report (also
+    written to ``out/evaluate.json`` with ``out/evaluate.png``). ``objects``: a collection source
     (`collections.parse_source`) whose models are evaluated against the whole store instead
     (a store model of the same name is left out of matching)."""
     from tqdm import tqdm

@@ -65,10 +65,17 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
     assert (tmp_path / "run" / "evaluate.png").stat().st_size > 5_000
     saved = json.loads((tmp_path / "run" / "evaluate.json").read_text())
     assert saved["success"] == rep["success"] and saved["configuration"]["config"]["k"] == 2
-    # Read back by users, also once archived (gzip), with the configuration it ran with.
+    # Read back by users with the configuration it ran with, a model's records alone, a line a
+    # kill cut short skipped but left in place (reading changes nothing), once archived (gzip).
+    path = tmp_path / "run" / "records.jsonl"
     assert load_sweep(tmp_path / "run") == (lines, config)
-    (tmp_path / "run" / "records.jsonl.gz").write_bytes(gzip.compress((tmp_path / "run" / "records.jsonl").read_bytes()))
-    (tmp_path / "run" / "records.jsonl").unlink()
+    assert load_sweep(tmp_path / "run", models=[MODELS[1]])[0] == [r for r in lines if r["model"] == MODELS[1]]
+    text = path.read_text()
+    path.write_text(text + text[:50])  # the start of a line, no newline
+    assert load_sweep(tmp_path / "run") == (lines, config) and path.read_text() != text
+    path.write_text(text)
+    (tmp_path / "run" / "records.jsonl.gz").write_bytes(gzip.compress(text.encode()))
+    path.unlink()
     assert load_sweep(tmp_path / "run") == (lines, config)
     with pytest.raises(CgdbInputError, match="not a sweep's folder"):
         load_sweep(tmp_path)
@@ -106,6 +113,11 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, tmp_
     assert rep["models"] == 2 and rep["configuration"]["models"] == MODELS
     # Other settings in the same folder are refused.
     assert main([*sweep_args(store, out), "--seed", "1"]) == 2
+    # A folder from before sweeps could grow (its marker lists the models) grows the same way.
+    marker = out / ".cgdb_mj-evaluate"
+    marker.write_text(json.dumps({**json.loads(marker.read_text()), "models": MODELS[:1]}))
+    assert main(sweep_args(store, out)) == 0
+    assert (out / "records.jsonl").read_text() == both
 
 
 def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
