@@ -59,6 +59,9 @@ from cgdb_mj.scales import approximate_radius, unit_scale
 log = logging.getLogger(__name__)
 
 DEFAULT_MODEL_TIMEOUT = 1800.0
+LARGE_STORE = 300
+"""From this many models on, the command line's default codebook is 8000 k-means words instead
+of the paper's 1500 of affinity propagation (`default_codebook`)."""
 """Seconds one model may take in one step (its coacd, its views, its planning at one scale)
 before its worker is killed and the model rejected (``--model-timeout``): 30 minutes, against
 the seconds to a minute or two a YCB or PSB model takes."""
@@ -418,8 +421,14 @@ def open_store(path: Path, collection: Collection, config: BuildConfig) -> zarr.
                 old["config"] = BuildConfig.from_dict(old["config"]).to_dict()
             except CgdbInputError:
                 pass  # unknown settings: another configuration, refused below
-        if json.loads(json.dumps(meta)) != old:
-            raise CgdbInputError(f"{path} was started with another source or configuration ({old['collection']}): "
+        now = json.loads(json.dumps(meta))
+        if now != old:
+            differ = ""
+            if isinstance(old["config"], dict) and now["collection"] == old["collection"]:
+                # Name the settings, so that a resume can give the ones the store was started with.
+                differ = "; ".join(f"{k}: {old['config'].get(k)!r} there, {v!r} now"
+                                   for k, v in now["config"].items() if old["config"].get(k) != v)
+            raise CgdbInputError(f"{path} was started with another source or configuration ({differ or old['collection']}): "
                                  "choose another --out or delete it")
         return root
     if path.exists() and (not path.is_dir() or any(path.iterdir())):
@@ -569,6 +578,15 @@ def provenance(command: Sequence[str] | None, model_timeout: float | None) -> di
             "versions": versions()}
 
 
+def default_codebook(n_models: int) -> tuple[int, str]:
+    """The codebook (words, method) ``python -m cgdb_mj.build`` makes for a source of ``n_models``
+    when neither is given. Small stores keep the paper's 1500 words of affinity propagation (a
+    larger codebook did not find the default database's neighbours better); from `LARGE_STORE`
+    models on, 8000 k-means words, which retrieve PSB classes better and, on 100 PSB train models,
+    grasp no worse and at top 1-2 better (docs/evaluate.md), and build in minutes."""
+    return (8000, "kmeans") if n_models >= LARGE_STORE else (1500, "affinity_propagation")
+
+
 def _build_codebook(root: zarr.Group, db: Database, config: BuildConfig) -> None:
     """The codebook from every model's bounding-box-face view features (the paper's choice), then
     every view's binary bag of words."""
@@ -619,9 +637,11 @@ def main(argv: Iterable[str] | None = None) -> int:
     ap.add_argument("--steps", default=",".join(STEPS),
                     help=f"comma-separated, from {','.join(STEPS + OPTIONAL_STEPS)}; each needs the ones before it")
     ap.add_argument("--max-faces", type=int, default=None, help="decimate meshes with more faces to this many (default: keep them whole)")
-    ap.add_argument("--codebook-method", default="affinity_propagation", choices=("affinity_propagation", "kmeans"),
-                    help="the paper's sparse affinity propagation, or MiniBatchKMeans (fast)")
-    ap.add_argument("--words", type=int, default=1500, help="codebook size (words)")
+    ap.add_argument("--codebook-method", default=None, choices=("affinity_propagation", "kmeans"),
+                    help="the paper's sparse affinity propagation, or MiniBatchKMeans (fast) (default: "
+                         f"affinity_propagation; kmeans for a source of {LARGE_STORE} models or more)")
+    ap.add_argument("--words", type=int, default=None,
+                    help=f"codebook size (default: 1500; 8000 for a source of {LARGE_STORE} models or more)")
     ap.add_argument("--planner-candidates", type=int, default=PlannerConfig.max_candidates,
                     help="grasp planner budget per model and scale")
     ap.add_argument("--model-timeout", type=float, default=DEFAULT_MODEL_TIMEOUT, metavar="SECONDS",
@@ -641,7 +661,9 @@ def main(argv: Iterable[str] | None = None) -> int:
             raise CgdbInputError(f"--model-timeout {args.model_timeout}: give seconds > 0, or 0 for no limit")
         if args.limit is not None:
             coll = Collection(coll.name, coll.models[: args.limit], coll.missing)
-        config = BuildConfig(max_faces=args.max_faces, codebook_method=args.codebook_method, n_words=args.words,
+        words, method = default_codebook(len(coll.models))
+        config = BuildConfig(max_faces=args.max_faces, codebook_method=args.codebook_method or method,
+                             n_words=words if args.words is None else args.words,
                              planner=PlannerConfig(max_candidates=args.planner_candidates))
         path = build(coll, args.out, config, steps=[x for x in args.steps.split(",") if x],
                      workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,

@@ -360,3 +360,18 @@ def test_dynamics_step_records_every_stored_grasps_dynamic_result(tmp_path):
     # A primitive has no published mass: the density's, and the store says so.
     assert db.dynamic_mass(0, 1.0) == pytest.approx(db.object_model(0, 1.0).mass)
     assert str(db.root["dynamics/mass_source"][0]) == "density"
+
+
+def test_the_command_lines_default_codebook_follows_the_source_size(tmp_path):
+    from cgdb_mj.build import LARGE_STORE, default_codebook
+
+    assert default_codebook(LARGE_STORE - 1) == (1500, "affinity_propagation")
+    assert default_codebook(LARGE_STORE) == (8000, "kmeans")
+    # What the command records for a small source, and a size given on the command line wins.
+    small = ["--source", "primitives:1:0", "--quiet", "--steps", "objects", "--limit", "1"]
+    assert main([*small, "--out", str(tmp_path / "a.zarr")]) == 0
+    config = Database(tmp_path / "a.zarr").config
+    assert (config.n_words, config.codebook_method) == (1500, "affinity_propagation")
+    assert main([*small, "--out", str(tmp_path / "b.zarr"), "--words", "64"]) == 0
+    config = Database(tmp_path / "b.zarr").config
+    assert (config.n_words, config.codebook_method) == (64, "affinity_propagation")

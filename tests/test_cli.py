@@ -12,7 +12,7 @@ import cgdb_mj
 
 COMMANDS = ["cgdb_mj", "cgdb_mj.build", "cgdb_mj.database", "cgdb_mj.retrieval", "cgdb_mj.plan", "cgdb_mj.evaluate"]
 # An option with a default each command's --help must show.
-DEFAULTS = {"cgdb_mj": "--n N .*\\(default: 100\\)", "cgdb_mj.build": "--words WORDS .*\\(default: 1500\\)",
+DEFAULTS = {"cgdb_mj": "--n N .*\\(default: 100\\)", "cgdb_mj.build": "--words WORDS .*\\(default: 1500; 8000 for a source of 300 models or more\\)",
             "cgdb_mj.retrieval": "--workers WORKERS .*\\(default: 2\\)", "cgdb_mj.plan": "--k K .*\\(default: 3\\)",
             "cgdb_mj.evaluate": "--top TOP .*\\(default: 5\\)"}
 

@@ -45,7 +45,8 @@ def test_a_build_resumed_on_the_recoded_store_takes_its_new_settings(store, tmp_
     stamp = zarr.open_group(str(out), mode="r")["codebook/words"][:]
     build(primitives(1, seed=2), out, replace(CONFIG, n_words=32), workers=1, progress=False)
     np.testing.assert_array_equal(zarr.open_group(str(out), mode="r")["codebook/words"][:], stamp)
-    with pytest.raises(CgdbInputError, match="another source or configuration"):
+    # Resumed with another codebook than the one it holds: the refusal names the setting.
+    with pytest.raises(CgdbInputError, match=f"another source or configuration .*n_words: 32 there, {CONFIG.n_words} now"):
         build(primitives(1, seed=2), out, CONFIG, workers=1, progress=False)
 
 
