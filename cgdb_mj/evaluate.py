@@ -338,7 +338,14 @@ def _parse_records(text: str) -> tuple[list[dict], bool]:
 
 def _read_records(path: Path) -> list[dict]:
     """The whole lines of ``records.jsonl``; a line a kill cut short is dropped (and the file
-    rewritten without it), so it is computed again."""
+    rewritten without it), so it is computed again. An archived ``records.jsonl.gz`` (a committed
+    sweep) is unpacked in its place first, so a sweep of more models extends it."""
+    packed = path.with_name(path.name + ".gz")
+    if not path.exists() and packed.exists():
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(gzip.decompress(packed.read_bytes()))
+        os.replace(tmp, path)
+        packed.unlink()
     if not path.exists():
         return []
     good, bad = _parse_records(path.read_text())

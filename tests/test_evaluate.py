@@ -118,6 +118,11 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, tmp_
     marker.write_text(json.dumps({**json.loads(marker.read_text()), "models": MODELS[:1]}))
     assert main(sweep_args(store, out)) == 0
     assert (out / "records.jsonl").read_text() == both
+    # An archived (gzipped) sweep is extended the same way: nothing is computed again.
+    (out / "records.jsonl.gz").write_bytes(gzip.compress(both.encode()))
+    (out / "records.jsonl").unlink()
+    assert main(sweep_args(store, out, MODELS[:1])) == 0
+    assert (out / "records.jsonl").read_text() == both and not (out / "records.jsonl.gz").exists()
 
 
 def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
