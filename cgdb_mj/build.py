@@ -59,12 +59,12 @@ from cgdb_mj.scales import approximate_radius, unit_scale
 log = logging.getLogger(__name__)
 
 DEFAULT_MODEL_TIMEOUT = 1800.0
-LARGE_STORE = 300
-"""From this many models on, the command line's default codebook is 8000 k-means words instead
-of the paper's 1500 of affinity propagation (`default_codebook`)."""
 """Seconds one model may take in one step (its coacd, its views, its planning at one scale)
 before its worker is killed and the model rejected (``--model-timeout``): 30 minutes, against
 the seconds to a minute or two a YCB or PSB model takes."""
+LARGE_STORE = 300
+"""From this many models on, the command line's default codebook is 8000 k-means words instead
+of the paper's 1500 of affinity propagation (`default_codebook`)."""
 
 WORK_MARKER = ".cgdb_mj-build"
 """The file that marks ``STORE.build/`` as a build's own work folder: only such a folder is ever

@@ -336,23 +336,30 @@ def _parse_records(text: str) -> tuple[list[dict], bool]:
     return good, bad
 
 
+def _records_text(path: Path) -> tuple[str, bool]:
+    """The text of ``records.jsonl`` at ``path``, or of its archive ``records.jsonl.gz`` (a
+    committed sweep) when the file is absent ("" when neither is there), and whether it came from
+    the archive."""
+    packed = path.with_name(path.name + ".gz")
+    if path.is_file():
+        return path.read_text(), False
+    if packed.is_file():
+        return gzip.decompress(packed.read_bytes()).decode(), True
+    return "", False
+
+
 def _read_records(path: Path) -> list[dict]:
     """The whole lines of ``records.jsonl``; a line a kill cut short is dropped (and the file
-    rewritten without it), so it is computed again. An archived ``records.jsonl.gz`` (a committed
-    sweep) is unpacked in its place first, so a sweep of more models extends it."""
-    packed = path.with_name(path.name + ".gz")
-    if not path.exists() and packed.exists():
-        tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(gzip.decompress(packed.read_bytes()))
-        os.replace(tmp, path)
-        packed.unlink()
-    if not path.exists():
-        return []
-    good, bad = _parse_records(path.read_text())
-    if bad:
+    rewritten without it), so it is computed again. An archived ``records.jsonl.gz`` is unpacked
+    in its place, so a sweep of more models extends it."""
+    text, archived = _records_text(path)
+    good, bad = _parse_records(text)
+    if bad or archived:
         tmp = path.with_suffix(".tmp")
         tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
         os.replace(tmp, path)
+    if archived:
+        path.with_name(path.name + ".gz").unlink()
     return good
 
 
@@ -363,15 +370,12 @@ def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[li
     of every model evaluated in the folder; ``models`` keeps only those (the ones a report covered:
     its ``configuration.models``). The folder is not changed."""
     out = Path(out)
-    path, packed, marker = out / "records.jsonl", out / "records.jsonl.gz", out / MARKER
+    marker = out / MARKER
     if not marker.is_file():
         raise CgdbInputError(f"{out} is not a sweep's folder: it has no {MARKER}")
     try:
         config = EvaluateConfig(**json.loads(marker.read_text())["config"])
-        if path.is_file():
-            text = path.read_text()
-        else:  # archived, or killed before its first model finished
-            text = gzip.decompress(packed.read_bytes()).decode() if packed.is_file() else ""
+        text, _ = _records_text(out / "records.jsonl")  # "" for a sweep killed before its first model
     except (ValueError, KeyError, TypeError, EOFError, OSError) as exc:
         raise CgdbInputError(f"{out}: cannot read the sweep ({type(exc).__name__}: {exc})") from exc
     records, _ = _parse_records(text)
@@ -429,7 +433,6 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
         if held != settings:
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
-    settings["models"] = names
     path = out / "records.jsonl"
     records = _read_records(path)
     done = {r["model"] for r in records}
@@ -460,7 +463,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
     rep = report(records, config)
-    rep["configuration"] = settings
+    rep["configuration"] = {**settings, "models": names}
     rep["versions"] = versions()
     (out / "evaluate.json").write_text(json.dumps(rep, indent=1))
     plot(rep, out / "evaluate.png", config.top)
