@@ -11,12 +11,14 @@ scales, aligned, their pre-grasps transferred and ranked by cross-testing.
 Every candidate is then closed statically on the model's full geometry (so the oracle, "any
 candidate closes", is known); the first ``--top`` of each order (cross-test, own stored ε, seeded
 random) are also simulated dynamically (`dynamics.dynamic_grasp`, both protocols, with the
-6-direction disturbance test). The report gives, for n = 1 … top, the share of models with a
+6-direction disturbance test), each order up to its first success (``--judge-all``: all of them;
+`judge_dynamic`). The report gives, for n = 1 … top, the share of models with a
 success among the first n candidates, averaged over the 6 view sets, with the standard deviation
 between view sets.
 
     python -m cgdb_mj.evaluate [--db STORE] --out DIR [--workers N | --scheduler ADDRESS] [--limit N]
                                [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy] [--seed S]
+                               [--judge-all]
 
 Writes ``DIR/records.jsonl`` as models finish (one line per model and view set: neighbours,
 scales, alignment fitness, the candidates' scores, orders and outcomes), then ``DIR/evaluate.json``
@@ -56,7 +58,9 @@ class EvaluateConfig:
     """The sweep's settings: ``k`` neighbours, the first ``top`` candidates of each order simulated
     dynamically, ``sensor`` "clean" (the database's views) or "noisy" (simulated scans), ``seed``
     for the random order and the noisy scans, ``dynamic`` False to skip the dynamic analyses,
-    ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred)."""
+    ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
+    ``judge_all`` True to simulate every candidate of each order's top dynamically, not only up to
+    its first success (`judge_dynamic`; the figures are the same, the records fuller)."""
 
     k: int = 3
     top: int = 5
@@ -64,6 +68,7 @@ class EvaluateConfig:
     seed: int = 0
     dynamic: bool = True
     clearance: float = 0.05
+    judge_all: bool = False
 
     def __post_init__(self) -> None:
         if type(self.k) is not int or self.k < 1:
@@ -159,15 +164,12 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
             t = time.perf_counter()
             if config.dynamic:
-                dynamic.update(reason_paper=[], reason_squeeze=[])
-                for j in evaluated:
-                    for protocol in ("paper", "squeeze"):
-                        # The squeeze protocol starts from the static closing judged above: same geometry.
-                        r = dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
-                                          mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None)
-                        dynamic[f"dynamic_{protocol}"].append(bool(r.held))
-                        dynamic[f"disturbance_{protocol}"].append(bool(r.held and r.directions_held == 6))
-                        dynamic[f"reason_{protocol}"].append(r.reason)
+                def simulate(j: int, protocol: str):
+                    # The squeeze protocol starts from the static closing judged above: same geometry.
+                    return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
+                                         mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None)
+
+                dynamic.update(judge_dynamic(orders, config.top, simulate, every=config.judge_all, evaluated=evaluated))
             records.append({
                 **rec, "status": "ok",
                 "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
@@ -193,6 +195,40 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 "mj_collision_us": reference,
             })
     return records
+
+
+PROTOCOLS = ("paper", "squeeze")
+
+
+def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate, *, every: bool = False,
+                  evaluated: list[int] | None = None) -> dict[str, list]:
+    """The dynamic outcomes of the first ``top`` candidates of each order, per protocol, aligned
+    with ``evaluated`` (default: the sorted union of those candidates): ``dynamic_P`` (held),
+    ``disturbance_P`` (held against all 6 disturbances) and ``reason_P`` for P in paper, squeeze.
+    ``simulate(j, protocol)`` gives candidate j's `DynamicResult`.
+
+    Each order's candidates are simulated in rank order until the first that holds against every
+    disturbance (``every``: all of them): the rest cannot change a success-within-n figure or the
+    oracle (if no order succeeds, all of their candidates were simulated), so they are left null.
+    That halves the sweep's dynamic simulations and leaves every figure of the report as it was."""
+    if evaluated is None:
+        evaluated = sorted({int(j) for o in orders.values() for j in o[:top]})
+    out: dict[str, list] = {}
+    for protocol in PROTOCOLS:
+        results: dict[int, object] = {}
+        for order in orders.values():
+            for j in order[:top]:
+                j = int(j)
+                if j not in results:
+                    results[j] = simulate(j, protocol)
+                r = results[j]
+                if r.held and r.directions_held == 6 and not every:
+                    break
+        got = [results.get(j) for j in evaluated]
+        out[f"dynamic_{protocol}"] = [None if r is None else bool(r.held) for r in got]
+        out[f"disturbance_{protocol}"] = [None if r is None else bool(r.held and r.directions_held == 6) for r in got]
+        out[f"reason_{protocol}"] = [None if r is None else r.reason for r in got]
+    return out
 
 
 def _renderer(db, obj, config: EvaluateConfig):
@@ -234,7 +270,8 @@ def _hand():
 
 
 def _outcomes(rec: dict, analysis: str, top: int) -> dict[str, list[bool]]:
-    """Per order, the success of its first ``top`` candidates under ``analysis``."""
+    """Per order, the success of its first ``top`` candidates under ``analysis`` (a candidate not
+    simulated, null, comes after its order's first success, so it counts as a failure unseen)."""
     if analysis == "static":
         ok = rec["static"]
         lookup = lambda j: ok[j]  # noqa: E731
@@ -374,7 +411,8 @@ def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[li
     if not marker.is_file():
         raise CgdbInputError(f"{out} is not a sweep's folder: it has no {MARKER}")
     try:
-        config = EvaluateConfig(**json.loads(marker.read_text())["config"])
+        # A marker from before the judging stopped at each order's first success: every candidate was.
+        config = EvaluateConfig(**{"judge_all": True, **json.loads(marker.read_text())["config"]})
         text, _ = _records_text(out / "records.jsonl")  # "" for a sweep killed before its first model
     except (ValueError, KeyError, TypeError, EOFError, OSError) as exc:
         raise CgdbInputError(f"{out}: cannot read the sweep ({type(exc).__name__}: {exc})") from exc
@@ -430,7 +468,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     if marker.exists():
         held = json.loads(marker.read_text() or "{}")
         held.pop("models", None)  # a marker written before sweeps could grow
-        if held != settings:
+        if _identity(held) != _identity(settings):
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
     path = out / "records.jsonl"
@@ -470,6 +508,13 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     return rep
 
 
+def _identity(settings: dict) -> dict:
+    """What a folder's records depend on: its settings but how deep the dynamic judging went
+    (``judge_all``), which changes no figure; each record's nulls say what was not simulated."""
+    config = {k: v for k, v in settings.get("config", {}).items() if k != "judge_all"}
+    return {**settings, "config": config}
+
+
 def main(argv: list[str] | None = None) -> int:
     from cgdb_mj.cli import HelpFormatter
     from cgdb_mj.demo import DEFAULT_DATABASE
@@ -490,6 +535,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sensor", default="clean", choices=("clean", "noisy"), help="the database's views, or noisy simulated scans")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random order and the noisy scans")
     ap.add_argument("--no-dynamic", action="store_true", help="static analysis only")
+    ap.add_argument("--judge-all", action="store_true",
+                    help="simulate every candidate of each order's top dynamically, not only up to its first success "
+                         "(same figures, fuller records, about twice the dynamic time)")
     ap.add_argument("--clearance", type=float, default=EvaluateConfig.clearance, metavar="METRES",
                     help="the planner's back-off of pre-grasps in the scan (0: as transferred)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
@@ -498,7 +546,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.workers is not None and args.workers < 1:
             raise CgdbInputError(f"--workers {args.workers}: give at least 1")
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
-                                clearance=args.clearance)
+                                clearance=args.clearance, judge_all=args.judge_all)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects)
     except CgdbInputError as exc:

@@ -61,7 +61,7 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             assert len(mean) == 2 and mean[0] <= mean[1] <= table["oracle"]["mean"][0] + 1e-12
     ok = [r for r in lines if r["status"] == "ok"]
     assert ok and all(len(r["dynamic_squeeze"]) == len(r["evaluated"]) == len(r["reason_paper"]) for r in ok)
-    assert all(h == (why == "") for r in ok for h, why in zip(r["dynamic_paper"], r["reason_paper"]))
+    assert all(h == (why == "") for r in ok for h, why in zip(r["dynamic_paper"], r["reason_paper"]) if h is not None)
     assert (tmp_path / "run" / "evaluate.png").stat().st_size > 5_000
     saved = json.loads((tmp_path / "run" / "evaluate.json").read_text())
     assert saved["success"] == rep["success"] and saved["configuration"]["config"]["k"] == 2
@@ -79,6 +79,32 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
     assert load_sweep(tmp_path / "run") == (lines, config)
     with pytest.raises(CgdbInputError, match="not a sweep's folder"):
         load_sweep(tmp_path)
+
+
+def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging_every_candidate(store, tmp_path):
+    config = EvaluateConfig(k=2, top=3)
+    first = run(str(store), tmp_path / "first", config, models=MODELS[:1], workers=1, progress=False)
+    every = run(str(store), tmp_path / "every", EvaluateConfig(k=2, top=3, judge_all=True), models=MODELS[:1],
+                workers=1, progress=False)
+    assert first["success"] == every["success"]
+    lazy, full = (load_sweep(tmp_path / d)[0] for d in ("first", "every"))
+    skipped = 0
+    for a, b in zip(lazy, full):
+        assert a["evaluated"] == b["evaluated"] and a["static"] == b["static"]
+        for key in ("dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze", "reason_paper"):
+            assert None not in b[key]
+            # What was simulated is what the full judging found; what was not comes after a success.
+            assert all(x is None or x == y for x, y in zip(a[key], b[key]))
+            skipped += a[key].count(None)
+        for protocol in ("paper", "squeeze"):
+            held = dict(zip(a["evaluated"], a[f"disturbance_{protocol}"]))
+            for order in a["orders"].values():
+                first_success = next((i for i, j in enumerate(order[:3]) if held[j]), 3)
+                assert all(held[j] is not None for j in order[: first_success + 1][:3])
+    assert skipped > 0  # on these easy shapes the first candidate often holds
+    # The depth of judging is not part of a folder's identity: a fuller judging extends a sweep.
+    assert run(str(store), tmp_path / "first", EvaluateConfig(k=2, top=3, judge_all=True), models=MODELS[:1],
+               workers=1, progress=False)["success"] == first["success"]
 
 
 def test_a_killed_sweep_resumes_to_the_same_report(store, tmp_path):
