@@ -107,9 +107,11 @@ def study(records: list[dict], top: int) -> dict[str, list]:
                          for r, o in zip(ok, orders)])
         out[name] = [round(float(x), 3) for x in np.mean([hits[m].mean(axis=0) for m in in_set.values()], axis=0)]
         if name != RECORDED:
-            # The squeeze protocol's top-1 where the sweep judged that candidate dynamically.
-            known = [r["dynamic_squeeze"][r["evaluated"].index(int(o[0]))] for r, o in zip(ok, orders)
-                     if len(o) and int(o[0]) in r["evaluated"]]
+            # The squeeze protocol's top-1 where the sweep judged that candidate dynamically (null:
+            # not simulated, an order having succeeded before it).
+            judged = [dict(zip(r["evaluated"], r["dynamic_squeeze"])).get(int(o[0])) if len(o) else None
+                      for r, o in zip(ok, orders)]
+            known = [x for x in judged if x is not None]
             out[name].append(f"squeeze top-1 {np.mean(known):.3f} on {len(known)}")
     return out
 
