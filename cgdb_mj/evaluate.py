@@ -321,6 +321,11 @@ def report(records: list[dict], config: EvaluateConfig) -> dict:
             a = np.array(per_set)
             table[order] = {"mean": a.mean(axis=0).tolist() if len(a) else [], "std": a.std(axis=0).tolist() if len(a) else []}
         out["success"][analysis] = table
+    if config.dynamic:
+        # How much dynamic simulation the figures took: candidates in some order's top, and those
+        # simulated per protocol (fewer where an order's first success made the rest moot).
+        out["dynamic_simulations"] = {"candidates": sum(len(r["evaluated"]) for r in ok),
+                                      **{p: sum(x is not None for r in ok for x in r[f"dynamic_{p}"]) for p in PROTOCOLS}}
     secs = [r["seconds"]["query"] for r in ok]
     refs = [r["mj_collision_us"] for r in ok]
     stages = sorted({k for r in ok for k in r["seconds"]} - {"query", "total"})
@@ -559,6 +564,10 @@ def main(argv: list[str] | None = None) -> int:
     if t["median"] is not None:
         print(f"{t['median']:.1f} s per query (median), {t['total'] / 3600:.2f} h in all; same-run reference: one "
               f"mj_collision {t['reference_mj_collision_us']:.1f} µs")
+    if "dynamic_simulations" in rep:
+        d = rep["dynamic_simulations"]
+        print(f"dynamic simulations: {d['paper']} (paper's protocol) and {d['squeeze']} (squeeze) of the "
+              f"{d['candidates']} candidates in some order's top")
     print(f"{rep['models']} models, {rep['queries_failed']} of {rep['queries']} queries failed; wrote {args.out / 'evaluate.json'}")
     return 0
 

@@ -102,6 +102,11 @@ def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging
                 first_success = next((i for i, j in enumerate(order[:3]) if held[j]), 3)
                 assert all(held[j] is not None for j in order[: first_success + 1][:3])
     assert skipped > 0  # on these easy shapes the first candidate often holds
+    sims = first["dynamic_simulations"]
+    for protocol in ("paper", "squeeze"):
+        assert sims[protocol] == sims["candidates"] - sum(r[f"dynamic_{protocol}"].count(None) for r in lazy)
+    assert every["dynamic_simulations"] == {"candidates": sims["candidates"], "paper": sims["candidates"],
+                                            "squeeze": sims["candidates"]}
     # The depth of judging is not part of a folder's identity: a fuller judging extends a sweep.
     assert run(str(store), tmp_path / "first", EvaluateConfig(k=2, top=3, judge_all=True), models=MODELS[:1],
                workers=1, progress=False)["success"] == first["success"]
