@@ -37,15 +37,19 @@ import os
 import sys
 import time
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.provenance import versions
+
+if TYPE_CHECKING:
+    from cgdb_mj.dynamics import DynamicResult
 
 MARKER = ".cgdb_mj-evaluate"
 ORDERS = ("cross_test", "own_epsilon", "random")
@@ -79,6 +83,8 @@ class EvaluateConfig:
             raise CgdbInputError(f"--clearance {self.clearance!r}: give a back-off in metres, 0 to 0.5")
         if self.sensor not in ("clean", "noisy"):
             raise CgdbInputError(f"--sensor {self.sensor!r}: use clean or noisy")
+        if not isinstance(self.judge_all, bool):
+            raise CgdbInputError(f"judge_all {self.judge_all!r}: give True or False")
 
 
 def query_views(directions: np.ndarray, mesh) -> list[tuple[int, np.ndarray]]:
@@ -200,8 +206,8 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
 PROTOCOLS = ("paper", "squeeze")
 
 
-def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate, *, every: bool = False,
-                  evaluated: list[int] | None = None) -> dict[str, list]:
+def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate: Callable[[int, str], DynamicResult], *,
+                  every: bool = False, evaluated: list[int] | None = None) -> dict[str, list]:
     """The dynamic outcomes of the first ``top`` candidates of each order, per protocol, aligned
     with ``evaluated`` (default: the sorted union of those candidates): ``dynamic_P`` (held),
     ``disturbance_P`` (held against all 6 disturbances) and ``reason_P`` for P in paper, squeeze.
@@ -215,7 +221,7 @@ def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate, *, every: b
         evaluated = sorted({int(j) for o in orders.values() for j in o[:top]})
     out: dict[str, list] = {}
     for protocol in PROTOCOLS:
-        results: dict[int, object] = {}
+        results: dict[int, DynamicResult] = {}
         for order in orders.values():
             for j in order[:top]:
                 j = int(j)
