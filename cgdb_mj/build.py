@@ -582,8 +582,8 @@ def default_codebook(n_models: int) -> tuple[int, str]:
     """The codebook (words, method) ``python -m cgdb_mj.build`` makes for a source of ``n_models``
     when neither is given. Small stores keep the paper's 1500 words of affinity propagation (a
     larger codebook did not find the default database's neighbours better); from `LARGE_STORE`
-    models on, 8000 k-means words, which retrieve PSB classes better and, on 150 PSB train models,
-    grasp no worse and better at static top-1 (docs/evaluate.md), and build in minutes."""
+    models on, 8000 k-means words, which retrieve PSB classes better, grasp as well on the 644 PSB
+    train models (docs/evaluate.md) and build in minutes."""
     return (8000, "kmeans") if n_models >= LARGE_STORE else (1500, "affinity_propagation")
 
 
