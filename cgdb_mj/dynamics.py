@@ -199,6 +199,11 @@ class DynamicResult:
     def form_closure(self) -> bool:
         return self.epsilon > 0
 
+    @property
+    def held_against_all(self) -> bool:
+        """Held, and held in every direction of :func:`disturbance_test` (False before it ran)."""
+        return bool(self.held and self.directions_held == len(DIRECTIONS))
+
 
 def dynamic_scene(hand: BarrettHand, obj: ObjectModel, physics: PhysicsOptions) -> GraspScene:
     """The dynamic scene of ``hand`` and ``obj`` with ``physics``, built once and kept with ``obj``."""

@@ -175,7 +175,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                     return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
                                          mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None)
 
-                dynamic.update(judge_dynamic(orders, config.top, simulate, every=config.judge_all, evaluated=evaluated))
+                dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
             records.append({
                 **rec, "status": "ok",
                 "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
@@ -206,10 +206,10 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
 PROTOCOLS = ("paper", "squeeze")
 
 
-def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate: Callable[[int, str], DynamicResult], *,
-                  every: bool = False, evaluated: list[int] | None = None) -> dict[str, list]:
+def judge_dynamic(orders: dict[str, np.ndarray], top: int, evaluated: list[int],
+                  simulate: Callable[[int, str], DynamicResult], *, every: bool = False) -> dict[str, list]:
     """The dynamic outcomes of the first ``top`` candidates of each order, per protocol, aligned
-    with ``evaluated`` (default: the sorted union of those candidates): ``dynamic_P`` (held),
+    with ``evaluated`` (the sorted union of those candidates): ``dynamic_P`` (held),
     ``disturbance_P`` (held against all 6 disturbances) and ``reason_P`` for P in paper, squeeze.
     ``simulate(j, protocol)`` gives candidate j's `DynamicResult`.
 
@@ -217,8 +217,6 @@ def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate: Callable[[i
     disturbance (``every``: all of them): the rest cannot change a success-within-n figure or the
     oracle (if no order succeeds, all of their candidates were simulated), so they are left null.
     That halves the sweep's dynamic simulations and leaves every figure of the report as it was."""
-    if evaluated is None:
-        evaluated = sorted({int(j) for o in orders.values() for j in o[:top]})
     out: dict[str, list] = {}
     for protocol in PROTOCOLS:
         results: dict[int, DynamicResult] = {}
@@ -227,12 +225,11 @@ def judge_dynamic(orders: dict[str, np.ndarray], top: int, simulate: Callable[[i
                 j = int(j)
                 if j not in results:
                     results[j] = simulate(j, protocol)
-                r = results[j]
-                if r.held and r.directions_held == 6 and not every:
+                if results[j].held_against_all and not every:
                     break
         got = [results.get(j) for j in evaluated]
         out[f"dynamic_{protocol}"] = [None if r is None else bool(r.held) for r in got]
-        out[f"disturbance_{protocol}"] = [None if r is None else bool(r.held and r.directions_held == 6) for r in got]
+        out[f"disturbance_{protocol}"] = [None if r is None else r.held_against_all for r in got]
         out[f"reason_{protocol}"] = [None if r is None else r.reason for r in got]
     return out
 
