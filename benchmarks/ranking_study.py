@@ -2,9 +2,10 @@
 
 Every record holds the cross-test (each candidate's ε on each test model), the alignment
 fitnesses, the neighbours' retrieval distances and every candidate's static outcome on the
-queried model itself, so a ranking rule can be tried without simulating anything again. Static
-success only: the dynamic outcomes exist for the candidates the sweep judged (the top 5 of its
-three orders), not for every candidate. Run:
+queried model itself (in a sweep run with ``--judge-all``, as the committed ones were), so a
+ranking rule can be tried without simulating anything again. Static success only: the dynamic
+outcomes exist for the candidates the sweep judged (the top 5 of its three orders), not for every
+candidate. Run:
 
     python benchmarks/ranking_study.py DIR [DIR ...] [--top 5] [--out FILE.json]
 
@@ -98,6 +99,9 @@ def rules() -> dict[str, Rule]:
 
 def study(records: list[dict], top: int) -> dict[str, list]:
     ok = [r for r in records if r["status"] == "ok" and "cross_test" in r]
+    if any(None in r["static"] for r in ok):
+        raise SystemExit("these records judge each order only up to its first success: a ranking study needs every "
+                         "candidate's static outcome; sweep with `python -m cgdb_mj.evaluate ... --judge-all`")
     scores = [_scores(r) if r["static"] else None for r in ok]  # once per record, for every rule
     in_set = {f: np.array([r["view_set"] == f for r in ok]) for f in sorted({r["view_set"] for r in ok})}
     out: dict[str, list] = {}

@@ -8,11 +8,13 @@ same directions, its Cap from SIFT). The model itself (all its scales) is left o
 The sweep calls the planner a user calls, `plan.plan_from_scan`: k neighbours at their bracketing
 scales, aligned, their pre-grasps transferred and ranked by cross-testing.
 
-Every candidate is then closed statically on the model's full geometry (so the oracle, "any
-candidate closes", is known); the first ``--top`` of each order (cross-test, own stored ε, seeded
-random) are also simulated dynamically (`dynamics.dynamic_grasp`, both protocols, with the
-6-direction disturbance test), each order up to its first success (``--judge-all``: all of them;
-`judge_dynamic`). The report gives, for n = 1 … top, the share of models with a
+The first ``--top`` candidates of each order (cross-test, own stored ε, seeded random) are then
+judged on the model's full geometry: closed statically (`judge_static`) and simulated dynamically
+(`dynamics.dynamic_grasp`, both protocols, with the 6-direction disturbance test;
+`judge_dynamic`), each order up to its first success, since the candidates after it cannot change
+a figure; the oracle ("any candidate succeeds") goes on to the other candidates while none has.
+``--judge-all`` judges every candidate, statically, and each order's top dynamically: the same
+figures, fuller records (what a study of other rankings needs). The report gives, for n = 1 … top, the share of models with a
 success among the first n candidates, averaged over the 6 view sets, with the standard deviation
 between view sets.
 
@@ -50,6 +52,7 @@ from cgdb_mj.provenance import versions
 
 if TYPE_CHECKING:
     from cgdb_mj.dynamics import DynamicResult
+    from cgdb_mj.grasping import GraspResult
 
 MARKER = ".cgdb_mj-evaluate"
 ORDERS = ("cross_test", "own_epsilon", "random")
@@ -63,8 +66,9 @@ class EvaluateConfig:
     dynamically, ``sensor`` "clean" (the database's views) or "noisy" (simulated scans), ``seed``
     for the random order and the noisy scans, ``dynamic`` False to skip the dynamic analyses,
     ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
-    ``judge_all`` True to simulate every candidate of each order's top dynamically, not only up to
-    its first success (`judge_dynamic`; the figures are the same, the records fuller)."""
+    ``judge_all`` True to close every candidate statically and simulate every candidate of each
+    order's top dynamically, not only each order's up to its first success (`judge_static`,
+    `judge_dynamic`; the figures are the same, the records fuller)."""
 
     k: int = 3
     top: int = 5
@@ -163,15 +167,20 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             cands = plan.transferred
             ranked = dict(zip(plan.order.tolist(), plan.candidates))  # transfer index -> its scores
             orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
+            def close(j: int):
+                return static_grasp(hand, obj, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, mu=mu)
+
             t = time.perf_counter()
-            static = [static_grasp(hand, obj, c.T_sensor_palm, c.pregrasp_dofs, mu=mu) for c in cands]
+            static = judge_static(orders, config.top, len(cands), close, every=config.judge_all)
             t_static = time.perf_counter() - t
             evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
             dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
             t = time.perf_counter()
             if config.dynamic:
                 def simulate(j: int, protocol: str):
-                    # The squeeze protocol starts from the static closing judged above: same geometry.
+                    # The squeeze protocol starts from the candidate's static closing: same geometry.
+                    if protocol == "squeeze" and j not in static:
+                        static[j] = close(j)
                     return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
                                          mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None)
 
@@ -191,7 +200,9 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                                            for er, tr in zip(plan.table.epsilon, plan.table.tested)]},
                 "scores": [[ranked[j].votes, ranked[j].mean_epsilon] for j in range(len(cands))],
                 "orders": {k: [int(j) for j in v] for k, v in orders.items()},
-                "static": [bool(r.form_closure) for r in static], "static_epsilon": [float(r.epsilon) for r in static],
+                # null: not closed, its orders having closed before it (judge_all: none is null).
+                "static": [bool(static[j].form_closure) if j in static else None for j in range(len(cands))],
+                "static_epsilon": [float(static[j].epsilon) if j in static else None for j in range(len(cands))],
                 "evaluated": evaluated, **dynamic,
                 # The plan's own stages, and the judging: the scan, every candidate closed on the
                 # model, the evaluated ones simulated dynamically.
@@ -204,6 +215,33 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
 
 
 PROTOCOLS = ("paper", "squeeze")
+
+
+def judge_static(orders: dict[str, np.ndarray], top: int, n: int, close: Callable[[int], GraspResult], *,
+                 every: bool = False) -> dict[int, GraspResult]:
+    """The static closings the figures need, candidate index -> `GraspResult` of ``close(j)``
+    on the queried model: each order's first ``top`` candidates in rank order up to its first
+    form closure, then, for the oracle, if none of them closed, the other candidates up to the
+    first that does (``every``: all ``n`` candidates).
+
+    A success within n and the oracle's "any candidate closes" are decided by then, so every
+    figure is that of closing every candidate; the cross-test already closed each candidate on
+    the other neighbours, and judging the 80 or so candidates of a query on the model itself cost
+    an eighth of a PSB sweep."""
+    results: dict[int, GraspResult] = {}
+
+    def judge(candidates: Iterable[int]) -> None:
+        for j in candidates:
+            if j not in results:
+                results[j] = close(j)
+            if results[j].form_closure and not every:
+                return
+
+    for order in orders.values():
+        judge(int(j) for j in order[:top])
+    if every or not any(r.form_closure for r in results.values()):
+        judge(range(n))
+    return results
 
 
 def judge_dynamic(orders: dict[str, np.ndarray], top: int, evaluated: list[int],
@@ -544,8 +582,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the random order and the noisy scans")
     ap.add_argument("--no-dynamic", action="store_true", help="static analysis only")
     ap.add_argument("--judge-all", action="store_true",
-                    help="simulate every candidate of each order's top dynamically, not only up to its first success "
-                         "(same figures, fuller records, about twice the dynamic time)")
+                    help="close every candidate statically and simulate every candidate of each order's top "
+                         "dynamically, not only each order's up to its first success (same figures, fuller records "
+                         "for a ranking study, about twice the judging time)")
     ap.add_argument("--clearance", type=float, default=EvaluateConfig.clearance, metavar="METRES",
                     help="the planner's back-off of pre-grasps in the scan (0: as transferred)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")

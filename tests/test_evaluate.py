@@ -90,7 +90,13 @@ def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging
     lazy, full = (load_sweep(tmp_path / d)[0] for d in ("first", "every"))
     skipped = 0
     for a, b in zip(lazy, full):
-        assert a["evaluated"] == b["evaluated"] and a["static"] == b["static"]
+        assert a["evaluated"] == b["evaluated"] and None not in b["static"]
+        # Each order's candidates closed statically up to its first closure; the oracle known.
+        assert all(x is None or x == y for x, y in zip(a["static"], b["static"]))
+        assert any(x is True for x in a["static"]) == any(b["static"])
+        for order in a["orders"].values():
+            first_closure = next((i for i, j in enumerate(order[:3]) if b["static"][j]), 3)
+            assert all(a["static"][j] is not None for j in order[: first_closure + 1][:3])
         for key in ("dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze", "reason_paper"):
             assert None not in b[key]
             # What was simulated is what the full judging found; what was not comes after a success.
@@ -102,6 +108,7 @@ def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging
                 first_success = next((i for i, j in enumerate(order[:3]) if held[j]), 3)
                 assert all(held[j] is not None for j in order[: first_success + 1][:3])
     assert skipped > 0  # on these easy shapes the first candidate often holds
+    assert sum(r["static"].count(None) for r in lazy) > 0  # ... and closes
     sims = first["dynamic_simulations"]
     for protocol in ("paper", "squeeze"):
         assert sims[protocol] == sims["candidates"] - sum(r[f"dynamic_{protocol}"].count(None) for r in lazy)
