@@ -1,6 +1,11 @@
 """Where a sweep's worker time went, for its first N models (in the order written) and the rest:
 seconds per model, each stage's share, the dynamic simulations run against those of judging every
-candidate, and the same-run mj_collision reference. Reads a sweep folder (`evaluate.load_sweep`).
+candidate, the static closings made against those `evaluate.judge_static` needs (each order up to
+its first closure), and the same-run mj_collision reference. Reads a sweep folder
+(`evaluate.load_sweep`). For records that closed every candidate (a sweep with ``--judge-all``, or
+one from before the static judging stopped early), ``seconds_per_model_first_closure`` is the
+same time with the static judging scaled to the closings it would have made: a projection from
+the recorded outcomes, each closing costing that query's mean.
 
     python benchmarks/sweep_time.py benchmarks/results/evaluate/psb_train_k8000 --first 215
 """
@@ -13,22 +18,43 @@ from pathlib import Path
 
 import numpy as np
 
-from cgdb_mj.evaluate import PROTOCOLS, load_sweep
+from cgdb_mj.evaluate import PROTOCOLS, judge_static, load_sweep
 
 STAGES = ("judge_dynamic", "cross_test", "align", "judge_static", "scale")
 
 
-def summary(records: list[dict]) -> dict:
-    """Worker seconds per model, stage shares, simulated share of the dynamic judging, reference."""
+class _Closed:
+    """A recorded static outcome in the shape `judge_static` reads (``form_closure``)."""
+
+    def __init__(self, closed: bool):
+        self.form_closure = closed
+
+
+def first_closure_closings(rec: dict, top: int) -> int:
+    """The static closings `judge_static` makes on a record that holds every candidate's outcome."""
+    orders = {k: np.asarray(v) for k, v in rec["orders"].items()}
+    return len(judge_static(orders, top, len(rec["static"]), lambda j: _Closed(bool(rec["static"][j]))))
+
+
+def summary(records: list[dict], top: int) -> dict:
+    """Worker seconds per model, stage shares, the judging's simulations and closings, reference."""
     ok = [r for r in records if r["status"] == "ok"]
-    models = {r["model"] for r in records}
+    models = max(len({r["model"] for r in records}), 1)
     total = sum(r["seconds"]["query"] for r in ok)
     sims = sum(x is not None for r in ok for p in PROTOCOLS for x in r[f"dynamic_{p}"])
     pairs = len(PROTOCOLS) * sum(len(r["evaluated"]) for r in ok)
-    return {"models": len(models), "seconds_per_model": round(total / max(len(models), 1), 2),
-            "stage_share": {k: round(sum(r["seconds"].get(k, 0.0) for r in ok) / total, 3) for k in STAGES},
-            "dynamic_simulated": [sims, pairs],
-            "mj_collision_us": float(np.median([r["mj_collision_us"] for r in ok]))}
+    closed = sum(x is not None for r in ok for x in r["static"])
+    out = {"models": models, "seconds_per_model": round(total / models, 2),
+           "stage_share": {k: round(sum(r["seconds"].get(k, 0.0) for r in ok) / total, 3) for k in STAGES},
+           "dynamic_simulated": [sims, pairs], "static_closed": [closed, sum(len(r["static"]) for r in ok)],
+           "mj_collision_us": float(np.median([r["mj_collision_us"] for r in ok]))}
+    full = [r for r in ok if r["static"] and None not in r["static"]]
+    if full and len(full) == len([r for r in ok if r["static"]]):
+        needed = [first_closure_closings(r, top) for r in full]
+        saved = sum(r["seconds"]["judge_static"] * (1 - n / len(r["static"])) for r, n in zip(full, needed))
+        out["first_closure_closings"] = sum(needed)
+        out["seconds_per_model_first_closure"] = round((total - saved) / models, 2)
+    return out
 
 
 def main() -> None:
@@ -36,11 +62,11 @@ def main() -> None:
     ap.add_argument("dir", type=Path)
     ap.add_argument("--first", type=int, default=0, help="models of the first part, in the order written")
     args = ap.parse_args()
-    records, _ = load_sweep(args.dir)
+    records, config = load_sweep(args.dir)
     order = list(dict.fromkeys(r["model"] for r in records))
     first = set(order[: args.first])
     parts = {"first": [r for r in records if r["model"] in first], "rest": [r for r in records if r["model"] not in first]}
-    print(json.dumps({k: summary(v) for k, v in parts.items() if v}, indent=1))
+    print(json.dumps({k: summary(v, config.top) for k, v in parts.items() if v}, indent=1))
 
 
 if __name__ == "__main__":
