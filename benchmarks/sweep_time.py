@@ -20,7 +20,7 @@ import numpy as np
 
 from cgdb_mj.evaluate import PROTOCOLS, judge_static, load_sweep
 
-STAGES = ("judge_dynamic", "cross_test", "align", "judge_static", "scale")
+STAGES = ("judge_dynamic", "cross_test", "verify", "align", "judge_static", "scale")
 
 
 class _Closed:

@@ -77,6 +77,7 @@ _EXPORTS = {
     "cross_test_order": "cgdb_mj.ranking",
     "own_epsilon_order": "cgdb_mj.ranking",
     "random_order": "cgdb_mj.ranking",
+    "verify_order": "cgdb_mj.ranking",
     "Plan": "cgdb_mj.plan",
     "PlannedGrasp": "cgdb_mj.plan",
     "plan_from_scan": "cgdb_mj.plan",

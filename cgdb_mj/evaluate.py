@@ -20,7 +20,7 @@ between view sets.
 
     python -m cgdb_mj.evaluate [--db STORE] --out DIR [--workers N | --scheduler ADDRESS] [--limit N]
                                [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy] [--seed S]
-                               [--judge-all]
+                               [--clearance METRES] [--verify N] [--judge-all]
 
 Writes ``DIR/records.jsonl`` as models finish (one line per model and view set: neighbours,
 scales, alignment fitness, the candidates' scores, orders and outcomes), then ``DIR/evaluate.json``
@@ -66,6 +66,8 @@ class EvaluateConfig:
     dynamically, ``sensor`` "clean" (the database's views) or "noisy" (simulated scans), ``seed``
     for the random order and the noisy scans, ``dynamic`` False to skip the dynamic analyses,
     ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
+    ``verify`` the planner's dynamic check of its best candidates (`ranking.verify_order`; 0: the
+    paper's rank),
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
     `judge_dynamic`; the figures are the same, the records fuller)."""
@@ -77,6 +79,7 @@ class EvaluateConfig:
     dynamic: bool = True
     clearance: float = 0.05
     judge_all: bool = False
+    verify: int = 5
 
     def __post_init__(self) -> None:
         if type(self.k) is not int or self.k < 1:
@@ -87,6 +90,8 @@ class EvaluateConfig:
             raise CgdbInputError(f"--clearance {self.clearance!r}: give a back-off in metres, 0 to 0.5")
         if self.sensor not in ("clean", "noisy"):
             raise CgdbInputError(f"--sensor {self.sensor!r}: use clean or noisy")
+        if type(self.verify) is not int or self.verify < 0:
+            raise CgdbInputError(f"--verify {self.verify!r}: give how many candidates the planner checks dynamically, >= 0")
         if not isinstance(self.judge_all, bool):
             raise CgdbInputError(f"judge_all {self.judge_all!r}: give True or False")
 
@@ -160,7 +165,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 t_scan = time.perf_counter() - t0
                 cap = capsets[i, centre] if capsets is not None else None
                 plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
-                                      clearance=config.clearance)
+                                      clearance=config.clearance, verify=config.verify)
             except CgdbInputError as exc:
                 records.append({**rec, "status": "error", "reason": str(exc)})
                 continue
@@ -199,6 +204,12 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                                "epsilon": [[float(e) if t else None for e, t in zip(er, tr)]
                                            for er, tr in zip(plan.table.epsilon, plan.table.tested)]},
                 "scores": [[ranked[j].votes, ranked[j].mean_epsilon] for j in range(len(cands))],
+                # The planner's dynamic check: the candidates it simulated on the other neighbours
+                # (in the order simulated) and whether each held against every disturbance there.
+                "verify": {"candidates": [int(j) for j in plan.verified],
+                           "held": [] if plan.verify_table is None else
+                           [[bool(h) if t else None for h, t in zip(hr, tr)]
+                            for hr, tr in zip(plan.verify_table.closed, plan.verify_table.tested)]},
                 "orders": {k: [int(j) for j in v] for k, v in orders.items()},
                 # null: not closed, its orders having closed before it (judge_all: none is null).
                 "static": [bool(static[j].form_closure) if j in static else None for j in range(len(cands))],
@@ -458,7 +469,8 @@ def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[li
         raise CgdbInputError(f"{out} is not a sweep's folder: it has no {MARKER}")
     try:
         # A marker from before the judging stopped at each order's first success: every candidate was.
-        config = EvaluateConfig(**{"judge_all": True, **json.loads(marker.read_text())["config"]})
+        # ... and from before the planner's dynamic check: none was made.
+        config = EvaluateConfig(**{"judge_all": True, "verify": 0, **json.loads(marker.read_text())["config"]})
         text, _ = _records_text(out / "records.jsonl")  # "" for a sweep killed before its first model
     except (ValueError, KeyError, TypeError, EOFError, OSError) as exc:
         raise CgdbInputError(f"{out}: cannot read the sweep ({type(exc).__name__}: {exc})") from exc
@@ -514,6 +526,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     if marker.exists():
         held = json.loads(marker.read_text() or "{}")
         held.pop("models", None)  # a marker written before sweeps could grow
+        held.setdefault("config", {}).setdefault("verify", 0)  # ... or before the planner's dynamic check
         if _identity(held) != _identity(settings):
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
@@ -580,20 +593,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top", type=int, default=5, help="candidates of each order simulated dynamically")
     ap.add_argument("--sensor", default="clean", choices=("clean", "noisy"), help="the database's views, or noisy simulated scans")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random order and the noisy scans")
-    ap.add_argument("--no-dynamic", action="store_true", help="static analysis only")
+    ap.add_argument("--no-dynamic", action="store_true", help="judge statically only (the planner's own dynamic check is --verify)")
     ap.add_argument("--judge-all", action="store_true",
                     help="close every candidate statically and simulate every candidate of each order's top "
                          "dynamically, not only each order's up to its first success (same figures, fuller records "
                          "for a ranking study, about twice the judging time)")
     ap.add_argument("--clearance", type=float, default=EvaluateConfig.clearance, metavar="METRES",
                     help="the planner's back-off of pre-grasps in the scan (0: as transferred)")
+    ap.add_argument("--verify", type=int, default=EvaluateConfig.verify, metavar="N",
+                    help="the planner's dynamic check of up to N best-ranked candidates (0: the paper's rank)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
         if args.workers is not None and args.workers < 1:
             raise CgdbInputError(f"--workers {args.workers}: give at least 1")
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
-                                clearance=args.clearance, judge_all=args.judge_all)
+                                clearance=args.clearance, judge_all=args.judge_all, verify=args.verify)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects)
     except CgdbInputError as exc:

@@ -13,7 +13,10 @@ metric depth + intrinsics + camera poses) against a store:
    whose hand lies inside the scan's convex hull backed out along its approach until clear
    (`clear_of_scan`, up to ``clearance``, 5 cm; not in the paper, see docs/planning.md);
 5. each candidate cross-tested on the other neighbours' models (`ranking.cross_test`, static
-   closure by default) and ranked (`ranking.cross_test_order`).
+   closure by default) and ranked (`ranking.cross_test_order`);
+6. the first ``verify`` (5) candidates simulated dynamically on the other neighbours' models, in
+   rank order, the first that holds on all of them moved to the front (`ranking.verify_order`;
+   not in the paper, see docs/evaluate.md; ``verify=0`` keeps the paper's rank).
 
 The plan keeps every intermediate result (neighbours, scale estimates, alignments, the
 cross-test table, timings) for notebooks. Models and their alignment surfaces are kept per store
@@ -45,7 +48,8 @@ from cgdb_mj.align import AlignParams, Alignment, ModelSurface, align, bracketin
 from cgdb_mj.database import Database
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.neighbours import Neighbours, nearest_models
-from cgdb_mj.ranking import Candidate, CrossTest, Simulate, TestModel, cross_test, cross_test_order, cross_test_scores
+from cgdb_mj.ranking import (Candidate, CrossTest, Simulate, TestModel, cross_test, cross_test_order, cross_test_scores,
+                             verify_order)
 from cgdb_mj.scene import TOUCH_DISTANCE
 from cgdb_mj.sensor import SensorViews
 
@@ -56,7 +60,9 @@ class PlannedGrasp:
     ``pregrasp_dofs`` (4,) rad, its source (``neighbour``, ``scale``, ``grasp`` row, its stored
     ``own_epsilon``), and its cross-test score: ``votes`` (other neighbours closed on, each one
     vote shared between its scales) and ``mean_epsilon`` (of its closures, own ε included);
-    ``backoff`` (m) how far it was moved back to clear the scan."""
+    ``backoff`` (m) how far it was moved back to clear the scan; ``dynamic_votes`` the other
+    neighbours it held on against every disturbance in the dynamic check (each one vote shared
+    between its scales; None: not checked)."""
 
     T_sensor_palm: np.ndarray = field(repr=False)
     pregrasp_dofs: np.ndarray = field(repr=False)
@@ -67,18 +73,22 @@ class PlannedGrasp:
     votes: float
     mean_epsilon: float
     backoff: float = 0.0
+    dynamic_votes: float | None = None
 
     def to_dict(self) -> dict:
         return {"T_sensor_palm": np.asarray(self.T_sensor_palm).tolist(), "pregrasp_dofs": np.asarray(self.pregrasp_dofs).tolist(),
                 "neighbour": self.neighbour, "scale": self.scale, "grasp": self.grasp, "own_epsilon": self.own_epsilon,
-                "votes": self.votes, "mean_epsilon": self.mean_epsilon, "backoff": self.backoff}
+                "votes": self.votes, "mean_epsilon": self.mean_epsilon, "backoff": self.backoff,
+                "dynamic_votes": self.dynamic_votes}
 
 
 @dataclass(frozen=True)
 class Plan:
     """The result of `plan_from_scan`. ``candidates``: ranked, best first. ``transferred``: the
-    same candidates in transfer order (neighbour, scale, grasp), which ``table`` (the cross-test)
-    and ``order`` (indices into ``transferred``, best first) refer to. ``neighbours``; ``relative_size``
+    same candidates in transfer order (neighbour, scale, grasp), which ``table`` (the cross-test),
+    ``order`` (indices into ``transferred``, best first), ``verified`` (the candidates checked
+    dynamically, in the order checked) and ``verify_table`` (their dynamic test, rows aligned with
+    ``verified``) refer to. ``neighbours``; ``relative_size``
     {neighbour: the scan's size over the neighbour's scale 1.0}; ``scales`` {neighbour: bracketing
     scales}; ``alignments`` {(neighbour, scale): Alignment}; ``models`` the aligned test models;
     ``skipped`` [(neighbour, scale, reason)]; ``seconds`` per stage."""
@@ -94,6 +104,8 @@ class Plan:
     models: tuple[TestModel, ...]
     skipped: tuple[tuple[str, float, str], ...]
     seconds: dict[str, float]
+    verified: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    verify_table: CrossTest | None = None
 
     def to_dict(self) -> dict:
         """The plan as plain JSON values (sensor frame, metres, radians)."""
@@ -110,6 +122,7 @@ class Plan:
             "skipped": [{"neighbour": n, "scale": s, "reason": r} for n, s, r in self.skipped],
             "cross_test": {"models": list(self.table.models), "scales": list(self.table.scales),
                            "closed": self.table.closed.astype(int).tolist()},
+            "verified": [int(j) for j in self.verified],
             "seconds": self.seconds,
         }
 
@@ -134,6 +147,12 @@ class _ModelCache:
     def object_model(self, name: str, scale: float):
         return self._get(("object", name, scale), lambda: self.db.object_model(name, scale))
 
+    def dynamic_model(self, name: str, scale: float):
+        """The model with the mass the dynamic analysis uses (`masses.dynamic_object`)."""
+        from cgdb_mj.masses import dynamic_object
+
+        return self._get(("dynamic", name, scale), lambda: dynamic_object(self.db, name, scale))
+
     def grasps(self, name: str, scale: float) -> dict:
         return self._get(("grasps", name, scale), lambda: self.db.grasps(name, scale))
 
@@ -155,6 +174,7 @@ def _cache(db: Database) -> _ModelCache:
 
 
 CLEARANCE = 0.05
+VERIFY = 5
 # A cleared hand keeps this far from the scan's hull: the static scene's contact band (its geoms'
 # 1 mm margin), beyond which it reports no distance. Measured on the default database, a
 # transferred pre-grasp inside the object is inside by 0.9 mm (median; 90th percentile 2.2 mm):
@@ -225,6 +245,8 @@ def plan_from_scan(
     prior: float = 0.0,
     cap: np.ndarray | None = None,
     clearance: float = CLEARANCE,
+    verify: int = VERIFY,
+    verify_simulate: Simulate | None = None,
 ) -> Plan:
     """Ranked pre-grasps for the object ``sensor`` saw, from the ``k`` nearest models of ``db``.
 
@@ -236,7 +258,11 @@ def plan_from_scan(
     stored database Cap in the paper's experiment) go to `neighbours.nearest_models`.
     ``clearance`` (m): a transferred pre-grasp whose hand penetrates the scan is moved back along
     its approach by up to this much until clear (`clear_of_scan`; 0 keeps the pre-grasps as
-    transferred).
+    transferred). ``verify``: how many of the best-ranked candidates may be checked dynamically
+    on the other neighbours, the first that holds on all of them ranked first
+    (`ranking.verify_order` with ``verify_simulate``, `ranking.dynamic_simulate` of ``hand`` by
+    default, on the models at their dynamic masses; 0: the paper's rank). Both simulations use
+    the store's μ.
     """
     seconds: dict[str, float] = {}
     t = time.perf_counter()
@@ -249,6 +275,8 @@ def plan_from_scan(
         raise CgdbInputError(f"k={k!r}: give a positive number of neighbours")
     if not (isinstance(clearance, (int, float)) and np.isfinite(clearance) and clearance >= 0):
         raise CgdbInputError(f"clearance={clearance!r}: give a back-off in metres, >= 0")
+    if not isinstance(verify, (int, np.integer)) or isinstance(verify, bool) or verify < 0:
+        raise CgdbInputError(f"verify={verify!r}: give how many candidates to check dynamically, >= 0")
     if k > len(db) - len(excluded & set(db.names)):
         raise CgdbInputError(f"k={k} neighbours asked of a store of {len(db)} models with {len(excluded)} left out")
     nb = nearest_models(db, sensor, k, omega=omega, prior=prior, exclude=tuple(sorted(excluded)), cap=cap)
@@ -291,23 +319,36 @@ def plan_from_scan(
     seconds["clearance"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    mu = db.config.planner.mu
     if simulate is None:
         from cgdb_mj.ranking import static_simulate
 
-        simulate = static_simulate(hand)
+        simulate = static_simulate(hand, mu=mu)
     table = cross_test(candidates, models, simulate)
     order = cross_test_order(candidates, table)
     votes, mean_eps = cross_test_scores(candidates, table)
     seconds["cross_test"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    verified, verify_table, dyn_votes = np.zeros(0, int), None, {}
+    if verify > 0 and len(models) > 1:
+        if verify_simulate is None:
+            from cgdb_mj.ranking import dynamic_simulate
+
+            verify_simulate = dynamic_simulate(hand, mu=mu)
+        heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
+        order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify)
+        dyn_votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], verify_table)[0]))
+    seconds["verify"] = time.perf_counter() - t
     ranked = tuple(
         PlannedGrasp(candidates[i].T_sensor_palm, candidates[i].pregrasp_dofs, candidates[i].neighbour, candidates[i].scale,
                      candidates[i].grasp, candidates[i].own_epsilon, float(votes[i]), float(mean_eps[i]),
-                     candidates[i].backoff)
+                     candidates[i].backoff, float(dyn_votes[i]) if i in dyn_votes else None)
         for i in order
     )
     seconds["total"] = sum(seconds.values())
     return Plan(ranked, tuple(candidates), order, table, nb, relative, scales, alignments, tuple(models),
-                tuple(skipped), seconds)
+                tuple(skipped), seconds, verified, verify_table)
 
 
 def _intrinsics(text: str) -> np.ndarray:
@@ -339,6 +380,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top", type=int, default=3, help="grasps drawn in plan.png")
     ap.add_argument("--clearance", type=float, default=CLEARANCE, metavar="METRES",
                     help="back a pre-grasp inside the scan out along its approach by up to this much (0: as transferred)")
+    ap.add_argument("--verify", type=int, default=VERIFY, metavar="N",
+                    help="check up to N best-ranked candidates dynamically on the other neighbours (0: the paper's rank)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -348,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
         depths = [load_depth(p) for p in args.depth]
         sensor = normalize_sensor_views(depths, _intrinsics(args.intrinsics), np.load(args.poses, allow_pickle=False),
                                         params=db.config.views)
-        plan = plan_from_scan(sensor, db, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance)
+        plan = plan_from_scan(sensor, db, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
+                              verify=args.verify)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

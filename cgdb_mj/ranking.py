@@ -23,6 +23,16 @@ static top-1 / top-2 0.674 / 0.795 → 0.688 / 0.821 on the default database, 0.
 0.517 / 0.696 on 40 PSB models (top-4 there 0.879 → 0.854; docs/evaluate.md). Without clearing
 (``clearance=0``) no candidate is moved and the order is the paper's.
 
+**Verifying the first candidates dynamically** (`verify_order`, not in the paper): the static
+cross-test says a grasp closes on other shapes, not that it holds a free object of real mass.
+The planner (``verify``, 5 by default) runs the dynamic analysis (`dynamic_simulate`: squeeze
+protocol, 6-direction disturbance test) of its best-ranked candidates on the other neighbours, in
+rank order, and moves the first that holds on all of them to the front (if none does, the one
+holding on most). On the grasping experiment (`benchmarks/compare_sweeps.py`, docs/evaluate.md)
+squeeze top-1 goes 0.746 → 0.790 on the default database, 0.703 → 0.742 on its noisy scans and
+0.704 → 0.767 on 40 PSB models, static top-1 0.688 → 0.669, 0.671 → 0.638 and 0.517 → 0.442;
+about 6 dynamic simulations per query.
+
 Baselines the evaluation compares against: `own_epsilon_order` (the stored ε of the grasp on the
 model it was planned on) and `random_order` (seeded).
 """
@@ -171,3 +181,55 @@ def own_epsilon_order(candidates: Sequence[Candidate]) -> np.ndarray:
 def random_order(n: int, seed: int) -> np.ndarray:
     """A seeded random permutation of n candidates: the baseline of no ranking at all."""
     return np.random.default_rng(seed).permutation(int(n))
+
+
+def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
+    """A ``simulate`` hook that runs the dynamic analysis (`dynamics.dynamic_grasp`, the squeeze
+    protocol and the disturbance test unless ``dynamic_grasp_kwargs`` say otherwise) from the
+    candidate's pre-grasp on the model's ``payload`` (an ObjectModel with its dynamic mass,
+    `masses.dynamic_object`): (held against all 6 disturbances, ε of the settled grasp)."""
+    from cgdb_mj.dynamics import dynamic_grasp
+    from cgdb_mj.hands.barrett import BarrettHand
+
+    h = hand if hand is not None else BarrettHand()
+    kwargs = {"protocol": "squeeze", "disturb": True, **dynamic_grasp_kwargs}
+
+    def simulate(candidate: Candidate, model: TestModel) -> tuple[bool, float]:
+        r = dynamic_grasp(h, model.payload, in_model_frame(candidate, model), candidate.pregrasp_dofs, **kwargs)
+        return r.held_against_all, r.epsilon
+
+    return simulate
+
+
+def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Sequence[TestModel], simulate: Simulate,
+                 m: int) -> tuple[np.ndarray, np.ndarray, CrossTest]:
+    """``order`` (candidate indices, best first) with one of its first ``m`` candidates moved to
+    the front by a second test on the other neighbours' ``models``: the candidates are tested
+    through ``simulate`` in rank order (`cross_test`, one row each) until one succeeds on every
+    other neighbour it was tested on; that one goes first, or, if none of the ``m`` does, the one
+    with the most votes (each neighbour one vote shared between its scales; ties: the better
+    rank). The others keep their order. Returns the new order, the indices tested (in the order
+    tested) and their table (rows aligned with them)."""
+    order = np.asarray(order, dtype=int)
+    tried: list[int] = []
+    rows: list[CrossTest] = []
+    votes: list[float] = []
+    full = False
+    for j in order[: max(int(m), 0)]:
+        row = cross_test([candidates[j]], models, simulate)
+        tried.append(int(j))
+        rows.append(row)
+        votes.append(float(cross_test_scores([candidates[j]], row)[0][0]))
+        # Sums of shares of one vote: 0.5 + 0.5 is exact, so "every neighbour" compares exactly.
+        if votes[-1] >= len({t.name for t in models if t.name != candidates[j].neighbour}):
+            full = True
+            break
+    names, scales = tuple(t.name for t in models), tuple(float(t.scale) for t in models)
+    if not tried:
+        empty = np.zeros((0, len(models)))
+        return order, np.zeros(0, int), CrossTest(empty.astype(bool), empty, empty.astype(bool), names, scales)
+    best = tried[-1] if full else tried[int(np.argmax(votes))]
+    new = np.concatenate([[best], order[order != best]]).astype(int)
+    table = CrossTest(np.vstack([r.closed for r in rows]), np.vstack([r.epsilon for r in rows]),
+                      np.vstack([r.tested for r in rows]), names, scales)
+    return new, np.array(tried, int), table

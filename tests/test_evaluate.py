@@ -16,7 +16,7 @@ import pytest
 
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.evaluate import EvaluateConfig, load_sweep, main, record_cross_test, report, run
-from cgdb_mj.ranking import cross_test_order, cross_test_scores
+from cgdb_mj.ranking import TestModel, cross_test_order, cross_test_scores, verify_order
 from tests.conftest import store_without_step
 
 MODELS = ["box_000", "cylinder_000"]
@@ -35,7 +35,7 @@ def store(tmp_path_factory):
 def sweep_args(store, out, models=MODELS) -> list[str]:
     # Static only: resuming does not depend on the analyses, and the dynamic ones are tested above.
     return ["--db", str(store), "--out", str(out), "--models", *models, "--k", "2", "--top", "2", "--workers", "1",
-            "--no-dynamic"]
+            "--no-dynamic", "--verify", "0"]
 
 
 def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_path):
@@ -51,10 +51,20 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             assert r["model"] not in r["neighbours"]
             assert sorted(r["orders"]["cross_test"]) == list(range(len(r["candidates"])))
             assert len(r["static"]) == len(r["candidates"])
-            # The recorded cross-test gives the recorded ranking and scores back.
+            # The recorded cross-test and dynamic check give the recorded ranking and scores back.
             cands, table = record_cross_test(r)
-            assert cross_test_order(cands, table).tolist() == r["orders"]["cross_test"]
+            tried = r["verify"]["candidates"]
+            assert len(r["verify"]["held"]) == len(tried)
+            rows = {(cands[j].neighbour, cands[j].scale, cands[j].grasp): row for j, row in zip(tried, r["verify"]["held"])}
+            models = [TestModel(n, s, np.eye(4), payload=i) for i, (n, s) in enumerate(r["cross_test"]["models"])]
+
+            def recorded(c, m):
+                return bool(rows[(c.neighbour, c.scale, c.grasp)][m.payload]), 0.0
+
+            order, again, _ = verify_order(cands, cross_test_order(cands, table), models, recorded, config.verify)
+            assert again.tolist() == tried and order.tolist() == r["orders"]["cross_test"]
             assert np.array(r["scores"]).reshape(-1, 2).T.tolist() == [x.tolist() for x in cross_test_scores(cands, table)]
+    assert any(r["verify"]["candidates"] for r in lines if r["status"] == "ok")
     for analysis, table in rep["success"].items():
         for order in ("cross_test", "own_epsilon", "random"):
             mean = table[order]["mean"]
@@ -156,6 +166,13 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, tmp_
     marker.write_text(json.dumps({**json.loads(marker.read_text()), "models": MODELS[:1]}))
     assert main(sweep_args(store, out)) == 0
     assert (out / "records.jsonl").read_text() == both
+    # ... and one from before the planner's dynamic check (no "verify") is a --verify 0 sweep.
+    held = json.loads(marker.read_text())
+    del held["config"]["verify"]
+    marker.write_text(json.dumps(held))
+    assert load_sweep(out)[1].verify == 0
+    assert main(sweep_args(store, out)) == 0 and (out / "records.jsonl").read_text() == both
+    assert main([a for a in sweep_args(store, out) if a not in ("--verify", "0")]) == 2
     # An archived (gzipped) sweep is extended the same way: nothing is computed again.
     (out / "records.jsonl.gz").write_bytes(gzip.compress(both.encode()))
     (out / "records.jsonl").unlink()
@@ -168,6 +185,8 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     assert "unknown model" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--top", "0"]) == 2
     assert "--top" in capsys.readouterr().err
+    assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--verify", "-1"]) == 2
+    assert "--verify" in capsys.readouterr().err
     (tmp_path / "theirs").mkdir()
     (tmp_path / "theirs" / "notes.txt").write_text("mine")
     assert main(["--db", str(store), "--out", str(tmp_path / "theirs"), "--models", MODELS[0]]) == 2
@@ -181,7 +200,7 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
 
 def test_objects_the_store_has_never_seen_are_made_simulable_and_judged_on_their_own_geometry(store, tmp_path):
     # Other primitives (seed 7) than the store's (seed 2): same names, so each store namesake is left out.
-    rep = run(str(store), tmp_path / "new", EvaluateConfig(k=2, top=2, dynamic=False), objects="primitives:1:7",
+    rep = run(str(store), tmp_path / "new", EvaluateConfig(k=2, top=2, dynamic=False, verify=0), objects="primitives:1:7",
               models=["sphere_000"], workers=1, progress=False)
     lines = [json.loads(x) for x in (tmp_path / "new" / "records.jsonl").read_text().splitlines()]
     assert rep["models"] == 1 and len(lines) == 6
@@ -211,7 +230,7 @@ def test_a_worker_killed_mid_sweep_costs_no_model(store, tmp_path):
     # the pool failed run again (one at a time until the one that kills its worker shows itself).
     out = tmp_path / "oom"
     cmd = [sys.executable, "-m", "cgdb_mj.evaluate", "--db", str(store), "--out", str(out), "--models", *MODELS,
-           "--k", "2", "--top", "2", "--workers", "2", "--no-dynamic"]
+           "--k", "2", "--top", "2", "--workers", "2", "--no-dynamic", "--verify", "0"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while len(children(proc.pid, only_workers=True)) < 2 and proc.poll() is None and time.time() < deadline:

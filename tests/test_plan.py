@@ -45,10 +45,38 @@ def test_plan_leaves_the_excluded_model_out_and_ranks_by_cross_test(db, plan):
         else:
             assert (chosen == (stored[0],) and r <= stored[0] or chosen == (stored[-1],) and r >= stored[-1]
                     or chosen == (r,))
-    assert plan.order.tolist() == cross_test_order(plan.transferred, plan.table).tolist()
-    votes = [c.votes for c in plan.candidates]
+    # The cross-test's rank, but for the one candidate the dynamic check moved to the front.
+    static = cross_test_order(plan.transferred, plan.table).tolist()
+    assert plan.order[0] in plan.verified and plan.order[1:].tolist() == [j for j in static if j != plan.order[0]]
+    assert plan.verified.tolist() == static[: len(plan.verified)] and plan.candidates[0].dynamic_votes is not None
+    votes = [c.votes for c in plan.candidates[1:]]
     assert votes == sorted(votes, reverse=True)
-    assert set(plan.seconds) >= {"neighbours", "scale", "align", "cross_test", "total"}
+    assert set(plan.seconds) >= {"neighbours", "scale", "align", "cross_test", "verify", "total"}
+
+
+def test_the_dynamic_check_ranks_first_the_first_candidate_that_holds_on_every_other_neighbour(db, scan, hand):
+    from cgdb_mj.masses import dynamic_object
+
+    paper = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=0)
+    assert paper.order.tolist() == cross_test_order(paper.transferred, paper.table).tolist() and len(paper.verified) == 0
+    key = lambda c: (c.neighbour, c.scale, c.grasp)
+    third = int(paper.order[2])
+    calls = []
+
+    def simulate(c, m):
+        calls.append(m)
+        return key(c) == key(paper.transferred[third]), 0.2
+
+    p = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=5, verify_simulate=simulate)
+    assert p.verified.tolist() == paper.order[:3].tolist()
+    assert p.order.tolist() == [third] + [j for j in paper.order.tolist() if j != third]
+    others = {m.name for m in p.models} - {p.candidates[0].neighbour}
+    assert p.candidates[0].dynamic_votes == len(others) and p.candidates[1].dynamic_votes == 0
+    assert p.candidates[3].dynamic_votes is None
+    # Simulated on the other neighbours' models at the masses of the dynamic analysis.
+    assert calls and all(m.payload.mass == pytest.approx(dynamic_object(db, m.name, m.scale).mass) for m in calls)
+    with pytest.raises(CgdbInputError, match="verify"):
+        plan_from_scan(scan, db, hand, verify=-1)
 
 
 def test_transfer_is_exact_up_to_the_back_off_along_the_approach(db, plan):

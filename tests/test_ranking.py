@@ -18,6 +18,7 @@ from cgdb_mj.ranking import (
     in_model_frame,
     own_epsilon_order,
     random_order,
+    verify_order,
 )
 
 
@@ -68,6 +69,34 @@ def test_two_scales_of_a_neighbour_share_one_vote_and_own_neighbour_is_never_tes
     assert table.tested.tolist() == [[False, False, True], [True, True, False]]
     votes, _ = cross_test_scores(cands, table)
     np.testing.assert_array_equal(votes, [1.0, 0.5])
+
+
+def test_verify_order_moves_the_first_candidate_that_holds_on_every_other_neighbour_to_the_front():
+    cands = [candidate("a", 0.1, 0), candidate("a", 0.1, 1), candidate("b", 0.1, 0), candidate("c", 0.1, 0)]
+    models = [model("a", 0.75), model("a", 1.0), model("b"), model("c")]
+    order = np.array([0, 2, 1, 3])
+
+    def run(holds, m):
+        calls = []
+
+        def simulate(c, t):
+            calls.append((f"{c.neighbour}{c.grasp}", t.name, t.scale))
+            return (f"{c.neighbour}{c.grasp}", t.name, t.scale) in holds, 0.1
+
+        return (*verify_order(cands, order, models, simulate, m), calls)
+
+    # a0 holds nowhere; b0 on both scales of a and on c: every other neighbour, so the test stops there.
+    new, tried, table, calls = run({("b0", "a", 0.75), ("b0", "a", 1.0), ("b0", "c", 1.0), ("a1", "b", 1.0)}, 5)
+    assert tried.tolist() == [0, 2] and new.tolist() == [2, 0, 1, 3]
+    assert calls == [("a0", "b", 1.0), ("a0", "c", 1.0), ("b0", "a", 0.75), ("b0", "a", 1.0), ("b0", "c", 1.0)]
+    assert table.closed.shape == (2, 4) and table.closed[1].tolist() == [True, True, False, True]
+    # None of the first 3 holds everywhere: the most votes goes first (a1's 1 over b0's half of a).
+    new, tried, _, _ = run({("b0", "a", 0.75), ("a1", "b", 1.0)}, 3)
+    assert tried.tolist() == [0, 2, 1] and new.tolist() == [1, 0, 2, 3]
+    # Nothing holds: the order stands; m = 0 tests nothing.
+    assert run(set(), 4)[0].tolist() == order.tolist()
+    new, tried, table, calls = run({("a0", "b", 1.0)}, 0)
+    assert new.tolist() == order.tolist() and len(tried) == 0 and table.closed.shape == (0, 4) and not calls
 
 
 def test_in_model_frame_inverts_the_models_pose():
