@@ -187,7 +187,8 @@ def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
     """A ``simulate`` hook that runs the dynamic analysis (`dynamics.dynamic_grasp`, the squeeze
     protocol and the disturbance test unless ``dynamic_grasp_kwargs`` say otherwise) from the
     candidate's pre-grasp on the model's ``payload`` (an ObjectModel with its dynamic mass,
-    `masses.dynamic_object`): (held against all 6 disturbances, ε of the settled grasp)."""
+    `masses.dynamic_object`): (held against all 6 disturbances, or held at all with
+    ``disturb=False``; ε of the settled grasp)."""
     from cgdb_mj.dynamics import dynamic_grasp
     from cgdb_mj.hands.barrett import BarrettHand
 
@@ -196,7 +197,7 @@ def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
 
     def simulate(candidate: Candidate, model: TestModel) -> tuple[bool, float]:
         r = dynamic_grasp(h, model.payload, in_model_frame(candidate, model), candidate.pregrasp_dofs, **kwargs)
-        return r.held_against_all, r.epsilon
+        return (r.held_against_all if kwargs["disturb"] else r.held), r.epsilon
 
     return simulate
 
