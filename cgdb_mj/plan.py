@@ -403,7 +403,8 @@ def main(argv: list[str] | None = None) -> int:
     plan_picture(plan, sensor, path=args.out / "plan.png", top=args.top)
     best = plan.candidates[0] if plan.candidates else None
     print(f"{len(plan.candidates)} candidates from {', '.join(plan.neighbours.names)} in {plan.seconds['total']:.2f} s"
-          + (f"; best from {best.neighbour} x{best.scale} (closed on {best.votes:g} other neighbours, mean ε {best.mean_epsilon:.3f})"
+          + (f"; best from {best.neighbour} x{best.scale} (closed on {best.votes:g} other neighbours, mean ε {best.mean_epsilon:.3f}"
+             + ("" if best.dynamic_votes is None else f", held dynamically on {best.dynamic_votes:g}") + ")"
              if best else "") + f"; wrote {args.out / 'plan.json'} and plan.png")
     return 0
 
