@@ -55,6 +55,9 @@ if TYPE_CHECKING:
     from cgdb_mj.grasping import GraspResult
 
 MARKER = ".cgdb_mj-evaluate"
+# What a marker written before a setting existed ran with: every candidate judged (before the
+# judging stopped at each order's first success), no dynamic check in the planner.
+EARLIER_DEFAULTS = {"judge_all": True, "verify": 0}
 ORDERS = ("cross_test", "own_epsilon", "random")
 ANALYSES = ("static", "dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze")
 VIEW_SETS = 6
@@ -139,7 +142,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     mu = db.config.planner.mu
     if objects is None:
         obj = db.object_model(name, 1.0)
-        heavy = dynamic_object(db, name, 1.0) if config.dynamic else None
+        heavy = dynamic_object(db, name, 1.0, obj) if config.dynamic else None
         capsets = db.capsets(np.pi) if config.sensor == "clean" else None
         i = db.index(name)
     else:
@@ -468,9 +471,7 @@ def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[li
     if not marker.is_file():
         raise CgdbInputError(f"{out} is not a sweep's folder: it has no {MARKER}")
     try:
-        # A marker from before the judging stopped at each order's first success: every candidate was.
-        # ... and from before the planner's dynamic check: none was made.
-        config = EvaluateConfig(**{"judge_all": True, "verify": 0, **json.loads(marker.read_text())["config"]})
+        config = EvaluateConfig(**{**EARLIER_DEFAULTS, **json.loads(marker.read_text())["config"]})
         text, _ = _records_text(out / "records.jsonl")  # "" for a sweep killed before its first model
     except (ValueError, KeyError, TypeError, EOFError, OSError) as exc:
         raise CgdbInputError(f"{out}: cannot read the sweep ({type(exc).__name__}: {exc})") from exc
@@ -526,7 +527,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     if marker.exists():
         held = json.loads(marker.read_text() or "{}")
         held.pop("models", None)  # a marker written before sweeps could grow
-        held.setdefault("config", {}).setdefault("verify", 0)  # ... or before the planner's dynamic check
+        held["config"] = {**EARLIER_DEFAULTS, **held.get("config", {})}
         if _identity(held) != _identity(settings):
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))

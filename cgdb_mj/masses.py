@@ -91,10 +91,12 @@ def with_mass(obj: ObjectModel, mass: float) -> ObjectModel:
     return obj.with_density(obj.density * mass / obj.mass)
 
 
-def dynamic_object(db, name: str, scale: float = 1.0) -> ObjectModel:
+def dynamic_object(db, name: str, scale: float = 1.0, obj: ObjectModel | None = None) -> ObjectModel:
     """The stored object ``name`` at ``scale`` with the mass dynamic analysis uses: the store's
-    ``dynamics/mass`` when it has one, else :func:`dynamic_mass`."""
-    obj = db.object_model(name, scale)
+    ``dynamics/mass`` when it has one, else :func:`dynamic_mass`. ``obj``: that stored model when
+    the caller has it loaded already (``db.object_model(name, scale)``), so it is not read again."""
+    if obj is None:
+        obj = db.object_model(name, scale)
     mass = db.dynamic_mass(name, scale) if hasattr(db, "dynamic_mass") else None
     if mass is None:
         mass, _ = dynamic_mass(name, scale, obj.mass)

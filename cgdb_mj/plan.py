@@ -151,7 +151,8 @@ class _ModelCache:
         """The model with the mass the dynamic analysis uses (`masses.dynamic_object`)."""
         from cgdb_mj.masses import dynamic_object
 
-        return self._get(("dynamic", name, scale), lambda: dynamic_object(self.db, name, scale))
+        return self._get(("dynamic", name, scale),
+                         lambda: dynamic_object(self.db, name, scale, self.object_model(name, scale)))
 
     def grasps(self, name: str, scale: float) -> dict:
         return self._get(("grasps", name, scale), lambda: self.db.grasps(name, scale))

@@ -212,25 +212,21 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     rank). The others keep their order. Returns the new order, the indices tested (in the order
     tested) and their table (rows aligned with them)."""
     order = np.asarray(order, dtype=int)
+    rows = [cross_test([], models, simulate)]  # the (0, M) table the tested rows are stacked on
     tried: list[int] = []
-    rows: list[CrossTest] = []
     votes: list[float] = []
     full = False
     for j in order[: max(int(m), 0)]:
-        row = cross_test([candidates[j]], models, simulate)
+        rows.append(cross_test([candidates[j]], models, simulate))
         tried.append(int(j))
-        rows.append(row)
-        votes.append(float(cross_test_scores([candidates[j]], row)[0][0]))
+        votes.append(float(cross_test_scores([candidates[j]], rows[-1])[0][0]))
         # Sums of shares of one vote: 0.5 + 0.5 is exact, so "every neighbour" compares exactly.
         if votes[-1] >= len({t.name for t in models if t.name != candidates[j].neighbour}):
             full = True
             break
-    names, scales = tuple(t.name for t in models), tuple(float(t.scale) for t in models)
+    table = CrossTest(*(np.vstack([getattr(r, f) for r in rows]) for f in ("closed", "epsilon", "tested")),
+                      rows[0].models, rows[0].scales)
     if not tried:
-        empty = np.zeros((0, len(models)))
-        return order, np.zeros(0, int), CrossTest(empty.astype(bool), empty, empty.astype(bool), names, scales)
+        return order, np.zeros(0, int), table
     best = tried[-1] if full else tried[int(np.argmax(votes))]
-    new = np.concatenate([[best], order[order != best]]).astype(int)
-    table = CrossTest(np.vstack([r.closed for r in rows]), np.vstack([r.epsilon for r in rows]),
-                      np.vstack([r.tested for r in rows]), names, scales)
-    return new, np.array(tried, int), table
+    return np.concatenate([[best], order[order != best]]).astype(int), np.array(tried, int), table
