@@ -39,6 +39,7 @@ import os
 import sys
 import time
 import zlib
+from collections import Counter
 from collections.abc import Callable, Iterable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
@@ -405,16 +406,21 @@ def plot(rep: dict, path: Path, top: int) -> None:
     for analysis, table in rep["success"].items():
         c = colours[analysis]
         cross = table["cross_test"]
+        if not cross["mean"]:  # no query of the sweep was planned: nothing to draw
+            continue
         ax.errorbar(n, cross["mean"], yerr=cross["std"], color=c, marker="o", capsize=3, label=f"{analysis} (cross-test)")
         ax.plot(n, table["own_epsilon"]["mean"], color=c, ls="--", lw=1)
         ax.plot(n, table["random"]["mean"], color=c, ls=":", lw=1)
         ax.axhline(table["oracle"]["mean"][0], color=c, lw=0.5, alpha=0.6)
+    if not any(t["cross_test"]["mean"] for t in rep["success"].values()):
+        ax.text(0.5, 0.5, "no query was planned: see the records' reasons", ha="center", transform=ax.transAxes)
     ax.set_xlabel("first n candidates")
     ax.set_ylabel("share of models grasped")
     ax.set_xticks(n)
     ax.set_ylim(0, 1.02)
     ax.set_title("cross-test (solid, ±1 std over view sets), own ε (dashed), random (dotted), oracle (thin)", fontsize=8)
-    ax.legend(fontsize=7, loc="lower right")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -510,6 +516,10 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
         unknown = sorted(set(models or ()) - set(known))
         if unknown:
             raise CgdbInputError(f"unknown model {unknown[0]!r} in {objects}")
+    # Each model is left out of its own matching; an object from elsewhere may share a model's name.
+    if config.k > len(db) - 1:
+        raise CgdbInputError(f"--k {config.k}: a query is matched against the store's other models, "
+                             f"{len(db) - 1} in {store}")
     names = list(models) if models else list(known)
     if limit is not None:
         if limit < 1:
@@ -616,6 +626,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for analysis, table in rep["success"].items():
+        if not table["cross_test"]["mean"]:
+            continue
         print(f"{analysis:20s} cross-test " + " ".join(f"{x:.3f}" for x in table["cross_test"]["mean"])
               + f"  | own-ε {table['own_epsilon']['mean'][-1]:.3f} random {table['random']['mean'][-1]:.3f} oracle {table['oracle']['mean'][0]:.3f}")
     t = rep["seconds_per_query"]
@@ -626,6 +638,9 @@ def main(argv: list[str] | None = None) -> int:
         d = rep["dynamic_simulations"]
         print(f"dynamic simulations: {d['paper']} (paper's protocol) and {d['squeeze']} (squeeze) of the "
               f"{d['candidates']} candidates in some order's top")
+    if rep["errors"]:
+        reason, count = Counter(e["reason"] for e in rep["errors"]).most_common(1)[0]
+        print(f"most common reason a query failed ({count}): {reason}")
     print(f"{rep['models']} models, {rep['queries_failed']} of {rep['queries']} queries failed; wrote {args.out / 'evaluate.json'}")
     return 0
 

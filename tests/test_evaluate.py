@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.evaluate import EvaluateConfig, load_sweep, main, record_cross_test, report, run
+from cgdb_mj.evaluate import EvaluateConfig, load_sweep, main, plot, record_cross_test, report, run
 from cgdb_mj.ranking import TestModel, cross_test_order, cross_test_scores, verify_order
 from tests.conftest import store_without_step
 
@@ -187,6 +187,9 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     assert "--top" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--verify", "-1"]) == 2
     assert "--verify" in capsys.readouterr().err
+    assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--k", "50"]) == 2
+    assert "--k 50" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
     (tmp_path / "theirs").mkdir()
     (tmp_path / "theirs" / "notes.txt").write_text("mine")
     assert main(["--db", str(store), "--out", str(tmp_path / "theirs"), "--models", MODELS[0]]) == 2
@@ -196,6 +199,15 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     copy = store_without_step(store, tmp_path / "nograsps.zarr", "grasps")
     assert main(["--db", str(copy), "--out", str(tmp_path / "c")]) == 2
     assert "no grasps" in capsys.readouterr().err
+
+
+def test_a_sweep_whose_every_query_failed_still_reports_why(tmp_path):
+    records = [{"model": "m", "view_set": f, "status": "error", "reason": "alignment failed"} for f in range(6)]
+    rep = report(records, EvaluateConfig())
+    assert rep["queries_failed"] == 6 and rep["never_evaluated"] == ["m"]
+    assert {e["reason"] for e in rep["errors"]} == {"alignment failed"}
+    plot(rep, tmp_path / "evaluate.png", 5)
+    assert (tmp_path / "evaluate.png").stat().st_size > 0
 
 
 def test_objects_the_store_has_never_seen_are_made_simulable_and_judged_on_their_own_geometry(store, tmp_path):
