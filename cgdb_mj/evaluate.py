@@ -20,7 +20,7 @@ between view sets.
 
     python -m cgdb_mj.evaluate [--db STORE] --out DIR [--workers N | --scheduler ADDRESS] [--limit N]
                                [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy] [--seed S]
-                               [--clearance METRES] [--verify N] [--judge-all]
+                               [--clearance METRES] [--verify N] [--no-verify-scan] [--judge-all]
 
 Writes ``DIR/records.jsonl`` as models finish (one line per model and view set: neighbours,
 scales, alignment fitness, the candidates' scores, orders and outcomes), then ``DIR/evaluate.json``
@@ -57,8 +57,9 @@ if TYPE_CHECKING:
 
 MARKER = ".cgdb_mj-evaluate"
 # What a marker written before a setting existed ran with: every candidate judged (before the
-# judging stopped at each order's first success), no dynamic check in the planner.
-EARLIER_DEFAULTS = {"judge_all": True, "verify": 0}
+# judging stopped at each order's first success), no dynamic check in the planner, and no scan
+# gate in that check.
+EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False}
 ORDERS = ("cross_test", "own_epsilon", "random")
 ANALYSES = ("static", "dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze")
 VIEW_SETS = 6
@@ -71,7 +72,7 @@ class EvaluateConfig:
     for the random order and the noisy scans, ``dynamic`` False to skip the dynamic analyses,
     ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
     ``verify`` the planner's dynamic check of its best candidates (`ranking.verify_order`; 0: the
-    paper's rank),
+    paper's rank), ``verify_scan`` that check's gate on the scan's own hull (`plan.scan_hull`),
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
     `judge_dynamic`; the figures are the same, the records fuller)."""
@@ -84,6 +85,7 @@ class EvaluateConfig:
     clearance: float = 0.05
     judge_all: bool = False
     verify: int = 5
+    verify_scan: bool = True
 
     def __post_init__(self) -> None:
         if type(self.k) is not int or self.k < 1:
@@ -96,6 +98,10 @@ class EvaluateConfig:
             raise CgdbInputError(f"--sensor {self.sensor!r}: use clean or noisy")
         if type(self.verify) is not int or self.verify < 0:
             raise CgdbInputError(f"--verify {self.verify!r}: give how many candidates the planner checks dynamically, >= 0")
+        if not isinstance(self.verify_scan, bool):
+            raise CgdbInputError(f"verify_scan {self.verify_scan!r}: give True or False")
+        if self.verify == 0:  # no check, no gate: one setting for one sweep, whatever was asked
+            object.__setattr__(self, "verify_scan", False)
         if not isinstance(self.judge_all, bool):
             raise CgdbInputError(f"judge_all {self.judge_all!r}: give True or False")
 
@@ -169,7 +175,8 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 t_scan = time.perf_counter() - t0
                 cap = capsets[i, centre] if capsets is not None else None
                 plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
-                                      clearance=config.clearance, verify=config.verify)
+                                      clearance=config.clearance, verify=config.verify,
+                                      verify_scan=config.verify_scan)
             except CgdbInputError as exc:
                 records.append({**rec, "status": "error", "reason": str(exc)})
                 continue
@@ -211,6 +218,8 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 # The planner's dynamic check: the candidates it simulated on the other neighbours
                 # (in the order simulated) and whether each held against every disturbance there.
                 "verify": {"candidates": [int(j) for j in plan.verified],
+                           "models": [] if plan.verify_table is None else
+                           [[n, s] for n, s in zip(plan.verify_table.models, plan.verify_table.scales)],
                            "held": [] if plan.verify_table is None else
                            [[bool(h) if t else None for h, t in zip(hr, tr)]
                             for hr, tr in zip(plan.verify_table.closed, plan.verify_table.tested)]},
@@ -613,13 +622,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="the planner's back-off of pre-grasps in the scan (0: as transferred)")
     ap.add_argument("--verify", type=int, default=EvaluateConfig.verify, metavar="N",
                     help="the planner's dynamic check of up to N best-ranked candidates (0: the paper's rank)")
+    ap.add_argument("--no-verify-scan", action="store_true",
+                    help="in that check, do not first test each candidate on the scan's own convex hull")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
         if args.workers is not None and args.workers < 1:
             raise CgdbInputError(f"--workers {args.workers}: give at least 1")
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
-                                clearance=args.clearance, judge_all=args.judge_all, verify=args.verify)
+                                clearance=args.clearance, judge_all=args.judge_all, verify=args.verify,
+                                verify_scan=not args.no_verify_scan)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects)
     except CgdbInputError as exc:

@@ -16,7 +16,9 @@ metric depth + intrinsics + camera poses) against a store:
    closure by default) and ranked (`ranking.cross_test_order`);
 6. the first ``verify`` (5) candidates simulated dynamically on the other neighbours' models, in
    rank order, the first that holds on all of them moved to the front (`ranking.verify_order`;
-   not in the paper, see docs/evaluate.md; ``verify=0`` keeps the paper's rank).
+   not in the paper, see docs/evaluate.md; ``verify=0`` keeps the paper's rank), each tested
+   first on the scan's own convex hull (`scan_hull`, ``verify_scan``): one that does not hold the
+   part of the object the sensor saw is not tried on the neighbours.
 
 The plan keeps every intermediate result (neighbours, scale estimates, alignments, the
 cross-test table, timings) for notebooks. Models and their alignment surfaces are kept per store
@@ -48,6 +50,7 @@ from cgdb_mj.align import AlignParams, Alignment, ModelSurface, align, bracketin
 from cgdb_mj.database import Database
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.neighbours import Neighbours, nearest_models
+from cgdb_mj.objects import ObjectModel
 from cgdb_mj.ranking import (Candidate, CrossTest, Simulate, TestModel, cross_test, cross_test_order, cross_test_scores,
                              verify_order)
 from cgdb_mj.scene import TOUCH_DISTANCE
@@ -183,6 +186,19 @@ VERIFY = 5
 CLEAR_GAP = TOUCH_DISTANCE
 
 
+SCAN = "<scan>"
+"""The name of the scan's own test model in the dynamic check (`scan_hull`; no store model's name)."""
+
+
+def scan_hull(points: np.ndarray) -> ObjectModel:
+    """The convex hull of the sensed ``points`` (n, 3), sensor frame, as a one-part object (the
+    store's density): the part of the object the planner knows, which lies inside the object."""
+    import trimesh
+
+    hull = trimesh.convex.convex_hull(np.asarray(points, float))
+    return ObjectModel.from_parts(hull, ((np.asarray(hull.vertices), np.asarray(hull.faces, np.int32)),), SCAN)
+
+
 def clear_of_scan(hand, points: np.ndarray, candidates: list[Candidate], max_backoff: float = CLEARANCE,
                   step: float = 0.005, tolerance: float = 0.001) -> list[Candidate]:
     """``candidates`` with each pre-grasp whose hand (palm and fingers at its pre-grasp DOFs)
@@ -197,15 +213,10 @@ def clear_of_scan(hand, points: np.ndarray, candidates: list[Candidate], max_bac
     object the planner knows; it lies inside the object, so a cleared pre-grasp may still touch
     parts the sensor did not see.
     """
-    import trimesh
-
     from cgdb_mj.grasping import static_scene
     from cgdb_mj.hands.barrett import joint_angles
-    from cgdb_mj.objects import ObjectModel
 
-    hull = trimesh.convex.convex_hull(np.asarray(points, float))
-    scan = ObjectModel.from_parts(hull, ((np.asarray(hull.vertices), np.asarray(hull.faces, np.int32)),), "scan")
-    sc = static_scene(hand, scan)
+    sc = static_scene(hand, scan_hull(points))
     out = []
     for c in candidates:
         T = np.asarray(c.T_sensor_palm, float)
@@ -248,6 +259,7 @@ def plan_from_scan(
     clearance: float = CLEARANCE,
     verify: int = VERIFY,
     verify_simulate: Simulate | None = None,
+    verify_scan: bool = True,
 ) -> Plan:
     """Ranked pre-grasps for the object ``sensor`` saw, from the ``k`` nearest models of ``db``.
 
@@ -262,8 +274,11 @@ def plan_from_scan(
     transferred). ``verify``: how many of the best-ranked candidates may be checked dynamically
     on the other neighbours, the first that holds on all of them ranked first
     (`ranking.verify_order` with ``verify_simulate``, `ranking.dynamic_simulate` of ``hand`` by
-    default, on the models at their dynamic masses; 0: the paper's rank). Both simulations use
-    the store's μ.
+    default, on the models at their dynamic masses; 0: the paper's rank). ``verify_scan``: each
+    checked candidate is first simulated on the scan's convex hull (`scan_hull`, sensor frame, at
+    the median of the neighbours' dynamic masses, the object's own being unknown), one more vote
+    and a gate: one that does not hold it is not simulated on the neighbours. Both simulations
+    use the store's μ.
     """
     seconds: dict[str, float] = {}
     t = time.perf_counter()
@@ -338,7 +353,14 @@ def plan_from_scan(
 
             verify_simulate = dynamic_simulate(hand, mu=mu)
         heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
-        order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify)
+        gate = None
+        if verify_scan:
+            from cgdb_mj.masses import with_mass
+
+            # The object's mass is unknown: its neighbours' (at their scales) stand for it.
+            mass = float(np.median([m.payload.mass for m in heavy]))
+            gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(scan_hull(sensor.points), mass))
+        order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify, gate)
         dyn_votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], verify_table)[0]))
     seconds["verify"] = time.perf_counter() - t
     ranked = tuple(
@@ -383,6 +405,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="back a pre-grasp inside the scan out along its approach by up to this much (0: as transferred)")
     ap.add_argument("--verify", type=int, default=VERIFY, metavar="N",
                     help="check up to N best-ranked candidates dynamically on the other neighbours (0: the paper's rank)")
+    ap.add_argument("--no-verify-scan", action="store_true",
+                    help="in that check, do not first test each candidate on the scan's own convex hull")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -393,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
         sensor = normalize_sensor_views(depths, _intrinsics(args.intrinsics), np.load(args.poses, allow_pickle=False),
                                         params=db.config.views)
         plan = plan_from_scan(sensor, db, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
-                              verify=args.verify)
+                              verify=args.verify, verify_scan=not args.no_verify_scan)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -202,30 +202,53 @@ def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
     return simulate
 
 
+def _untested(n: int, models: Sequence[TestModel]) -> CrossTest:
+    """An (n, M) table of nothing tested on ``models``."""
+    M = len(models)
+    return CrossTest(np.zeros((n, M), bool), np.full((n, M), np.nan), np.zeros((n, M), bool),
+                     tuple(t.name for t in models), tuple(float(t.scale) for t in models))
+
+
+def _joined(tables: Sequence[CrossTest], axis: int) -> CrossTest:
+    """Tables stacked: rows (``axis`` 0, same models) or columns (1, same candidates)."""
+    first = tables[0]
+    models = first.models if axis == 0 else tuple(n for t in tables for n in t.models)
+    scales = first.scales if axis == 0 else tuple(x for t in tables for x in t.scales)
+    return CrossTest(*(np.concatenate([getattr(t, f) for t in tables], axis=axis) for f in ("closed", "epsilon", "tested")),
+                     models, scales)
+
+
 def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Sequence[TestModel], simulate: Simulate,
-                 m: int) -> tuple[np.ndarray, np.ndarray, CrossTest]:
+                 m: int, gate: TestModel | None = None) -> tuple[np.ndarray, np.ndarray, CrossTest]:
     """``order`` (candidate indices, best first) with one of its first ``m`` candidates moved to
     the front by a second test on the other neighbours' ``models``: the candidates are tested
     through ``simulate`` in rank order (`cross_test`, one row each) until one succeeds on every
     other neighbour it was tested on; that one goes first, or, if none of the ``m`` does, the one
     with the most votes (each neighbour one vote shared between its scales; ties: the better
-    rank). The others keep their order. Returns the new order, the indices tested (in the order
-    tested) and their table (rows aligned with them)."""
+    rank). The others keep their order. ``gate``: a model each candidate is tested on first (the
+    scan's own hull, `plan.scan_hull`), one more vote; a candidate that fails on it is not tested
+    on ``models`` (it cannot succeed on all, and those votes would only break ties among the
+    candidates that failed the gate). Returns the new order, the indices tested (in the order
+    tested) and their table (rows aligned with them; the gate's column first)."""
     order = np.asarray(order, dtype=int)
-    rows = [cross_test([], models, simulate)]  # the (0, M) table the tested rows are stacked on
+    front = [gate] if gate is not None else []
+    rows = [_untested(0, front + list(models))]  # the (0, M) table the tested rows are stacked on
     tried: list[int] = []
     votes: list[float] = []
     full = False
     for j in order[: max(int(m), 0)]:
-        rows.append(cross_test([candidates[j]], models, simulate))
+        c = candidates[j]
+        row = cross_test([c], front, simulate)
+        passed = bool(row.closed.all())
+        row = _joined([row, cross_test([c], models, simulate) if passed else _untested(1, models)], axis=1)
+        rows.append(row)
         tried.append(int(j))
-        votes.append(float(cross_test_scores([candidates[j]], rows[-1])[0][0]))
+        votes.append(float(cross_test_scores([c], row)[0][0]))
         # Sums of shares of one vote: 0.5 + 0.5 is exact, so "every neighbour" compares exactly.
-        if votes[-1] >= len({t.name for t in models if t.name != candidates[j].neighbour}):
+        if passed and votes[-1] >= len({t.name for t in front + list(models) if t.name != c.neighbour}):
             full = True
             break
-    table = CrossTest(*(np.vstack([getattr(r, f) for r in rows]) for f in ("closed", "epsilon", "tested")),
-                      rows[0].models, rows[0].scales)
+    table = _joined(rows, axis=0)
     if not tried:
         return order, np.zeros(0, int), table
     best = tried[-1] if full else tried[int(np.argmax(votes))]

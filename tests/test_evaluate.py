@@ -16,6 +16,7 @@ import pytest
 
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.evaluate import EvaluateConfig, load_sweep, main, plot, record_cross_test, report, run
+from cgdb_mj.plan import SCAN
 from cgdb_mj.ranking import TestModel, cross_test_order, cross_test_scores, verify_order
 from tests.conftest import store_without_step
 
@@ -56,12 +57,14 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             tried = r["verify"]["candidates"]
             assert len(r["verify"]["held"]) == len(tried)
             rows = {(cands[j].neighbour, cands[j].scale, cands[j].grasp): row for j, row in zip(tried, r["verify"]["held"])}
-            models = [TestModel(n, s, np.eye(4), payload=i) for i, (n, s) in enumerate(r["cross_test"]["models"])]
+            models = [TestModel(n, s, np.eye(4), payload=i)
+                      for i, (n, s) in enumerate(r["verify"]["models"] or r["cross_test"]["models"])]
+            gate = models.pop(0) if models[0].name == SCAN else None
 
             def recorded(c, m):
                 return bool(rows[(c.neighbour, c.scale, c.grasp)][m.payload]), 0.0
 
-            order, again, _ = verify_order(cands, cross_test_order(cands, table), models, recorded, config.verify)
+            order, again, _ = verify_order(cands, cross_test_order(cands, table), models, recorded, config.verify, gate)
             assert again.tolist() == tried and order.tolist() == r["orders"]["cross_test"]
             assert np.array(r["scores"]).reshape(-1, 2).T.tolist() == [x.tolist() for x in cross_test_scores(cands, table)]
     assert any(r["verify"]["candidates"] for r in lines if r["status"] == "ok")

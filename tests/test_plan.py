@@ -11,7 +11,7 @@ import pytest
 from cgdb_mj import CgdbInputError
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
-from cgdb_mj.plan import main, plan_from_scan
+from cgdb_mj.plan import SCAN, main, plan_from_scan
 from cgdb_mj.ranking import cross_test_order, in_model_frame
 from cgdb_mj.sensor import nearby_directions, normalize_sensor_views, simulated_scan
 from tests.conftest import store_without_step
@@ -67,7 +67,8 @@ def test_the_dynamic_check_ranks_first_the_first_candidate_that_holds_on_every_o
         calls.append(m)
         return key(c) == key(paper.transferred[third]), 0.2
 
-    p = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=5, verify_simulate=simulate)
+    p = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=5, verify_simulate=simulate,
+                       verify_scan=False)
     assert p.verified.tolist() == paper.order[:3].tolist()
     assert p.order.tolist() == [third] + [j for j in paper.order.tolist() if j != third]
     others = {m.name for m in p.models} - {p.candidates[0].neighbour}
@@ -75,6 +76,15 @@ def test_the_dynamic_check_ranks_first_the_first_candidate_that_holds_on_every_o
     assert p.candidates[3].dynamic_votes is None
     # Simulated on the other neighbours' models at the masses of the dynamic analysis.
     assert calls and all(m.payload.mass == pytest.approx(dynamic_object(db, m.name, m.scale).mass) for m in calls)
+    # With the scan's hull as a gate (the default): the two that fail it are simulated on it only.
+    calls.clear()
+    gated = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=5, verify_simulate=simulate)
+    assert gated.order.tolist() == p.order.tolist() and gated.verified.tolist() == p.verified.tolist()
+    assert gated.verify_table.models[0] == SCAN and gated.candidates[0].dynamic_votes == len(others) + 1
+    assert [m.name for m in calls[:2]] == [SCAN, SCAN] and calls[2].name == SCAN and SCAN not in {m.name for m in calls[3:]}
+    # The object's mass unknown, its neighbours' median stands for it.
+    median = np.median([dynamic_object(db, m.name, m.scale).mass for m in gated.models])
+    assert calls[0].payload.mass == pytest.approx(median)
     with pytest.raises(CgdbInputError, match="verify"):
         plan_from_scan(scan, db, hand, verify=-1)
 

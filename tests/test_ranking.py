@@ -99,6 +99,28 @@ def test_verify_order_moves_the_first_candidate_that_holds_on_every_other_neighb
     assert new.tolist() == order.tolist() and len(tried) == 0 and table.closed.shape == (0, 4) and not calls
 
 
+def test_verify_order_with_a_gate_tests_the_others_only_on_candidates_that_pass_it():
+    cands = [candidate("a", 0.1, 0), candidate("b", 0.1, 0), candidate("a", 0.1, 1)]
+    models = [model("a"), model("b")]
+    gate = model("<scan>")
+    calls = []
+
+    def simulate(c, t):
+        calls.append((f"{c.neighbour}{c.grasp}", t.name))
+        return (f"{c.neighbour}{c.grasp}", t.name) in holds, 0.1
+
+    # a0 holds on b but not on the scan: never tried on b. b0 passes the gate, fails on a. a1 holds on both.
+    holds = {("a0", "b"), ("b0", "<scan>"), ("a1", "<scan>"), ("a1", "b")}
+    new, tried, table = verify_order(cands, np.array([0, 1, 2]), models, simulate, 5, gate)
+    assert calls == [("a0", "<scan>"), ("b0", "<scan>"), ("b0", "a"), ("a1", "<scan>"), ("a1", "b")]
+    assert tried.tolist() == [0, 1, 2] and new.tolist() == [2, 0, 1]
+    assert table.models == ("<scan>", "a", "b") and table.tested[0].tolist() == [True, False, False]
+    # None holds everywhere: the one passing the gate with the most votes goes first (b0, gate 1 + a 0).
+    holds = {("a0", "b"), ("b0", "<scan>")}
+    calls.clear()
+    assert verify_order(cands, np.array([0, 1, 2]), models, simulate, 5, gate)[0].tolist() == [1, 0, 2]
+
+
 def test_in_model_frame_inverts_the_models_pose():
     rng = np.random.default_rng(1)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
