@@ -31,7 +31,11 @@ rank order, and moves the first that holds on all of them to the front (if none 
 holding on most). On the grasping experiment (`benchmarks/compare_sweeps.py`, docs/evaluate.md)
 squeeze top-1 goes 0.746 → 0.790 on the default database, 0.703 → 0.742 on its noisy scans and
 0.704 → 0.767 on 40 PSB models, static top-1 0.688 → 0.669, 0.671 → 0.638 and 0.517 → 0.442;
-about 6 dynamic simulations per query.
+about 6 dynamic simulations per query. Its ``gate`` (the planner's ``verify_scan``, default): each
+candidate is first simulated on the scan's own convex hull (`plan.scan_hull`), the part of the
+object the sensor saw, which no neighbour stands for; one that does not hold it is not tried on
+the neighbours. On the default database squeeze top-1 goes 0.790 → 0.855 and static top-1 0.669 →
+0.684 (docs/evaluate.md), for 9 dynamic simulations per query.
 
 Baselines the evaluation compares against: `own_epsilon_order` (the stored ε of the grasp on the
 model it was planned on) and `random_order` (seeded).
