@@ -7,7 +7,8 @@ matching (the paper's protocol). Its plan (k = 3 neighbours, 2 scales each, alig
 cross-test) ranks the candidates; the first n of each order are closed statically on the true
 object (`grasping.static_grasp`), for the cross-test order, the own-ε order and a seeded random
 order of the same candidates, and an oracle (any candidate closes). A same-run reference, the
-cost of one `mj_collision` call on the mug scene, is printed beside the times.
+cost of one `mj_collision` call on the mug scene, is printed beside the times, and the cost of the
+dynamic check's simulations on the scan's hull and on the neighbours, held or not.
 
     python benchmarks/bench_plan.py [--scans 100] [--seed 0] [--out FILE]
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +32,8 @@ from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
 from cgdb_mj.errors import CgdbInputError  # noqa: E402
 from cgdb_mj.grasping import collision_seconds, static_grasp  # noqa: E402
 from cgdb_mj.hands.barrett import BarrettHand  # noqa: E402
-from cgdb_mj.plan import plan_from_scan  # noqa: E402
-from cgdb_mj.ranking import own_epsilon_order, random_order  # noqa: E402
+from cgdb_mj.plan import SCAN, plan_from_scan  # noqa: E402
+from cgdb_mj.ranking import dynamic_simulate, own_epsilon_order, random_order  # noqa: E402
 from cgdb_mj.sensor import nearby_directions, simulated_scan, transform_scan  # noqa: E402
 
 TOP = 5
@@ -51,6 +53,17 @@ def main() -> None:
     orders = ("cross_test", "own_epsilon", "random")
     success = {o: np.zeros(TOP) for o in orders}
     oracle, n_ok, failed, stage = 0, 0, [], {}
+    check = dynamic_simulate(hand, mu=db.config.planner.mu)  # the planner's default, timed
+    sims: dict[str, list[float]] = {}
+
+    def timed(c, m):
+        t = time.perf_counter()
+        held, eps = check(c, m)
+        dt = time.perf_counter() - t
+        sims.setdefault("scan" if m.name == SCAN else "neighbour", []).append(dt)
+        sims.setdefault("held" if held else "dropped", []).append(dt)
+        return held, eps
+
     for j in tqdm(range(args.scans), desc="plans", unit="scan"):
         name = db.names[j % len(db)]
         seed = args.seed * 100_000 + j
@@ -61,7 +74,7 @@ def main() -> None:
         T[:3, 3] = np.random.default_rng(seed).normal(size=3)
         scan = transform_scan(scan, T)
         try:
-            plan = plan_from_scan(scan, db, hand, k=3, exclude=name)
+            plan = plan_from_scan(scan, db, hand, k=3, exclude=name, verify_simulate=timed)
         except CgdbInputError as exc:
             failed.append((name, str(exc)))
             continue
@@ -93,6 +106,8 @@ def main() -> None:
         "oracle": oracle / max(n_ok, 1),
         "seconds_median": {k: float(np.median(v)) for k, v in stage.items()},
         "seconds_p90": {k: float(np.percentile(v, 90)) for k, v in stage.items()},
+        "verify_simulation_seconds_median": {k: float(np.median(v)) for k, v in sims.items()},
+        "verify_simulations": {k: len(v) for k, v in sims.items()},
         "mj_collision_seconds": ref,
     }
     print(f"{n_ok} of {args.scans} scans planned (scanned model left out); share whose top-n candidate closes on the true object:")
@@ -100,6 +115,8 @@ def main() -> None:
         print(f"  {o:12s} " + "  ".join(f"top{n + 1} {x:.3f}" for n, x in enumerate(report["top_n_success"][o])))
     print(f"  oracle (any candidate) {report['oracle']:.3f}")
     print("median seconds per plan: " + ", ".join(f"{k} {v:.3f}" for k, v in report["seconds_median"].items()))
+    print("the dynamic check's simulations, median seconds: " + ", ".join(
+        f"{k} {np.median(v):.3f} ({len(v)})" for k, v in sims.items()))
     print(f"reference: one mj_collision call on the mug scene {ref * 1e6:.1f} µs")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -65,7 +65,7 @@ class PlannedGrasp:
     vote shared between its scales) and ``mean_epsilon`` (of its closures, own ε included);
     ``backoff`` (m) how far it was moved back to clear the scan; ``dynamic_votes`` the other
     neighbours it held on against every disturbance in the dynamic check (each one vote shared
-    between its scales; None: not checked)."""
+    between its scales), the scan's hull one more (``verify_scan``; None: not checked)."""
 
     T_sensor_palm: np.ndarray = field(repr=False)
     pregrasp_dofs: np.ndarray = field(repr=False)
@@ -429,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
     best = plan.candidates[0] if plan.candidates else None
     print(f"{len(plan.candidates)} candidates from {', '.join(plan.neighbours.names)} in {plan.seconds['total']:.2f} s"
           + (f"; best from {best.neighbour} x{best.scale} (closed on {best.votes:g} other neighbours, mean ε {best.mean_epsilon:.3f}"
-             + ("" if best.dynamic_votes is None else f", held dynamically on {best.dynamic_votes:g}") + ")"
+             + ("" if best.dynamic_votes is None else f", held dynamically on {best.dynamic_votes:g} models") + ")"
              if best else "") + f"; wrote {args.out / 'plan.json'} and plan.png")
     return 0
 

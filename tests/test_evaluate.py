@@ -39,6 +39,14 @@ def sweep_args(store, out, models=MODELS) -> list[str]:
             "--no-dynamic", "--verify", "0"]
 
 
+@pytest.fixture(scope="module")
+def static_sweep(store, tmp_path_factory):
+    """An uninterrupted static sweep of both models (`sweep_args`): what an interrupted one must give."""
+    out = tmp_path_factory.mktemp("static") / "sweep"
+    assert main(sweep_args(store, out)) == 0
+    return out
+
+
 def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_path):
     config = EvaluateConfig(k=2, top=2)
     rep = run(str(store), tmp_path / "run", config, models=MODELS, workers=1, progress=False)
@@ -95,9 +103,10 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
 
 
 def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging_every_candidate(store, tmp_path):
-    config = EvaluateConfig(k=2, top=3)
+    # The planner's own dynamic check does not touch the judging: left out, the test is faster.
+    config = EvaluateConfig(k=2, top=3, verify=0)
     first = run(str(store), tmp_path / "first", config, models=MODELS[:1], workers=1, progress=False)
-    every = run(str(store), tmp_path / "every", EvaluateConfig(k=2, top=3, judge_all=True), models=MODELS[:1],
+    every = run(str(store), tmp_path / "every", EvaluateConfig(k=2, top=3, verify=0, judge_all=True), models=MODELS[:1],
                 workers=1, progress=False)
     assert first["success"] == every["success"]
     lazy, full = (load_sweep(tmp_path / d)[0] for d in ("first", "every"))
@@ -128,11 +137,11 @@ def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging
     assert every["dynamic_simulations"] == {"candidates": sims["candidates"], "paper": sims["candidates"],
                                             "squeeze": sims["candidates"]}
     # The depth of judging is not part of a folder's identity: a fuller judging extends a sweep.
-    assert run(str(store), tmp_path / "first", EvaluateConfig(k=2, top=3, judge_all=True), models=MODELS[:1],
+    assert run(str(store), tmp_path / "first", EvaluateConfig(k=2, top=3, verify=0, judge_all=True), models=MODELS[:1],
                workers=1, progress=False)["success"] == first["success"]
 
 
-def test_a_killed_sweep_resumes_to_the_same_report(store, tmp_path):
+def test_a_killed_sweep_resumes_to_the_same_report(store, static_sweep, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "cgdb_mj.evaluate", *sweep_args(store, out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -147,12 +156,11 @@ def test_a_killed_sweep_resumes_to_the_same_report(store, tmp_path):
     assert subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode == 0
     lines = [json.loads(x) for x in records.read_text().splitlines()]
     assert len(lines) == 12 and len({(r["model"], r["view_set"]) for r in lines}) == 12
-    fresh = tmp_path / "fresh"
-    assert main(sweep_args(store, fresh)) == 0
-    assert json.loads((out / "evaluate.json").read_text())["success"] == json.loads((fresh / "evaluate.json").read_text())["success"]
+    fresh = json.loads((static_sweep / "evaluate.json").read_text())
+    assert json.loads((out / "evaluate.json").read_text())["success"] == fresh["success"]
 
 
-def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, tmp_path):
+def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, static_sweep, tmp_path):
     out = tmp_path / "grown"
     assert main(sweep_args(store, out, MODELS[:1])) == 0
     first = (out / "records.jsonl").read_text()
@@ -160,6 +168,8 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, tmp_
     assert main(sweep_args(store, out)) == 0
     both = (out / "records.jsonl").read_text()
     assert both.startswith(first) and both.count("\n") == 12  # the first model's lines untouched, not redone
+    assert json.loads((out / "evaluate.json").read_text())["success"] == \
+        json.loads((static_sweep / "evaluate.json").read_text())["success"]
     rep = json.loads((out / "evaluate.json").read_text())
     assert rep["models"] == 2 and rep["configuration"]["models"] == MODELS
     # Other settings in the same folder are refused.
