@@ -199,10 +199,10 @@ def scan_hull(points: np.ndarray) -> ObjectModel:
     return ObjectModel.from_parts(hull, ((np.asarray(hull.vertices), np.asarray(hull.faces, np.int32)),), SCAN)
 
 
-def clear_of_scan(hand, points: np.ndarray, candidates: list[Candidate], max_backoff: float = CLEARANCE,
+def clear_of_scan(hand, scan: ObjectModel, candidates: list[Candidate], max_backoff: float = CLEARANCE,
                   step: float = 0.005, tolerance: float = 0.001) -> list[Candidate]:
     """``candidates`` with each pre-grasp whose hand (palm and fingers at its pre-grasp DOFs)
-    penetrates the convex hull of the sensed ``points`` (n, 3), sensor frame, or comes within
+    penetrates ``scan``, the convex hull of the sensed points (`scan_hull`, sensor frame), or comes within
     ``CLEAR_GAP`` (1 mm) of it, moved back along its approach (palm −z) just far enough to keep
     that gap (in ``step`` m, then bisected to ``tolerance``), at most ``max_backoff`` m; one that
     cannot be cleared stays as it was (its ``backoff`` 0).
@@ -216,7 +216,7 @@ def clear_of_scan(hand, points: np.ndarray, candidates: list[Candidate], max_bac
     from cgdb_mj.grasping import static_scene
     from cgdb_mj.hands.barrett import joint_angles
 
-    sc = static_scene(hand, scan_hull(points))
+    sc = static_scene(hand, scan)
     out = []
     for c in candidates:
         T = np.asarray(c.T_sensor_palm, float)
@@ -330,8 +330,10 @@ def plan_from_scan(
         from cgdb_mj.hands.barrett import BarrettHand
 
         hand = BarrettHand()
+    # One hull for the clearing and the dynamic check: about 0.1 s each for a scan of 30,000 points.
+    hull = scan_hull(sensor.points) if candidates and (clearance > 0 or (verify > 0 and verify_scan)) else None
     if clearance > 0 and candidates:
-        candidates = clear_of_scan(hand, sensor.points, candidates, clearance)
+        candidates = clear_of_scan(hand, hull, candidates, clearance)
     seconds["clearance"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -354,12 +356,12 @@ def plan_from_scan(
             verify_simulate = dynamic_simulate(hand, mu=mu)
         heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
         gate = None
-        if verify_scan:
+        if verify_scan and hull is not None:
             from cgdb_mj.masses import with_mass
 
             # The object's mass is unknown: its neighbours' (at their scales) stand for it.
             mass = float(np.median([m.payload.mass for m in heavy]))
-            gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(scan_hull(sensor.points), mass))
+            gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull, mass))
         order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify, gate)
         dyn_votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], verify_table)[0]))
     seconds["verify"] = time.perf_counter() - t

@@ -11,7 +11,7 @@ import pytest
 from cgdb_mj import CgdbInputError
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
-from cgdb_mj.plan import SCAN, main, plan_from_scan
+from cgdb_mj.plan import SCAN, main, plan_from_scan, scan_hull
 from cgdb_mj.ranking import cross_test_order, in_model_frame
 from cgdb_mj.sensor import nearby_directions, normalize_sensor_views, simulated_scan
 from tests.conftest import store_without_step
@@ -116,7 +116,7 @@ def test_a_pregrasp_inside_or_touching_the_scan_is_backed_out_just_clear_of_it(d
     pushed[:3, 3] += 0.01 * T[:3, 2]  # 1 cm into the can
     away[:3, 3] -= 0.02 * T[:3, 2]
     cands = [Candidate(P, dofs, "can", 1.0, 0, 0.1) for P in (pushed, away)]
-    moved, kept = clear_of_scan(hand, points, cands)
+    moved, kept = clear_of_scan(hand, scan_hull(points), cands)
     assert kept is cands[1] and kept.backoff == 0.0
     assert 0.009 <= moved.backoff <= 0.014  # the centimetre in, the 1 mm gap, the bisection's millimetre
     np.testing.assert_allclose(moved.T_sensor_palm[:3, 3], pushed[:3, 3] - moved.backoff * T[:3, 2], atol=1e-12)
