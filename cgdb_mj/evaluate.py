@@ -141,7 +141,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     from cgdb_mj.dynamics import dynamic_grasp
     from cgdb_mj.grasping import collision_seconds, static_grasp
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
-    from cgdb_mj.plan import plan_from_scan
+    from cgdb_mj.plan import plan_from_scan, tested_rows
     from cgdb_mj.ranking import own_epsilon_order, random_order
 
     db = _database(store)
@@ -220,9 +220,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 "verify": {"candidates": [int(j) for j in plan.verified],
                            "models": [] if plan.verify_table is None else
                            [[n, s] for n, s in zip(plan.verify_table.models, plan.verify_table.scales)],
-                           "held": [] if plan.verify_table is None else
-                           [[bool(h) if t else None for h, t in zip(hr, tr)]
-                            for hr, tr in zip(plan.verify_table.closed, plan.verify_table.tested)]},
+                           "held": [] if plan.verify_table is None else tested_rows(plan.verify_table)},
                 "orders": {k: [int(j) for j in v] for k, v in orders.items()},
                 # null: not closed, its orders having closed before it (judge_all: none is null).
                 "static": [bool(static[j].form_closure) if j in static else None for j in range(len(cands))],

@@ -126,8 +126,19 @@ class Plan:
             "cross_test": {"models": list(self.table.models), "scales": list(self.table.scales),
                            "closed": self.table.closed.astype(int).tolist()},
             "verified": [int(j) for j in self.verified],
+            # The dynamic check's test models (the scan's hull first when it was used) and, per
+            # verified candidate, whether it held on each (null: not simulated).
+            "dynamic_check": None if self.verify_table is None else {
+                "models": list(self.verify_table.models), "scales": list(self.verify_table.scales),
+                "held": tested_rows(self.verify_table)},
             "seconds": self.seconds,
         }
+
+
+def tested_rows(table: CrossTest) -> list[list[bool | None]]:
+    """``table``'s outcomes as JSON rows: closed (or held) per candidate and model, None where
+    the candidate was not tested on that model."""
+    return [[bool(c) if t else None for c, t in zip(cr, tr)] for cr, tr in zip(table.closed, table.tested)]
 
 
 class _ModelCache:

@@ -197,5 +197,9 @@ def test_cli_writes_plan_json_and_png(db, tmp_path):
     plan = json.loads((out / "plan.json").read_text())
     assert plan["candidates"] and len(plan["neighbours"]) == 3
     assert (out / "plan.png").stat().st_size > 10_000
+    assert plan["dynamic_check"]["models"][0] == SCAN and len(plan["dynamic_check"]["held"]) == len(plan["verified"])
+    assert main(["--depth", str(tmp_path / "d0.npy"), str(tmp_path / "d1.npy"), "--intrinsics", f"{fx},{fx},{cx},{SENSOR.K[1, 2]}",
+                 "--poses", str(tmp_path / "poses.npy"), "--out", str(out), "--exclude", "025_mug", "--no-verify-scan"]) == 0
+    assert SCAN not in json.loads((out / "plan.json").read_text())["dynamic_check"]["models"]
     assert main(["--depth", str(tmp_path / "missing.npy"), "--intrinsics", "1,1,1,1", "--poses", str(tmp_path / "poses.npy"),
                  "--out", str(out)]) == 2
