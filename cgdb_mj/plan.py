@@ -36,6 +36,7 @@ radians) and ``plan.png`` (the best grasps on the scan).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -341,10 +342,10 @@ def plan_from_scan(
         from cgdb_mj.hands.barrett import BarrettHand
 
         hand = BarrettHand()
-    # One hull for the clearing and the dynamic check: about 0.1 s each for a scan of 30,000 points.
-    hull = scan_hull(sensor.points) if candidates and (clearance > 0 or (verify > 0 and verify_scan)) else None
+    # Built once, when the clearing or the dynamic check first needs it (0.1 s for 30,000 points).
+    hull = functools.cache(lambda: scan_hull(sensor.points))
     if clearance > 0 and candidates:
-        candidates = clear_of_scan(hand, hull, candidates, clearance)
+        candidates = clear_of_scan(hand, hull(), candidates, clearance)
     seconds["clearance"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -367,12 +368,12 @@ def plan_from_scan(
             verify_simulate = dynamic_simulate(hand, mu=mu)
         heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
         gate = None
-        if verify_scan and hull is not None:
+        if verify_scan and candidates:
             from cgdb_mj.masses import with_mass
 
             # The object's mass is unknown: its neighbours' (at their scales) stand for it.
             mass = float(np.median([m.payload.mass for m in heavy]))
-            gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull, mass))
+            gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull(), mass))
         order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify, gate)
         dyn_votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], verify_table)[0]))
     seconds["verify"] = time.perf_counter() - t

@@ -35,7 +35,7 @@ about 6 dynamic simulations per query. Its ``gate`` (the planner's ``verify_scan
 candidate is first simulated on the scan's own convex hull (`plan.scan_hull`), the part of the
 object the sensor saw, which no neighbour stands for; one that does not hold it is not tried on
 the neighbours. On the default database squeeze top-1 goes 0.790 → 0.855 and static top-1 0.669 →
-0.684 (docs/evaluate.md), for 9 dynamic simulations per query.
+0.684 (docs/evaluate.md), for about the same number of dynamic simulations per query (6.3).
 
 Baselines the evaluation compares against: `own_epsilon_order` (the stored ε of the grasp on the
 model it was planned on) and `random_order` (seeded).
@@ -236,6 +236,7 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     tested) and their table (rows aligned with them; the gate's column first)."""
     order = np.asarray(order, dtype=int)
     front = [gate] if gate is not None else []
+    names = {t.name for t in front + list(models)}
     rows = [_untested(0, front + list(models))]  # the (0, M) table the tested rows are stacked on
     tried: list[int] = []
     votes: list[float] = []
@@ -249,7 +250,7 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
         tried.append(int(j))
         votes.append(float(cross_test_scores([c], row)[0][0]))
         # Sums of shares of one vote: 0.5 + 0.5 is exact, so "every neighbour" compares exactly.
-        if passed and votes[-1] >= len({t.name for t in front + list(models) if t.name != c.neighbour}):
+        if passed and votes[-1] >= len(names - {c.neighbour}):
             full = True
             break
     table = _joined(rows, axis=0)
