@@ -20,7 +20,8 @@ between view sets.
 
     python -m cgdb_mj.evaluate [--db STORE] --out DIR [--workers N | --scheduler ADDRESS] [--limit N]
                                [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy] [--seed S]
-                               [--clearance METRES] [--verify N] [--no-verify-scan] [--judge-all]
+                               [--clearance METRES] [--verify N] [--no-verify-scan] [--screen N]
+                               [--judge-all]
 
 Writes ``DIR/records.jsonl`` as models finish (one line per model and view set: neighbours,
 scales, alignment fitness, the candidates' scores, orders and outcomes), then ``DIR/evaluate.json``
@@ -58,8 +59,9 @@ if TYPE_CHECKING:
 MARKER = ".cgdb_mj-evaluate"
 # What a marker written before a setting existed ran with: every candidate judged (before the
 # judging stopped at each order's first success), no dynamic check in the planner, and no scan
-# gate in that check.
-EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False}
+# gate in that check, and a gate that tried only the first ``verify`` candidates (leaving those
+# that failed it in place).
+EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False, "screen": 5}
 ORDERS = ("cross_test", "own_epsilon", "random")
 ANALYSES = ("static", "dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze")
 VIEW_SETS = 6
@@ -73,6 +75,7 @@ class EvaluateConfig:
     ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
     ``verify`` the planner's dynamic check of its best candidates (`ranking.verify_order`; 0: the
     paper's rank), ``verify_scan`` that check's gate on the scan's own hull (`plan.scan_hull`),
+    ``screen`` how many candidates that gate may test,
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
     `judge_dynamic`; the figures are the same, the records fuller)."""
@@ -86,6 +89,7 @@ class EvaluateConfig:
     judge_all: bool = False
     verify: int = 5
     verify_scan: bool = True
+    screen: int = 15
 
     def __post_init__(self) -> None:
         if type(self.k) is not int or self.k < 1:
@@ -100,8 +104,12 @@ class EvaluateConfig:
             raise CgdbInputError(f"--verify {self.verify!r}: give how many candidates the planner checks dynamically, >= 0")
         if not isinstance(self.verify_scan, bool):
             raise CgdbInputError(f"verify_scan {self.verify_scan!r}: give True or False")
+        if type(self.screen) is not int or self.screen < 0:
+            raise CgdbInputError(f"--screen {self.screen!r}: give how many candidates the scan's hull may test, >= 0")
         if self.verify == 0:  # no check, no gate: one setting for one sweep, whatever was asked
             object.__setattr__(self, "verify_scan", False)
+        if not self.verify_scan:
+            object.__setattr__(self, "screen", 0)
         if not isinstance(self.judge_all, bool):
             raise CgdbInputError(f"judge_all {self.judge_all!r}: give True or False")
 
@@ -176,7 +184,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 cap = capsets[i, centre] if capsets is not None else None
                 plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
                                       clearance=config.clearance, verify=config.verify,
-                                      verify_scan=config.verify_scan)
+                                      verify_scan=config.verify_scan, screen=config.screen)
             except CgdbInputError as exc:
                 records.append({**rec, "status": "error", "reason": str(exc)})
                 continue
@@ -622,6 +630,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the planner's dynamic check of up to N best-ranked candidates (0: the paper's rank)")
     ap.add_argument("--no-verify-scan", action="store_true",
                     help="in that check, do not first test each candidate on the scan's own convex hull")
+    ap.add_argument("--screen", type=int, default=EvaluateConfig.screen, metavar="N",
+                    help="the scan's hull may test up to N best-ranked candidates for that check")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -629,7 +639,7 @@ def main(argv: list[str] | None = None) -> int:
             raise CgdbInputError(f"--workers {args.workers}: give at least 1")
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
                                 clearance=args.clearance, judge_all=args.judge_all, verify=args.verify,
-                                verify_scan=not args.no_verify_scan)
+                                verify_scan=not args.no_verify_scan, screen=args.screen)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects)
     except CgdbInputError as exc:

@@ -18,7 +18,8 @@ metric depth + intrinsics + camera poses) against a store:
    rank order, the first that holds on all of them moved to the front (`ranking.verify_order`;
    not in the paper, see docs/evaluate.md; ``verify=0`` keeps the paper's rank), each tested
    first on the scan's own convex hull (`scan_hull`, ``verify_scan``): one that does not hold the
-   part of the object the sensor saw is not tried on the neighbours.
+   part of the object the sensor saw is not tried on the neighbours, does not count towards the 5
+   and ranks last; the hull tries up to ``screen`` (15) candidates.
 
 The plan keeps every intermediate result (neighbours, scale estimates, alignments, the
 cross-test table, timings) for notebooks. Models and their alignment surfaces are kept per store
@@ -191,6 +192,10 @@ def _cache(db: Database) -> _ModelCache:
 
 CLEARANCE = 0.05
 VERIFY = 5
+# How many candidates the scan's hull may screen for the check: a candidate that drops the hull
+# costs one simulation (63 ms, benchmarks/bench_plan.py), so the hull looks past the first
+# ``verify`` for ones worth trying on the neighbours.
+SCREEN = 15
 # A cleared hand keeps this far from the scan's hull: the static scene's contact band (its geoms'
 # 1 mm margin), beyond which it reports no distance. Measured on the default database, a
 # transferred pre-grasp inside the object is inside by 0.9 mm (median; 90th percentile 2.2 mm):
@@ -272,6 +277,7 @@ def plan_from_scan(
     verify: int = VERIFY,
     verify_simulate: Simulate | None = None,
     verify_scan: bool = True,
+    screen: int = SCREEN,
 ) -> Plan:
     """Ranked pre-grasps for the object ``sensor`` saw, from the ``k`` nearest models of ``db``.
 
@@ -289,8 +295,9 @@ def plan_from_scan(
     default, on the models at their dynamic masses; 0: the paper's rank). ``verify_scan``: each
     checked candidate is first simulated on the scan's convex hull (`scan_hull`, sensor frame, at
     the median of the neighbours' dynamic masses, the object's own being unknown), one more vote
-    and a gate: one that does not hold it is not simulated on the neighbours. Both simulations
-    use the store's μ.
+    and a gate: one that does not hold it is not simulated on the neighbours and does not count
+    towards ``verify``; up to ``screen`` candidates are tried on it, and those that drop it rank
+    last (unless all do: then the hull is suspect and the order stands). Both simulations use the store's μ.
     """
     seconds: dict[str, float] = {}
     t = time.perf_counter()
@@ -305,6 +312,8 @@ def plan_from_scan(
         raise CgdbInputError(f"clearance={clearance!r}: give a back-off in metres, >= 0")
     if not isinstance(verify, (int, np.integer)) or isinstance(verify, bool) or verify < 0:
         raise CgdbInputError(f"verify={verify!r}: give how many candidates to check dynamically, >= 0")
+    if not isinstance(screen, (int, np.integer)) or isinstance(screen, bool) or screen < 0:
+        raise CgdbInputError(f"screen={screen!r}: give how many candidates the scan's hull may test, >= 0")
     if k > len(db) - len(excluded & set(db.names)):
         raise CgdbInputError(f"k={k} neighbours asked of a store of {len(db)} models with {len(excluded)} left out")
     nb = nearest_models(db, sensor, k, omega=omega, prior=prior, exclude=tuple(sorted(excluded)), cap=cap)
@@ -361,7 +370,8 @@ def plan_from_scan(
 
     t = time.perf_counter()
     verified, verify_table, dyn_votes = np.zeros(0, int), None, {}
-    if verify > 0 and len(models) > 1:
+    # One neighbour left (the others did not fit) has no other to test on, but the scan still is.
+    if verify > 0 and (len(models) > 1 or (verify_scan and candidates)):
         if verify_simulate is None:
             from cgdb_mj.ranking import dynamic_simulate
 
@@ -374,7 +384,7 @@ def plan_from_scan(
             # The object's mass is unknown: its neighbours' (at their scales) stand for it.
             mass = float(np.median([m.payload.mass for m in heavy]))
             gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull(), mass))
-        order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify, gate)
+        order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify, gate, screen)
         dyn_votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], verify_table)[0]))
     seconds["verify"] = time.perf_counter() - t
     ranked = tuple(
@@ -421,6 +431,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="check up to N best-ranked candidates dynamically on the other neighbours (0: the paper's rank)")
     ap.add_argument("--no-verify-scan", action="store_true",
                     help="in that check, do not first test each candidate on the scan's own convex hull")
+    ap.add_argument("--screen", type=int, default=SCREEN, metavar="N",
+                    help="the scan's hull may test up to N best-ranked candidates for the check")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -431,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         sensor = normalize_sensor_views(depths, _intrinsics(args.intrinsics), np.load(args.poses, allow_pickle=False),
                                         params=db.config.views)
         plan = plan_from_scan(sensor, db, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
-                              verify=args.verify, verify_scan=not args.no_verify_scan)
+                              verify=args.verify, verify_scan=not args.no_verify_scan, screen=args.screen)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

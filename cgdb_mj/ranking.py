@@ -34,8 +34,10 @@ squeeze top-1 goes 0.746 → 0.790 on the default database, 0.703 → 0.742 on i
 about 6 dynamic simulations per query. Its ``gate`` (the planner's ``verify_scan``, default): each
 candidate is first simulated on the scan's own convex hull (`plan.scan_hull`), the part of the
 object the sensor saw, which no neighbour stands for; one that does not hold it is not tried on
-the neighbours. On the default database squeeze top-1 goes 0.790 → 0.855 and static top-1 0.669 →
-0.684 (docs/evaluate.md), for about the same number of dynamic simulations per query (6.3).
+the neighbours, does not count towards ``m`` and ranks last; the gate tries up to ``screen``
+candidates (the planner's 15). On the default database squeeze top-1 goes 0.790 → 0.855 with the
+gate on the first 5, → 0.877 screening 15 (static top-1 0.669 → 0.684 → 0.700; docs/evaluate.md),
+for 9.3 dynamic simulations per query.
 
 Baselines the evaluation compares against: `own_epsilon_order` (the stored ε of the grasp on the
 model it was planned on) and `random_order` (seeded).
@@ -223,25 +225,35 @@ def _joined(tables: Sequence[CrossTest], axis: int) -> CrossTest:
 
 
 def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Sequence[TestModel], simulate: Simulate,
-                 m: int, gate: TestModel | None = None) -> tuple[np.ndarray, np.ndarray, CrossTest]:
-    """``order`` (candidate indices, best first) with one of its first ``m`` candidates moved to
-    the front by a second test on the other neighbours' ``models``: the candidates are tested
-    through ``simulate`` in rank order (`cross_test`, one row each) until one succeeds on every
-    other neighbour it was tested on; that one goes first, or, if none of the ``m`` does, the one
-    with the most votes (each neighbour one vote shared between its scales; ties: the better
-    rank). The others keep their order. ``gate``: a model each candidate is tested on first (the
-    scan's own hull, `plan.scan_hull`), one more vote; a candidate that fails on it is not tested
-    on ``models`` (it cannot succeed on all, and those votes would only break ties among the
-    candidates that failed the gate). Returns the new order, the indices tested (in the order
-    tested) and their table (rows aligned with them; the gate's column first)."""
+                 m: int, gate: TestModel | None = None, screen: int | None = None) -> tuple[np.ndarray, np.ndarray, CrossTest]:
+    """``order`` (candidate indices, best first) with one candidate moved to the front by a second
+    test on the other neighbours' ``models``: the candidates are tested through ``simulate`` in
+    rank order (`cross_test`, one row each), at most ``m`` of them, until one succeeds on every
+    other neighbour it was tested on; that one goes first, or, if none does, the one with the most
+    votes (each neighbour one vote shared between its scales; ties: the better rank). The others
+    keep their order.
+
+    ``gate``: a model each candidate is tested on first (the scan's own hull, `plan.scan_hull`),
+    one more vote. A candidate that fails on it is not tested on ``models`` (it cannot succeed on
+    all) and does not count towards ``m``; the gate tests up to ``screen`` candidates (at least
+    ``m``; None: ``m``) until ``m`` have passed it or one succeeds everywhere. The candidates that
+    failed it go last (in rank order), behind every candidate not tested: failing the object's own
+    seen shape is the surest evidence the check has, unless no candidate passes it (then the order
+    stands). Returns the new order, the indices tested (in the order tested)
+    and their table (rows aligned with them; the gate's column first)."""
     order = np.asarray(order, dtype=int)
+    m = max(int(m), 0)
     front = [gate] if gate is not None else []
     names = {t.name for t in front + list(models)}
     rows = [_untested(0, front + list(models))]  # the (0, M) table the tested rows are stacked on
     tried: list[int] = []
     votes: list[float] = []
+    failed: list[int] = []  # failed the gate
     full = False
-    for j in order[: max(int(m), 0)]:
+    reach = m if gate is None else max(m, int(screen) if screen is not None else m)
+    for j in order[:reach]:
+        if len(tried) - len(failed) >= m:
+            break
         c = candidates[j]
         row = cross_test([c], front, simulate)
         passed = bool(row.closed.all())
@@ -249,12 +261,20 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
         rows.append(row)
         tried.append(int(j))
         votes.append(float(cross_test_scores([c], row)[0][0]))
+        if not passed:
+            failed.append(int(j))
         # Sums of shares of one vote: 0.5 + 0.5 is exact, so "every neighbour" compares exactly.
-        if passed and votes[-1] >= len(names - {c.neighbour}):
+        elif votes[-1] >= len(names - {c.neighbour}):
             full = True
             break
     table = _joined(rows, axis=0)
     if not tried:
         return order, np.zeros(0, int), table
-    best = tried[-1] if full else tried[int(np.argmax(votes))]
-    return np.concatenate([[best], order[order != best]]).astype(int), np.array(tried, int), table
+    passed = [j for j in tried if j not in failed]
+    if not passed:
+        # The gate dropped every candidate it tried: then the scan's hull, not the candidates, is
+        # likely at fault (a thin or hollow shape seen from one side), so the order stands.
+        return order, np.array(tried, int), table
+    best = tried[-1] if full else passed[int(np.argmax([v for j, v in zip(tried, votes) if j not in failed]))]
+    rest = order[~np.isin(order, failed + [best])]
+    return np.concatenate([[best], rest, failed]).astype(int), np.array(tried, int), table

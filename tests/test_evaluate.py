@@ -72,7 +72,8 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             def recorded(c, m):
                 return bool(rows[(c.neighbour, c.scale, c.grasp)][m.payload]), 0.0
 
-            order, again, _ = verify_order(cands, cross_test_order(cands, table), models, recorded, config.verify, gate)
+            order, again, _ = verify_order(cands, cross_test_order(cands, table), models, recorded, config.verify, gate,
+                                        config.screen)
             assert again.tolist() == tried and order.tolist() == r["orders"]["cross_test"]
             assert np.array(r["scores"]).reshape(-1, 2).T.tolist() == [x.tolist() for x in cross_test_scores(cands, table)]
     assert any(r["verify"]["candidates"] for r in lines if r["status"] == "ok")
@@ -200,6 +201,8 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     assert "--top" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--verify", "-1"]) == 2
     assert "--verify" in capsys.readouterr().err
+    assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--screen", "-1"]) == 2
+    assert "--screen" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--k", "50"]) == 2
     assert "--k 50" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()

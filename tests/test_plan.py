@@ -76,10 +76,13 @@ def test_the_dynamic_check_ranks_first_the_first_candidate_that_holds_on_every_o
     assert p.candidates[3].dynamic_votes is None
     # Simulated on the other neighbours' models at the masses of the dynamic analysis.
     assert calls and all(m.payload.mass == pytest.approx(dynamic_object(db, m.name, m.scale).mass) for m in calls)
-    # With the scan's hull as a gate (the default): the two that fail it are simulated on it only.
+    # With the scan's hull as a gate (the default): the two that fail it are simulated on it only,
+    # and ranked last.
     calls.clear()
     gated = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=5, verify_simulate=simulate)
-    assert gated.order.tolist() == p.order.tolist() and gated.verified.tolist() == p.verified.tolist()
+    dropped = paper.order[:2].tolist()
+    assert gated.order.tolist() == [third] + [j for j in paper.order.tolist() if j not in dropped + [third]] + dropped
+    assert gated.verified.tolist() == p.verified.tolist()
     assert gated.verify_table.models[0] == SCAN and gated.candidates[0].dynamic_votes == len(others) + 1
     assert [m.name for m in calls[:2]] == [SCAN, SCAN] and calls[2].name == SCAN and SCAN not in {m.name for m in calls[3:]}
     # The object's mass unknown, its neighbours' median stands for it.
@@ -163,6 +166,8 @@ def test_bad_input_is_one_clear_error(db, scan, tmp_path):
         plan_from_scan(scan, db, k=70)
     with pytest.raises(CgdbInputError, match="unknown|no such"):
         plan_from_scan(scan, db, exclude="no_such_model")
+    with pytest.raises(CgdbInputError, match="screen=-1"):
+        plan_from_scan(scan, db, screen=-1)
     # A flat wall: a constant depth image has no SIFT feature, so its Cap is empty.
     K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
     wall = normalize_sensor_views(np.full((1, 240, 320), 0.5, np.float32), K, np.eye(4)[None], params=db.config.views)
