@@ -193,7 +193,7 @@ def _cache(db: Database) -> _ModelCache:
 CLEARANCE = 0.05
 VERIFY = 5
 # How many candidates the scan's hull may screen for the check: a candidate that drops the hull
-# costs one simulation (63 ms, benchmarks/bench_plan.py), so the hull looks past the first
+# costs one simulation (22-63 ms, benchmarks/bench_plan.py), so the hull looks past the first
 # ``verify`` for ones worth trying on the neighbours.
 SCREEN = 15
 # A cleared hand keeps this far from the scan's hull: the static scene's contact band (its geoms'
