@@ -99,41 +99,39 @@ def test_verify_order_moves_the_first_candidate_that_holds_on_every_other_neighb
     assert new.tolist() == order.tolist() and len(tried) == 0 and table.closed.shape == (0, 4) and not calls
 
 
-def test_verify_order_with_a_gate_tests_the_others_only_on_candidates_that_pass_it():
-    cands = [candidate("a", 0.1, 0), candidate("b", 0.1, 0), candidate("a", 0.1, 1)]
-    models = [model("a"), model("b")]
-    gate = model("<scan>")
-    calls = []
+def gated_check():
+    """Neighbours a and b and the scan's gate, and a ``simulate`` that records its calls and holds
+    where (candidate, model) is in ``holds`` (a set each test fills)."""
+    calls, holds = [], set()
 
     def simulate(c, t):
         calls.append((f"{c.neighbour}{c.grasp}", t.name))
         return (f"{c.neighbour}{c.grasp}", t.name) in holds, 0.1
 
+    return [model("a"), model("b")], model("<scan>"), simulate, calls, holds
+
+
+def test_verify_order_with_a_gate_tests_the_others_only_on_candidates_that_pass_it():
+    cands = [candidate("a", 0.1, 0), candidate("b", 0.1, 0), candidate("a", 0.1, 1)]
+    models, gate, simulate, calls, holds = gated_check()
     # a0 holds on b but not on the scan: never tried on b, and ranked last. b0 passes the gate,
     # fails on a. a1 holds on both.
-    holds = {("a0", "b"), ("b0", "<scan>"), ("a1", "<scan>"), ("a1", "b")}
+    holds |= {("a0", "b"), ("b0", "<scan>"), ("a1", "<scan>"), ("a1", "b")}
     new, tried, table = verify_order(cands, np.array([0, 1, 2]), models, simulate, 5, gate)
     assert calls == [("a0", "<scan>"), ("b0", "<scan>"), ("b0", "a"), ("a1", "<scan>"), ("a1", "b")]
     assert tried.tolist() == [0, 1, 2] and new.tolist() == [2, 1, 0]
     assert table.models == ("<scan>", "a", "b") and table.tested[0].tolist() == [True, False, False]
     # None holds everywhere: the one passing the gate with the most votes goes first (b0, gate 1 + a 0).
-    holds = {("a0", "b"), ("b0", "<scan>")}
+    holds -= {("a1", "<scan>"), ("a1", "b")}
     assert verify_order(cands, np.array([0, 1, 2]), models, simulate, 5, gate)[0].tolist() == [1, 0, 2]
 
 
 def test_verify_order_screens_past_the_first_m_on_the_gate_and_ranks_its_failures_last():
     cands = [candidate("a", 0.1, g) for g in range(4)] + [candidate("b", 0.1, 0)]
-    models = [model("a"), model("b")]
-    gate = model("<scan>")
-    calls = []
-
-    def simulate(c, t):
-        calls.append((f"{c.neighbour}{c.grasp}", t.name))
-        return (f"{c.neighbour}{c.grasp}", t.name) in holds, 0.1
-
+    models, gate, simulate, calls, holds = gated_check()
     order = np.arange(5)
     # Only a2 passes the gate, and fails on b: m = 1 candidate tried on the others, so it stops.
-    holds = {("a2", "<scan>")}
+    holds.add(("a2", "<scan>"))
     new, tried, _ = verify_order(cands, order, models, simulate, 1, gate, screen=5)
     assert calls == [("a0", "<scan>"), ("a1", "<scan>"), ("a2", "<scan>"), ("a2", "b")]
     assert tried.tolist() == [0, 1, 2] and new.tolist() == [2, 3, 4, 0, 1]
@@ -146,7 +144,8 @@ def test_verify_order_screens_past_the_first_m_on_the_gate_and_ranks_its_failure
     assert verify_order(cands, order, models, simulate, 3, gate, screen=1)[1].tolist() == [0, 1, 2]
     # Two pass the gate and fail on the other neighbour: the better ranked leads, the other
     # passer next, the gate's failures last.
-    holds = {("a1", "<scan>"), ("b0", "<scan>")}
+    holds.clear()
+    holds |= {("a1", "<scan>"), ("b0", "<scan>")}
     assert verify_order(cands, order, models, simulate, 5, gate, screen=9)[0].tolist() == [1, 4, 0, 2, 3]
 
 
