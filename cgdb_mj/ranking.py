@@ -270,11 +270,11 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     table = _joined(rows, axis=0)
     if not tried:
         return order, np.zeros(0, int), table
-    passed = [j for j in tried if j not in failed]
-    if not passed:
+    kept = [(j, v) for j, v in zip(tried, votes) if j not in failed]
+    if not kept:
         # The gate dropped every candidate it tried: then the scan's hull, not the candidates, is
         # likely at fault (a thin or hollow shape seen from one side), so the order stands.
         return order, np.array(tried, int), table
-    best = tried[-1] if full else passed[int(np.argmax([v for j, v in zip(tried, votes) if j not in failed]))]
+    best = tried[-1] if full else kept[int(np.argmax([v for _, v in kept]))][0]
     rest = order[~np.isin(order, failed + [best])]
     return np.concatenate([[best], rest, failed]).astype(int), np.array(tried, int), table
