@@ -21,8 +21,7 @@ from cgdb_mj.evaluate import _outcomes, load_sweep
 from cgdb_mj.plan import SCAN
 
 
-def _verdict(models: list, row: list) -> str:
-    gated = bool(models) and models[0][0] == SCAN
+def _verdict(gated: bool, row: list) -> str:
     if gated and not row[0]:
         return "dropped the hull"
     if all(x for x in row if x is not None):
@@ -37,16 +36,18 @@ def study(path: Path, analysis: str) -> dict:
     hull_dropped_all = []
     for r in ok:
         v = r["verify"]
-        verdicts = {j: _verdict(v["models"], row) for j, row in zip(v["candidates"], v["held"])}
-        for j, x in zip(r["evaluated"], r[analysis]):
+        gated = bool(v["models"]) and v["models"][0][0] == SCAN
+        verdicts = {j: _verdict(gated, row) for j, row in zip(v["candidates"], v["held"])}
+        outcome = dict(zip(r["evaluated"], r[analysis]))
+        for j, x in outcome.items():
             if x is not None:
                 kind = verdicts.get(j, "not checked")
                 judged[kind] += 1
                 held[kind] += bool(x)
-        first = r["orders"]["random"][0]
-        if first in r["evaluated"] and r[analysis][r["evaluated"].index(first)] is not None:
+        first = outcome.get(r["orders"]["random"][0])
+        if first is not None:
             judged["random order's first"] += 1
-            held["random order's first"] += bool(r[analysis][r["evaluated"].index(first)])
+            held["random order's first"] += bool(first)
         if v["held"] and all(k == "dropped the hull" for k in verdicts.values()):
             hull_dropped_all.append(r)
     within = {n: sum(any(_outcomes(r, analysis, n)["cross_test"]) for r in hull_dropped_all) for n in (1, 2, 4)}

@@ -370,15 +370,16 @@ def plan_from_scan(
 
     t = time.perf_counter()
     verified, verify_table, dyn_votes = np.zeros(0, int), None, {}
+    gated = verify_scan and bool(candidates)
     # One neighbour left (the others did not fit) has no other to test on, but the scan still is.
-    if verify > 0 and (len(models) > 1 or (verify_scan and candidates)):
+    if verify > 0 and (len(models) > 1 or gated):
         if verify_simulate is None:
             from cgdb_mj.ranking import dynamic_simulate
 
             verify_simulate = dynamic_simulate(hand, mu=mu)
         heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
         gate = None
-        if verify_scan and candidates:
+        if gated:
             from cgdb_mj.masses import with_mass
 
             # The object's mass is unknown: its neighbours' (at their scales) stand for it.

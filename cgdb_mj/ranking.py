@@ -250,7 +250,7 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     votes: list[float] = []
     failed: list[int] = []  # failed the gate
     full = False
-    reach = m if gate is None else max(m, int(screen) if screen is not None else m)
+    reach = m if gate is None else max(m, int(screen or 0))
     for j in order[:reach]:
         if len(tried) - len(failed) >= m:
             break
