@@ -103,6 +103,9 @@ class DynamicsConfig:
 
     ``max_penetration`` is the bound no checked step may exceed (deeper fails with reason
     "penetration"); ``eject_distance`` the object displacement (m) past which it has left the hand.
+    ``disturbance_all`` False stops the disturbance test at the first direction that fails (the
+    rest are not run: not held, their displacement NaN): all that ``held_against_all`` needs,
+    for the planner's check and the sweep's judging.
     """
 
     physics: PhysicsOptions = PhysicsOptions()
@@ -122,6 +125,7 @@ class DynamicsConfig:
     hold_distance: float = 0.02
     hold_angle: float = math.radians(15.0)
     disturbance_early_exit: bool = True
+    disturbance_all: bool = True
 
     def __post_init__(self) -> None:
         for name in ("time_limit", "stall_speed", "stall_time", "settle_joint_speed", "settle_speed",
@@ -293,7 +297,8 @@ def disturbance_test(hand: BarrettHand, obj: ObjectModel, result: DynamicResult,
     ``disturbance_accel`` × mass at the object's centre of mass along ±x, ±y, ±z (object frame) in
     turn, for ``disturbance_time`` s each; a direction holds when the object moves less than
     ``hold_distance`` and turns less than ``hold_angle`` from where it settled (a direction stops
-    early once it failed). A grasp that was not held holds no direction."""
+    early once it failed; with ``config.disturbance_all`` False, the test stops there). A grasp
+    that was not held holds no direction."""
     if not result.held or result.settled_state is None:
         zeros = np.zeros(6)
         return replace(result, directions_held=0, disturbance_held=np.zeros(6, bool),
@@ -307,6 +312,9 @@ def disturbance_test(hand: BarrettHand, obj: ObjectModel, result: DynamicResult,
     n_chunks = int(math.ceil(config.disturbance_time / m.opt.timestep / chunk))
     held, disp, rot, pen = np.zeros(6, bool), np.zeros(6), np.zeros(6), np.zeros(6)
     for k, direction in enumerate(DIRECTIONS):
+        if k and not held[k - 1] and not config.disturbance_all:
+            disp[k:] = rot[k:] = pen[k:] = np.nan
+            break
         _restore(sc, result)
         mujoco.mj_setState(m, d, result.settled_state, full)
         d.xfrc_applied[:] = 0

@@ -21,7 +21,7 @@ between view sets.
     python -m cgdb_mj.evaluate [--db STORE] --out DIR [--workers N | --scheduler ADDRESS] [--limit N]
                                [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy] [--seed S]
                                [--clearance METRES] [--verify N] [--no-verify-scan] [--screen N]
-                               [--judge-all]
+                               [--reach N] [--judge-all]
 
 Writes ``DIR/records.jsonl`` as models finish (one line per model and view set: neighbours,
 scales, alignment fitness, the candidates' scores, orders and outcomes), then ``DIR/evaluate.json``
@@ -60,8 +60,8 @@ MARKER = ".cgdb_mj-evaluate"
 # What a marker written before a setting existed ran with: every candidate judged (before the
 # judging stopped at each order's first success), no dynamic check in the planner, and no scan
 # gate in that check, and a gate that tried only the first ``verify`` candidates (leaving those
-# that failed it in place).
-EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False, "screen": 5}
+# that failed it in place), and no stand-in for a neighbour that did not fit.
+EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False, "screen": 5, "reach": 0}
 ORDERS = ("cross_test", "own_epsilon", "random")
 ANALYSES = ("static", "dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze")
 VIEW_SETS = 6
@@ -75,7 +75,8 @@ class EvaluateConfig:
     ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
     ``verify`` the planner's dynamic check of its best candidates (`ranking.verify_order`; 0: the
     paper's rank), ``verify_scan`` that check's gate on the scan's own hull (`plan.scan_hull`),
-    ``screen`` how many candidates that gate may test,
+    ``screen`` how many candidates that gate may test, ``reach`` how many more models the planner
+    may try in place of neighbours that do not fit the scan,
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
     `judge_dynamic`; the figures are the same, the records fuller)."""
@@ -90,6 +91,7 @@ class EvaluateConfig:
     verify: int = 5
     verify_scan: bool = True
     screen: int = 15
+    reach: int = 3
 
     def __post_init__(self) -> None:
         if type(self.k) is not int or self.k < 1:
@@ -106,6 +108,8 @@ class EvaluateConfig:
             raise CgdbInputError(f"verify_scan {self.verify_scan!r}: give True or False")
         if type(self.screen) is not int or self.screen < 0:
             raise CgdbInputError(f"--screen {self.screen!r}: give how many candidates the scan's hull may test, >= 0")
+        if type(self.reach) is not int or self.reach < 0:
+            raise CgdbInputError(f"--reach {self.reach!r}: give how many more models may stand in for neighbours, >= 0")
         if self.verify == 0:  # no check, no gate: one setting for one sweep, whatever was asked
             object.__setattr__(self, "verify_scan", False)
         if not self.verify_scan:
@@ -146,7 +150,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     """The records of one model's 6 queries (a worker's task): each its plan, orders and outcomes,
     or its error. ``objects``: the collection source ``name`` comes from when it is not a model of
     the store (made simulable here as the build would, its Caps computed from its scans)."""
-    from cgdb_mj.dynamics import dynamic_grasp
+    from cgdb_mj.dynamics import DynamicsConfig, dynamic_grasp
     from cgdb_mj.grasping import collision_seconds, static_grasp
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
     from cgdb_mj.plan import plan_from_scan, tested_rows
@@ -184,7 +188,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                 cap = capsets[i, centre] if capsets is not None else None
                 plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
                                       clearance=config.clearance, verify=config.verify,
-                                      verify_scan=config.verify_scan, screen=config.screen)
+                                      verify_scan=config.verify_scan, screen=config.screen, reach=config.reach)
             except CgdbInputError as exc:
                 records.append({**rec, "status": "error", "reason": str(exc)})
                 continue
@@ -201,12 +205,16 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
             t = time.perf_counter()
             if config.dynamic:
+                # The records keep whether a grasp held against all 6 disturbances, not how many.
+                until_failure = DynamicsConfig(disturbance_all=False)
+
                 def simulate(j: int, protocol: str):
                     # The squeeze protocol starts from the candidate's static closing: same geometry.
                     if protocol == "squeeze" and j not in static:
                         static[j] = close(j)
                     return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
-                                         mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None)
+                                         mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None,
+                                         config=until_failure)
 
                 dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
             records.append({
@@ -632,6 +640,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="in that check, do not first test each candidate on the scan's own convex hull")
     ap.add_argument("--screen", type=int, default=EvaluateConfig.screen, metavar="N",
                     help="the scan's hull may test up to N best-ranked candidates for that check")
+    ap.add_argument("--reach", type=int, default=EvaluateConfig.reach, metavar="N",
+                    help="the planner may try up to N more models in place of neighbours that do not fit the scan")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -639,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
             raise CgdbInputError(f"--workers {args.workers}: give at least 1")
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
                                 clearance=args.clearance, judge_all=args.judge_all, verify=args.verify,
-                                verify_scan=not args.no_verify_scan, screen=args.screen)
+                                verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects)
     except CgdbInputError as exc:

@@ -25,7 +25,7 @@ indices refer to the store's 60 viewpoints (``views/directions``, object frame o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import combinations
 
 import numpy as np
@@ -57,6 +57,11 @@ class Neighbours:
     omega: float
     sensed_omega: float
     cap: np.ndarray
+
+    def nearest(self, n: int) -> Neighbours:
+        """The first ``n`` of these neighbours (the same match)."""
+        return replace(self, names=self.names[:n], models=self.models[:n], distances=self.distances[:n],
+                       views=self.views[:n])
 
 
 def smallest_cap(directions: np.ndarray) -> tuple[np.ndarray, float]:

@@ -7,7 +7,8 @@ metric depth + intrinsics + camera poses) against a store:
 2. each neighbour's size relative to the scan from the same silhouette measure on both
    (`align.estimate_scale`), and the two stored scales bracketing it (`align.bracketing_scales`);
 3. each neighbour-scale aligned to the scan (`align.align`); one that fails is skipped with its
-   reason;
+   reason, and a neighbour that fits at neither scale is replaced by the next-nearest model, up
+   to ``reach`` (3) more tried (not in the paper, see docs/planning.md);
 4. every stored pre-grasp of an aligned neighbour-scale moved into the sensor frame (transfer:
    ``T_sensor_palm = T_sensor_model @ T_object_palm``), at most 3 × 2 × 15 = 90 candidates; one
    whose hand lies inside the scan's convex hull backed out along its approach until clear
@@ -196,6 +197,10 @@ VERIFY = 5
 # costs one simulation (22-63 ms, benchmarks/bench_plan.py), so the hull looks past the first
 # ``verify`` for ones worth trying on the neighbours.
 SCREEN = 15
+# A neighbour that fits the scan at none of its scales gives no candidate and no test model: the
+# next-nearest model takes its place, up to this many more tried (on the default database, 76
+# of 414 queries had fewer than 3 neighbours fit, 5 none at all).
+REACH = 3
 # A cleared hand keeps this far from the scan's hull: the static scene's contact band (its geoms'
 # 1 mm margin), beyond which it reports no distance. Measured on the default database, a
 # transferred pre-grasp inside the object is inside by 0.9 mm (median; 90th percentile 2.2 mm):
@@ -278,6 +283,7 @@ def plan_from_scan(
     verify_simulate: Simulate | None = None,
     verify_scan: bool = True,
     screen: int = SCREEN,
+    reach: int = REACH,
 ) -> Plan:
     """Ranked pre-grasps for the object ``sensor`` saw, from the ``k`` nearest models of ``db``.
 
@@ -298,6 +304,10 @@ def plan_from_scan(
     and a gate: one that does not hold it is not simulated on the neighbours and does not count
     towards ``verify``; up to ``screen`` candidates are tried on it, and those that drop it rank
     last (unless all do: then the hull is suspect and the order stands). Both simulations use the store's μ.
+    ``reach``: a neighbour that fits the scan at none of its bracketing scales (or has no grasps)
+    is replaced by the next-nearest model, up to ``reach`` more models tried, so that ``k`` models
+    fit when that many near ones do (0: the ``k`` nearest only, as the paper); ``plan.neighbours``
+    lists every model tried.
     """
     seconds: dict[str, float] = {}
     t = time.perf_counter()
@@ -314,25 +324,33 @@ def plan_from_scan(
         raise CgdbInputError(f"verify={verify!r}: give how many candidates to check dynamically, >= 0")
     if not isinstance(screen, (int, np.integer)) or isinstance(screen, bool) or screen < 0:
         raise CgdbInputError(f"screen={screen!r}: give how many candidates the scan's hull may test, >= 0")
-    if k > len(db) - len(excluded & set(db.names)):
+    if not isinstance(reach, (int, np.integer)) or isinstance(reach, bool) or reach < 0:
+        raise CgdbInputError(f"reach={reach!r}: give how many more models may stand in for neighbours that do not fit, >= 0")
+    available = len(db) - len(excluded & set(db.names))
+    if k > available:
         raise CgdbInputError(f"k={k} neighbours asked of a store of {len(db)} models with {len(excluded)} left out")
-    nb = nearest_models(db, sensor, k, omega=omega, prior=prior, exclude=tuple(sorted(excluded)), cap=cap)
+    nb = nearest_models(db, sensor, min(k + reach, available), omega=omega, prior=prior, exclude=tuple(sorted(excluded)),
+                        cap=cap)
     seconds["neighbours"] = time.perf_counter() - t
 
     cache = _cache(db)
-    t = time.perf_counter()
-    relative, scales, surfaces = {}, {}, {}
-    for name, view in zip(nb.names, nb.views):
-        surfaces[name] = cache.surface(name, align_params)
-        relative[name] = estimate_scale(sensor, surfaces[name], int(view))
-        scales[name] = bracketing_scales(relative[name], db.scales)
-    seconds["scale"] = time.perf_counter() - t
-
-    t = time.perf_counter()
+    seconds["scale"] = seconds["align"] = 0.0
+    relative, scales = {}, {}
     alignments, models, skipped, candidates = {}, [], [], []
+    tried = 0
     for name, view in zip(nb.names, nb.views):
+        if len({m.name for m in models}) == k:
+            break
+        tried += 1
+        t = time.perf_counter()
+        surface = cache.surface(name, align_params)
+        relative[name] = estimate_scale(sensor, surface, int(view))
+        scales[name] = bracketing_scales(relative[name], db.scales)
+        seconds["scale"] += time.perf_counter() - t
+
+        t = time.perf_counter()
         for s in scales[name]:
-            a = align(sensor, surfaces[name].scaled(s), int(view), params=align_params)
+            a = align(sensor, surface.scaled(s), int(view), params=align_params)
             alignments[(name, s)] = a
             if not a.ok:
                 skipped.append((name, s, a.reason))
@@ -344,7 +362,8 @@ def plan_from_scan(
             models.append(TestModel(name, s, a.T_sensor_model, cache.object_model(name, s)))
             for i, (T, dofs, eps) in enumerate(zip(g["T_object_palm"], g["pregrasp_dofs"], g["epsilon"])):
                 candidates.append(Candidate(a.T_sensor_model @ T, np.asarray(dofs, float), name, s, i, float(eps)))
-    seconds["align"] = time.perf_counter() - t
+        seconds["align"] += time.perf_counter() - t
+    nb = nb.nearest(tried)
 
     t = time.perf_counter()
     if hand is None:
@@ -434,6 +453,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="in that check, do not first test each candidate on the scan's own convex hull")
     ap.add_argument("--screen", type=int, default=SCREEN, metavar="N",
                     help="the scan's hull may test up to N best-ranked candidates for the check")
+    ap.add_argument("--reach", type=int, default=REACH, metavar="N",
+                    help="try up to N more models in place of neighbours that fit the scan at no scale (0: the k nearest only)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -444,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
         sensor = normalize_sensor_views(depths, _intrinsics(args.intrinsics), np.load(args.poses, allow_pickle=False),
                                         params=db.config.views)
         plan = plan_from_scan(sensor, db, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
-                              verify=args.verify, verify_scan=not args.no_verify_scan, screen=args.screen)
+                              verify=args.verify, verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

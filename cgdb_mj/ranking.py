@@ -194,12 +194,14 @@ def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
     protocol and the disturbance test unless ``dynamic_grasp_kwargs`` say otherwise) from the
     candidate's pre-grasp on the model's ``payload`` (an ObjectModel with its dynamic mass,
     `masses.dynamic_object`): (held against all 6 disturbances, or held at all with
-    ``disturb=False``; ε of the settled grasp)."""
-    from cgdb_mj.dynamics import dynamic_grasp
+    ``disturb=False``; ε of the settled grasp). The disturbance test stops at the first direction
+    that fails (``DynamicsConfig(disturbance_all=False)``, unless a ``config`` is given): the
+    verdict is the same."""
+    from cgdb_mj.dynamics import DynamicsConfig, dynamic_grasp
     from cgdb_mj.hands.barrett import BarrettHand
 
     h = hand if hand is not None else BarrettHand()
-    kwargs = {"protocol": "squeeze", "disturb": True, **dynamic_grasp_kwargs}
+    kwargs = {"protocol": "squeeze", "disturb": True, "config": DynamicsConfig(disturbance_all=False), **dynamic_grasp_kwargs}
 
     def simulate(candidate: Candidate, model: TestModel) -> tuple[bool, float]:
         r = dynamic_grasp(h, model.payload, in_model_frame(candidate, model), candidate.pregrasp_dofs, **kwargs)

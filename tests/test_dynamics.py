@@ -63,6 +63,23 @@ def test_fingertip_pinch_on_a_sphere_fails_with_little_friction(hand, sphere):
     assert grippy.held
 
 
+def test_the_disturbance_test_can_stop_at_the_first_failed_direction_with_the_same_verdict(hand, cylinder, box):
+    # 5 g on a box held with μ 0.5 slips along +x, -x and -z (the fingers close across y).
+    r = dynamic_grasp(hand, box, palm_above(0.051), np.zeros(4))
+    loaded = DynamicsConfig(disturbance_accel=50.0)
+    every = disturbance_test(hand, box, r, config=loaded)
+    first = disturbance_test(hand, box, r, config=replace(loaded, disturbance_all=False))
+    assert not every.disturbance_held[0] and 0 < every.directions_held < 6
+    assert first.held_against_all == every.held_against_all == False  # noqa: E712
+    assert first.directions_held == 0 and first.disturbance_displacement[0] == every.disturbance_displacement[0]
+    assert np.isnan(first.disturbance_displacement[1:]).all()
+    # A grasp that holds everywhere runs every direction either way, to the same numbers.
+    w = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4))
+    a, b = disturbance_test(hand, cylinder, w), disturbance_test(hand, cylinder, w, config=DynamicsConfig(disturbance_all=False))
+    assert a.held_against_all and b.held_against_all
+    assert np.array_equal(a.disturbance_displacement, b.disturbance_displacement)
+
+
 def test_same_inputs_give_the_same_result_bit_for_bit(hand, cylinder, box):
     first = disturbance_test(hand, cylinder, dynamic_grasp(hand, cylinder, WRAP, np.zeros(4)))
     # Another analysis in between, on the same cached scene and on another object.

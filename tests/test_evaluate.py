@@ -203,6 +203,8 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     assert "--verify" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--screen", "-1"]) == 2
     assert "--screen" in capsys.readouterr().err
+    assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--reach", "-1"]) == 2
+    assert "--reach" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--k", "50"]) == 2
     assert "--k 50" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()

@@ -161,6 +161,30 @@ def test_the_simulate_hook_gets_every_other_neighbours_aligned_model(db, scan):
     assert all(c.votes == 0 for c in p.candidates)
 
 
+def test_a_neighbour_that_does_not_fit_is_replaced_by_the_next_nearest_model(db, scan, hand):
+    from cgdb_mj.align import AlignParams
+    from cgdb_mj.neighbours import nearest_models
+
+    match = nearest_models(db, scan, 6, exclude="006_mustard_bottle").names
+    strict = AlignParams(min_fitness=0.33)  # between this scan's alignment fitnesses (0.28-0.36)
+    paper = plan_from_scan(scan, db, hand, exclude="006_mustard_bottle", verify=0, align_params=strict, reach=0)
+    assert paper.neighbours.names == match[:3]
+    fitted = {m.name for m in paper.models}
+    assert 0 < len(fitted) < 3
+    p = plan_from_scan(scan, db, hand, exclude="006_mustard_bottle", verify=0, align_params=strict, reach=3)
+    tried = p.neighbours.names
+    assert tried == match[: len(tried)] and len(tried) > 3 and fitted < {m.name for m in p.models}
+    # Models are tried in match order until 3 fit, or 3 more than k have been tried.
+    fits = [any(a.ok for (n, _), a in p.alignments.items() if n == name) for name in tried]
+    assert sum(fits) == 3 and fits[-1] or len(tried) == 6
+    assert sum(fits[:-1]) < 3
+    assert {c.neighbour for c in p.candidates} == {m.name for m in p.models}
+    # Nothing fits: every model within reach is tried, and the plan is empty, not an error.
+    none = plan_from_scan(scan, db, hand, exclude="006_mustard_bottle", verify=0, align_params=AlignParams(min_fitness=1.0),
+                          reach=2)
+    assert none.neighbours.names == match[:5] and not none.candidates and len(none.skipped) >= 5
+
+
 def test_bad_input_is_one_clear_error(db, scan, tmp_path):
     with pytest.raises(CgdbInputError, match="k=70"):
         plan_from_scan(scan, db, k=70)
@@ -168,6 +192,8 @@ def test_bad_input_is_one_clear_error(db, scan, tmp_path):
         plan_from_scan(scan, db, exclude="no_such_model")
     with pytest.raises(CgdbInputError, match="screen=-1"):
         plan_from_scan(scan, db, screen=-1)
+    with pytest.raises(CgdbInputError, match="reach=-1"):
+        plan_from_scan(scan, db, reach=-1)
     # A flat wall: a constant depth image has no SIFT feature, so its Cap is empty.
     K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
     wall = normalize_sensor_views(np.full((1, 240, 320), 0.5, np.float32), K, np.eye(4)[None], params=db.config.views)
