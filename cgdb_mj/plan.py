@@ -475,6 +475,9 @@ def main(argv: list[str] | None = None) -> int:
 
     plan_picture(plan, sensor, path=args.out / "plan.png", top=args.top)
     best = plan.candidates[0] if plan.candidates else None
+    if best is None:
+        print(f"warning: no candidate: none of the {len(plan.neighbours.names)} models tried gave a pre-grasp "
+              f"({'; '.join(f'{n} x{s:g}: {r}' for n, s, r in plan.skipped)})", file=sys.stderr)
     print(f"{len(plan.candidates)} candidates from {', '.join(plan.neighbours.names)} in {plan.seconds['total']:.2f} s"
           + (f"; best from {best.neighbour} x{best.scale} (closed on {best.votes:g} other neighbours, mean ε {best.mean_epsilon:.3f}"
              + ("" if best.dynamic_votes is None else f", held dynamically on {best.dynamic_votes:g} models") + ")"
