@@ -159,7 +159,8 @@ class DynamicResult:
     ``disturbance_displacement``/``disturbance_rotation`` (6,) (m, rad: the largest reached in each
     direction, +x -x +y -y +z -z) and ``disturbance_penetration`` (6,) (m, the deepest
     hand-object contact at its checks, every 50 ms) are filled by :func:`disturbance_test`
-    (None before).
+    (None before; zeros for a grasp that was not held; NaN for the directions after the first
+    failed one when ``DynamicsConfig.disturbance_all`` is False, which were not run).
     ``settled_state`` (MuJoCo's mjSTATE_INTEGRATION vector), ``lock_angles`` (4,) (the spread
     lock's and the three clutch locks' angles) and ``actuator_disable`` (the motors' group bits)
     are what the disturbance test restores the scene from. ``start_self_penetration`` (m) is how
@@ -312,9 +313,6 @@ def disturbance_test(hand: BarrettHand, obj: ObjectModel, result: DynamicResult,
     n_chunks = int(math.ceil(config.disturbance_time / m.opt.timestep / chunk))
     held, disp, rot, pen = np.zeros(6, bool), np.zeros(6), np.zeros(6), np.zeros(6)
     for k, direction in enumerate(DIRECTIONS):
-        if k and not held[k - 1] and not config.disturbance_all:
-            disp[k:] = rot[k:] = pen[k:] = np.nan
-            break
         _restore(sc, result)
         mujoco.mj_setState(m, d, result.settled_state, full)
         d.xfrc_applied[:] = 0
@@ -346,6 +344,9 @@ def disturbance_test(hand: BarrettHand, obj: ObjectModel, result: DynamicResult,
                     break
         held[k] = ok
         d.xfrc_applied[:] = 0
+        if not ok and not config.disturbance_all:
+            disp[k + 1:] = rot[k + 1:] = pen[k + 1:] = np.nan
+            break
     return replace(result, directions_held=int(held.sum()), disturbance_held=held,
                    disturbance_displacement=disp, disturbance_rotation=rot, disturbance_penetration=pen)
 

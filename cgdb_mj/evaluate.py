@@ -6,7 +6,8 @@ one face of its oriented bounding box (`views.face_directions`). Matching uses t
 views, rendered from the database cameras (``--sensor noisy``: a simulated noisy scan from the
 same directions, its Cap from SIFT). The model itself (all its scales) is left out of matching.
 The sweep calls the planner a user calls, `plan.plan_from_scan`: k neighbours at their bracketing
-scales, aligned, their pre-grasps transferred and ranked by cross-testing.
+scales (the next-nearest standing in for one that does not fit, ``--reach``), aligned, their
+pre-grasps transferred and ranked by cross-testing.
 
 The first ``--top`` candidates of each order (cross-test, own stored ε, seeded random) are then
 judged on the model's full geometry: closed statically (`judge_static`) and simulated dynamically
@@ -177,6 +178,8 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     reference = round(collision_seconds(hand, calls=500) * 1e6, 3)  # this worker's speed, now
     records = []
     directions = db.root["views/directions"][:]  # read once for the model's 6 queries
+    # The records keep whether a grasp held against all 6 disturbances, not how many.
+    until_failure = DynamicsConfig(disturbance_all=False)
     with _renderer(db, obj, config) as renderer:
         for f, (centre, members) in enumerate(query_views(directions, obj.mesh)):
             rec = {"model": name, "view_set": f, "center_view": centre}
@@ -205,9 +208,6 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
             t = time.perf_counter()
             if config.dynamic:
-                # The records keep whether a grasp held against all 6 disturbances, not how many.
-                until_failure = DynamicsConfig(disturbance_all=False)
-
                 def simulate(j: int, protocol: str):
                     # The squeeze protocol starts from the candidate's static closing: same geometry.
                     if protocol == "squeeze" and j not in static:

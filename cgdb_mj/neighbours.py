@@ -59,7 +59,9 @@ class Neighbours:
     cap: np.ndarray
 
     def nearest(self, n: int) -> Neighbours:
-        """The first ``n`` of these neighbours (the same match)."""
+        """The first ``n`` (>= 0) of these neighbours (the same match)."""
+        if n < 0:
+            raise CgdbInputError(f"nearest({n}): give a number of neighbours >= 0")
         return replace(self, names=self.names[:n], models=self.models[:n], distances=self.distances[:n],
                        views=self.views[:n])
 

@@ -3,7 +3,8 @@
 `plan_from_scan` runs the paper's pipeline (§II-III) on a scan (`sensor.SensorViews`, any sensor:
 metric depth + intrinsics + camera poses) against a store:
 
-1. the sensed Cap and its k nearest models with their best views (`neighbours.nearest_models`);
+1. the sensed Cap and its k nearest models with their best views (`neighbours.nearest_models`;
+   ``reach`` more in the match, as stand-ins for those that do not fit, step 3);
 2. each neighbour's size relative to the scan from the same silhouette measure on both
    (`align.estimate_scale`), and the two stored scales bracketing it (`align.bracketing_scales`);
 3. each neighbour-scale aligned to the scan (`align.align`); one that fails is skipped with its
@@ -94,7 +95,8 @@ class Plan:
     same candidates in transfer order (neighbour, scale, grasp), which ``table`` (the cross-test),
     ``order`` (indices into ``transferred``, best first), ``verified`` (the candidates checked
     dynamically, in the order checked) and ``verify_table`` (their dynamic test, rows aligned with
-    ``verified``) refer to. ``neighbours``; ``relative_size``
+    ``verified``) refer to. ``neighbours``: every model tried, nearest first (the k nearest and
+    the stand-ins for those that did not fit; ``models`` holds those that did); ``relative_size``
     {neighbour: the scan's size over the neighbour's scale 1.0}; ``scales`` {neighbour: bracketing
     scales}; ``alignments`` {(neighbour, scale): Alignment}; ``models`` the aligned test models;
     ``skipped`` [(neighbour, scale, reason)]; ``seconds`` per stage."""
@@ -337,9 +339,9 @@ def plan_from_scan(
     seconds["scale"] = seconds["align"] = 0.0
     relative, scales = {}, {}
     alignments, models, skipped, candidates = {}, [], [], []
-    tried = 0
+    tried, fitted = 0, set()
     for name, view in zip(nb.names, nb.views):
-        if len({m.name for m in models}) == k:
+        if len(fitted) == k:
             break
         tried += 1
         t = time.perf_counter()
@@ -360,6 +362,7 @@ def plan_from_scan(
                 skipped.append((name, s, f"no stored grasps ({g['reason'] or 'none planned'})"))
                 continue
             models.append(TestModel(name, s, a.T_sensor_model, cache.object_model(name, s)))
+            fitted.add(name)
             for i, (T, dofs, eps) in enumerate(zip(g["T_object_palm"], g["pregrasp_dofs"], g["epsilon"])):
                 candidates.append(Candidate(a.T_sensor_model @ T, np.asarray(dofs, float), name, s, i, float(eps)))
         seconds["align"] += time.perf_counter() - t
@@ -416,6 +419,12 @@ def plan_from_scan(
     seconds["total"] = sum(seconds.values())
     return Plan(ranked, tuple(candidates), order, table, nb, relative, scales, alignments, tuple(models),
                 tuple(skipped), seconds, verified, verify_table)
+
+
+def no_candidate_reason(plan: Plan) -> str:
+    """Why ``plan`` has no candidate, in one line: each model-scale tried and why it gave none."""
+    return (f"no candidate: none of the {len(plan.neighbours.names)} models tried gave a pre-grasp ("
+            + "; ".join(f"{n} x{s:g}: {r}" for n, s, r in plan.skipped) + ")")
 
 
 def _intrinsics(text: str) -> np.ndarray:
@@ -476,8 +485,7 @@ def main(argv: list[str] | None = None) -> int:
     plan_picture(plan, sensor, path=args.out / "plan.png", top=args.top)
     best = plan.candidates[0] if plan.candidates else None
     if best is None:
-        print(f"warning: no candidate: none of the {len(plan.neighbours.names)} models tried gave a pre-grasp "
-              f"({'; '.join(f'{n} x{s:g}: {r}' for n, s, r in plan.skipped)})", file=sys.stderr)
+        print(f"warning: {no_candidate_reason(plan)}", file=sys.stderr)
     print(f"{len(plan.candidates)} candidates from {', '.join(plan.neighbours.names)} in {plan.seconds['total']:.2f} s"
           + (f"; best from {best.neighbour} x{best.scale} (closed on {best.votes:g} other neighbours, mean ε {best.mean_epsilon:.3f}"
              + ("" if best.dynamic_votes is None else f", held dynamically on {best.dynamic_votes:g} models") + ")"

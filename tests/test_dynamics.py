@@ -69,10 +69,13 @@ def test_the_disturbance_test_can_stop_at_the_first_failed_direction_with_the_sa
     loaded = DynamicsConfig(disturbance_accel=50.0)
     every = disturbance_test(hand, box, r, config=loaded)
     first = disturbance_test(hand, box, r, config=replace(loaded, disturbance_all=False))
-    assert not every.disturbance_held[0] and 0 < every.directions_held < 6
-    assert first.held_against_all == every.held_against_all == False  # noqa: E712
-    assert first.directions_held == 0 and first.disturbance_displacement[0] == every.disturbance_displacement[0]
-    assert np.isnan(first.disturbance_displacement[1:]).all()
+    assert 0 < every.directions_held < 6 and not every.held_against_all and not first.held_against_all
+    # Up to the first failed direction the same numbers; after it nothing run, nothing held.
+    i = int(np.argmin(every.disturbance_held)) + 1
+    assert np.array_equal(first.disturbance_held[:i], every.disturbance_held[:i]) and not first.disturbance_held[i:].any()
+    for key in ("disturbance_displacement", "disturbance_rotation", "disturbance_penetration"):
+        assert np.array_equal(getattr(first, key)[:i], getattr(every, key)[:i]), key
+        assert np.isnan(getattr(first, key)[i:]).all(), key
     # A grasp that holds everywhere runs every direction either way, to the same numbers.
     w = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4))
     a, b = disturbance_test(hand, cylinder, w), disturbance_test(hand, cylinder, w, config=DynamicsConfig(disturbance_all=False))

@@ -187,6 +187,12 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, stat
     assert load_sweep(out)[1].verify == 0
     assert main(sweep_args(store, out)) == 0 and (out / "records.jsonl").read_text() == both
     assert main([a for a in sweep_args(store, out) if a not in ("--verify", "0")]) == 2
+    # ... and one from before the stand-ins for unfit neighbours (no "reach") holds --reach 0 records.
+    held = json.loads(marker.read_text())
+    del held["config"]["reach"]
+    marker.write_text(json.dumps(held))
+    assert load_sweep(out)[1].reach == 0 and main(sweep_args(store, out)) == 2
+    marker.write_text(json.dumps({**held, "config": {**held["config"], "reach": 3}}))
     # An archived (gzipped) sweep is extended the same way: nothing is computed again.
     (out / "records.jsonl.gz").write_bytes(gzip.compress(both.encode()))
     (out / "records.jsonl").unlink()

@@ -11,7 +11,7 @@ import pytest
 from cgdb_mj import CgdbInputError
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
-from cgdb_mj.plan import SCAN, main, plan_from_scan, scan_hull
+from cgdb_mj.plan import SCAN, main, no_candidate_reason, plan_from_scan, scan_hull
 from cgdb_mj.ranking import cross_test_order, in_model_frame
 from cgdb_mj.sensor import nearby_directions, normalize_sensor_views, simulated_scan
 from tests.conftest import store_without_step
@@ -33,7 +33,7 @@ def plan(db, scan, hand):
 
 
 def test_plan_leaves_the_excluded_model_out_and_ranks_by_cross_test(db, plan):
-    assert "006_mustard_bottle" not in plan.neighbours.names and len(plan.neighbours.names) == 3
+    assert "006_mustard_bottle" not in plan.neighbours.names and len({m.name for m in plan.models}) == 3
     assert 0 < len(plan.candidates) <= 90
     stored = sorted(db.scales)
     for name in plan.neighbours.names:
@@ -183,6 +183,8 @@ def test_a_neighbour_that_does_not_fit_is_replaced_by_the_next_nearest_model(db,
     none = plan_from_scan(scan, db, hand, exclude="006_mustard_bottle", verify=0, align_params=AlignParams(min_fitness=1.0),
                           reach=2)
     assert none.neighbours.names == match[:5] and not none.candidates and len(none.skipped) >= 5
+    reason = no_candidate_reason(none)
+    assert reason.startswith("no candidate: none of the 5 models tried") and all(n in reason for n in match[:5])
 
 
 def test_bad_input_is_one_clear_error(db, scan, tmp_path):
@@ -226,7 +228,7 @@ def test_cli_writes_plan_json_and_png(db, tmp_path):
                "--poses", str(tmp_path / "poses.npy"), "--out", str(out), "--exclude", "025_mug"])
     assert rc == 0
     plan = json.loads((out / "plan.json").read_text())
-    assert plan["candidates"] and len(plan["neighbours"]) == 3
+    assert plan["candidates"] and len(plan["neighbours"]) >= 3
     assert (out / "plan.png").stat().st_size > 10_000
     assert plan["dynamic_check"]["models"][0] == SCAN and len(plan["dynamic_check"]["held"]) == len(plan["verified"])
     assert main(["--depth", str(tmp_path / "d0.npy"), str(tmp_path / "d1.npy"), "--intrinsics", f"{fx},{fx},{cx},{SENSOR.K[1, 2]}",
