@@ -71,6 +71,11 @@ def _worker_settings():
       arrays) becomes a fresh mmap zeroed page by page: 5-8% of a query's time, measured. 32 MiB
       is the ceiling glibc's adaptive threshold would reach itself; the trim threshold stays as
       the nanny set it.
+    - The dashboard's statistical profiler stopped: every 10 ms it walks the running task's
+      stack under the GIL. With it, an evaluate sweep of 8 models took 1.10× the pool's wall
+      time and 1.10× its worker time at the same mj_collision reference (14.1 µs); without it,
+      0.92× and 1.01× in two runs (`benchmarks/bench_evaluate.py`, docs/evaluate.md). The
+      worker's profile page stays empty.
     """
     from distributed import WorkerPlugin
 
@@ -80,6 +85,10 @@ def _worker_settings():
         def setup(self, worker) -> None:
             _share_cores(1)
             _raise_mmap_threshold()
+            for name in ("profile", "profile-cycle"):
+                callback = worker.periodic_callbacks.pop(name, None)
+                if callback is not None:
+                    callback.stop()
 
     return WorkerSettings()
 

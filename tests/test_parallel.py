@@ -17,7 +17,7 @@ def test_a_local_pools_workers_share_the_cores(monkeypatch):
         close()
 
 
-def test_a_dask_clusters_tasks_get_one_thread_each_and_a_pools_malloc(caplog):
+def test_a_dask_clusters_tasks_get_one_thread_each_a_pools_malloc_and_no_profiler(caplog):
     distributed = pytest.importorskip("distributed")
 
     def mmapped_bytes_of_a_1mib_array() -> int | None:
@@ -40,6 +40,11 @@ def test_a_dask_clusters_tasks_get_one_thread_each_and_a_pools_malloc(caplog):
         del a
         return int(after - before)
 
+    def profiler_runs() -> bool:
+        from distributed import get_worker
+
+        return "profile" in get_worker().periodic_callbacks
+
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
         with caplog.at_level("WARNING", logger="cgdb_mj.parallel"):
             submit, _, close = parallel.executor(1, cluster.scheduler_address)
@@ -47,6 +52,8 @@ def test_a_dask_clusters_tasks_get_one_thread_each_and_a_pools_malloc(caplog):
             assert submit(parallel.model_threads).result() == 1
             # The nanny's MALLOC_TRIM_THRESHOLD_ would make this array an mmap of its own.
             assert submit(mmapped_bytes_of_a_1mib_array).result() in (0, None)
+            # The dashboard's stack sampling, every 10 ms under the GIL, is stopped.
+            assert submit(profiler_runs).result() is False
         finally:
             close()
     assert "WORKER_SATURATION=1.0" in caplog.text, "the default saturation (1.1) gets the hint"
