@@ -142,6 +142,11 @@ class DynamicsConfig:
             raise CgdbInputError(f"DynamicsConfig.disturbance_accel must be >= 0, got {self.disturbance_accel!r}")
 
 
+UNTIL_FAILURE = DynamicsConfig(disturbance_all=False)
+"""The default analysis with the disturbance test stopped at the first failed direction: what
+needs only ``held_against_all`` (the planner's dynamic check, the evaluate sweep's judging) uses it."""
+
+
 @dataclass(frozen=True, eq=False)
 class DynamicResult:
     """The outcome of a dynamic analysis; points and poses in the object's frame at the start.

@@ -103,14 +103,14 @@ class EvaluateConfig:
             raise CgdbInputError(f"--clearance {self.clearance!r}: give a back-off in metres, 0 to 0.5")
         if self.sensor not in ("clean", "noisy"):
             raise CgdbInputError(f"--sensor {self.sensor!r}: use clean or noisy")
-        if type(self.verify) is not int or self.verify < 0:
-            raise CgdbInputError(f"--verify {self.verify!r}: give how many candidates the planner checks dynamically, >= 0")
+        for flag, what in (("verify", "how many candidates the planner checks dynamically"),
+                           ("screen", "how many candidates the scan's hull may test"),
+                           ("reach", "how many more models may stand in for neighbours")):
+            value = getattr(self, flag)
+            if type(value) is not int or value < 0:
+                raise CgdbInputError(f"--{flag} {value!r}: give {what}, >= 0")
         if not isinstance(self.verify_scan, bool):
             raise CgdbInputError(f"verify_scan {self.verify_scan!r}: give True or False")
-        if type(self.screen) is not int or self.screen < 0:
-            raise CgdbInputError(f"--screen {self.screen!r}: give how many candidates the scan's hull may test, >= 0")
-        if type(self.reach) is not int or self.reach < 0:
-            raise CgdbInputError(f"--reach {self.reach!r}: give how many more models may stand in for neighbours, >= 0")
         if self.verify == 0:  # no check, no gate: one setting for one sweep, whatever was asked
             object.__setattr__(self, "verify_scan", False)
         if not self.verify_scan:
@@ -151,7 +151,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     """The records of one model's 6 queries (a worker's task): each its plan, orders and outcomes,
     or its error. ``objects``: the collection source ``name`` comes from when it is not a model of
     the store (made simulable here as the build would, its Caps computed from its scans)."""
-    from cgdb_mj.dynamics import DynamicsConfig, dynamic_grasp
+    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
     from cgdb_mj.grasping import collision_seconds, static_grasp
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
     from cgdb_mj.plan import plan_from_scan, tested_rows
@@ -178,8 +178,6 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     reference = round(collision_seconds(hand, calls=500) * 1e6, 3)  # this worker's speed, now
     records = []
     directions = db.root["views/directions"][:]  # read once for the model's 6 queries
-    # The records keep whether a grasp held against all 6 disturbances, not how many.
-    until_failure = DynamicsConfig(disturbance_all=False)
     with _renderer(db, obj, config) as renderer:
         for f, (centre, members) in enumerate(query_views(directions, obj.mesh)):
             rec = {"model": name, "view_set": f, "center_view": centre}
@@ -214,7 +212,8 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
                         static[j] = close(j)
                     return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
                                          mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None,
-                                         config=until_failure)
+                                         # The records keep whether a grasp held in all 6 directions.
+                                         config=UNTIL_FAILURE)
 
                 dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
             records.append({

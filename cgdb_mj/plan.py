@@ -178,9 +178,8 @@ class _ModelCache:
 
     def surface(self, name: str, params: AlignParams) -> ModelSurface:
         """The model's alignment surface at scale 1.0 (scaled copies share its views)."""
-        directions = self.db.root["views/directions"][:]
         return self._get(("surface", name, params.samples, params.seed, params.roll_step, params.silhouette),
-                         lambda: ModelSurface.of(self.object_model(name, 1.0), directions, params))
+                         lambda: ModelSurface.of(self.object_model(name, 1.0), self.db.root["views/directions"][:], params))
 
 
 _CACHES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -318,16 +317,12 @@ def plan_from_scan(
             raise CgdbInputError(f"{db.path} has no {step}: planning needs views, a codebook and grasps "
                                  f"(`python -m cgdb_mj.build --steps {step}`)")
     excluded = {exclude} if isinstance(exclude, str) else set(exclude)
-    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 1:
-        raise CgdbInputError(f"k={k!r}: give a positive number of neighbours")
+    _check_count("k", k, "a positive number of neighbours", least=1)
     if not (isinstance(clearance, (int, float)) and np.isfinite(clearance) and clearance >= 0):
         raise CgdbInputError(f"clearance={clearance!r}: give a back-off in metres, >= 0")
-    if not isinstance(verify, (int, np.integer)) or isinstance(verify, bool) or verify < 0:
-        raise CgdbInputError(f"verify={verify!r}: give how many candidates to check dynamically, >= 0")
-    if not isinstance(screen, (int, np.integer)) or isinstance(screen, bool) or screen < 0:
-        raise CgdbInputError(f"screen={screen!r}: give how many candidates the scan's hull may test, >= 0")
-    if not isinstance(reach, (int, np.integer)) or isinstance(reach, bool) or reach < 0:
-        raise CgdbInputError(f"reach={reach!r}: give how many more models may stand in for neighbours that do not fit, >= 0")
+    _check_count("verify", verify, "how many candidates to check dynamically, >= 0")
+    _check_count("screen", screen, "how many candidates the scan's hull may test, >= 0")
+    _check_count("reach", reach, "how many more models may stand in for neighbours that do not fit, >= 0")
     available = len(db) - len(excluded & set(db.names))
     if k > available:
         raise CgdbInputError(f"k={k} neighbours asked of a store of {len(db)} models with {len(excluded)} left out")
@@ -339,11 +334,10 @@ def plan_from_scan(
     seconds["scale"] = seconds["align"] = 0.0
     relative, scales = {}, {}
     alignments, models, skipped, candidates = {}, [], [], []
-    tried, fitted = 0, set()
+    fitted = set()
     for name, view in zip(nb.names, nb.views):
         if len(fitted) == k:
             break
-        tried += 1
         t = time.perf_counter()
         surface = cache.surface(name, align_params)
         relative[name] = estimate_scale(sensor, surface, int(view))
@@ -366,7 +360,7 @@ def plan_from_scan(
             for i, (T, dofs, eps) in enumerate(zip(g["T_object_palm"], g["pregrasp_dofs"], g["epsilon"])):
                 candidates.append(Candidate(a.T_sensor_model @ T, np.asarray(dofs, float), name, s, i, float(eps)))
         seconds["align"] += time.perf_counter() - t
-    nb = nb.nearest(tried)
+    nb = nb.nearest(len(relative))  # the models tried
 
     t = time.perf_counter()
     if hand is None:
@@ -419,6 +413,11 @@ def plan_from_scan(
     seconds["total"] = sum(seconds.values())
     return Plan(ranked, tuple(candidates), order, table, nb, relative, scales, alignments, tuple(models),
                 tuple(skipped), seconds, verified, verify_table)
+
+
+def _check_count(name: str, value, what: str, least: int = 0) -> None:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < least:
+        raise CgdbInputError(f"{name}={value!r}: give {what}")
 
 
 def no_candidate_reason(plan: Plan) -> str:

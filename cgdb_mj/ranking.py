@@ -195,13 +195,12 @@ def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
     candidate's pre-grasp on the model's ``payload`` (an ObjectModel with its dynamic mass,
     `masses.dynamic_object`): (held against all 6 disturbances, or held at all with
     ``disturb=False``; ε of the settled grasp). The disturbance test stops at the first direction
-    that fails (``DynamicsConfig(disturbance_all=False)``, unless a ``config`` is given): the
-    verdict is the same."""
-    from cgdb_mj.dynamics import DynamicsConfig, dynamic_grasp
+    that fails (`dynamics.UNTIL_FAILURE`, unless a ``config`` is given): the verdict is the same."""
+    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
     from cgdb_mj.hands.barrett import BarrettHand
 
     h = hand if hand is not None else BarrettHand()
-    kwargs = {"protocol": "squeeze", "disturb": True, "config": DynamicsConfig(disturbance_all=False), **dynamic_grasp_kwargs}
+    kwargs = {"protocol": "squeeze", "disturb": True, "config": UNTIL_FAILURE, **dynamic_grasp_kwargs}
 
     def simulate(candidate: Candidate, model: TestModel) -> tuple[bool, float]:
         r = dynamic_grasp(h, model.payload, in_model_frame(candidate, model), candidate.pregrasp_dofs, **kwargs)
@@ -249,12 +248,12 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     names = {t.name for t in front + list(models)}
     rows = [_untested(0, front + list(models))]  # the (0, M) table the tested rows are stacked on
     tried: list[int] = []
-    votes: list[float] = []
     failed: list[int] = []  # failed the gate
+    passers: list[tuple[int, float]] = []  # (index, votes) of the others, in the order tested
     full = False
     reach = m if gate is None else max(m, int(screen or 0))
     for j in order[:reach]:
-        if len(tried) - len(failed) >= m:
+        if len(passers) >= m:
             break
         c = candidates[j]
         row = cross_test([c], front, simulate)
@@ -262,21 +261,20 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
         row = _joined([row, cross_test([c], models, simulate) if passed else _untested(1, models)], axis=1)
         rows.append(row)
         tried.append(int(j))
-        votes.append(float(cross_test_scores([c], row)[0][0]))
         if not passed:
             failed.append(int(j))
+            continue
+        passers.append((int(j), float(cross_test_scores([c], row)[0][0])))
         # Sums of shares of one vote: 0.5 + 0.5 is exact, so "every neighbour" compares exactly.
-        elif votes[-1] >= len(names - {c.neighbour}):
+        if passers[-1][1] >= len(names - {c.neighbour}):
             full = True
             break
     table = _joined(rows, axis=0)
-    if not tried:
-        return order, np.zeros(0, int), table
-    kept = [(j, v) for j, v in zip(tried, votes) if j not in failed]
-    if not kept:
-        # The gate dropped every candidate it tried: then the scan's hull, not the candidates, is
-        # likely at fault (a thin or hollow shape seen from one side), so the order stands.
+    if not passers:
+        # Nothing tried, or the gate dropped every candidate it tried: then the scan's hull, not
+        # the candidates, is likely at fault (a thin or hollow shape seen from one side), so the
+        # order stands.
         return order, np.array(tried, int), table
-    best = tried[-1] if full else kept[int(np.argmax([v for _, v in kept]))][0]
+    best = passers[-1][0] if full else passers[int(np.argmax([v for _, v in passers]))][0]
     rest = order[~np.isin(order, failed + [best])]
     return np.concatenate([[best], rest, failed]).astype(int), np.array(tried, int), table
