@@ -29,7 +29,10 @@ scales, alignment fitness, the candidates' scores, orders and outcomes), then ``
 (every figure, the configuration, versions) and ``DIR/evaluate.png`` (Fig. 3). Killed at any
 moment, the same command resumes: finished models are read back, none is computed twice, and the
 report is the one an uninterrupted run gives. A model that fails records its reason; the sweep
-goes on.
+goes on. Each run that computed models appends a line to ``DIR/runs.jsonl`` (its start, wall-clock
+seconds, models computed and reused, workers or scheduler, the same-run mj_collision reference);
+``evaluate.json`` lists them under ``runs``, so a sweep's wall time is on record (a run killed
+before it ended leaves no line).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import gzip
 import json
 import os
 import sys
+import threading
 import time
 import zlib
 from collections import Counter
@@ -58,6 +62,7 @@ if TYPE_CHECKING:
     from cgdb_mj.grasping import GraspResult
 
 MARKER = ".cgdb_mj-evaluate"
+RUNS = "runs.jsonl"
 # What a marker written before a setting existed ran with: every candidate judged (before the
 # judging stopped at each order's first success), no dynamic check in the planner, and no scan
 # gate in that check, and a gate that tried only the first ``verify`` candidates (leaving those
@@ -151,15 +156,11 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     """The records of one model's 6 queries (a worker's task): each its plan, orders and outcomes,
     or its error. ``objects``: the collection source ``name`` comes from when it is not a model of
     the store (made simulable here as the build would, its Caps computed from its scans)."""
-    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
-    from cgdb_mj.grasping import collision_seconds, static_grasp
+    from cgdb_mj.grasping import collision_seconds
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
-    from cgdb_mj.plan import plan_from_scan, tested_rows
-    from cgdb_mj.ranking import own_epsilon_order, random_order
 
     db = _database(store)
     hand = _hand()
-    mu = db.config.planner.mu
     if objects is None:
         obj = db.object_model(name, 1.0)
         heavy = dynamic_object(db, name, 1.0, obj) if config.dynamic else None
@@ -181,74 +182,91 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     with _renderer(db, obj, config) as renderer:
         for f, (centre, members) in enumerate(query_views(directions, obj.mesh)):
             rec = {"model": name, "view_set": f, "center_view": centre}
-            t0 = time.perf_counter()
             seed = config.seed * 1_000_003 + (zlib.crc32(name.encode()) % 100_000) * 10 + f
+            cap = capsets[i, centre] if capsets is not None else None
             try:
-                scan = query_scan(db, obj, directions[members], config, seed, renderer)
-                t_scan = time.perf_counter() - t0
-                cap = capsets[i, centre] if capsets is not None else None
-                plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
-                                      clearance=config.clearance, verify=config.verify,
-                                      verify_scan=config.verify_scan, screen=config.screen, reach=config.reach)
+                records.append({**rec, **_query(db, hand, obj, heavy, config, exclude, cap, directions[members], seed,
+                                                renderer, reference)})
             except CgdbInputError as exc:
                 records.append({**rec, "status": "error", "reason": str(exc)})
-                continue
-            cands = plan.transferred
-            ranked = dict(zip(plan.order.tolist(), plan.candidates))  # transfer index -> its scores
-            orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
-            def close(j: int):
-                return static_grasp(hand, obj, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, mu=mu)
-
-            t = time.perf_counter()
-            static = judge_static(orders, config.top, len(cands), close, every=config.judge_all)
-            t_static = time.perf_counter() - t
-            evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
-            dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
-            t = time.perf_counter()
-            if config.dynamic:
-                def simulate(j: int, protocol: str):
-                    # The squeeze protocol starts from the candidate's static closing: same geometry.
-                    if protocol == "squeeze" and j not in static:
-                        static[j] = close(j)
-                    return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
-                                         mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None,
-                                         # The records keep whether a grasp held in all 6 directions.
-                                         config=UNTIL_FAILURE)
-
-                dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
-            records.append({
-                **rec, "status": "ok",
-                "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
-                "scales": {n: list(s) for n, s in plan.scales.items()},
-                "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
-                "skipped": [list(x) for x in plan.skipped],
-                "candidates": [[c.neighbour, c.scale, c.grasp, c.own_epsilon] for c in cands],
-                "backoff": [float(c.backoff) for c in cands],
-                # The cross-test itself, so that a ranking can be recomputed or another one tried
-                # from the records: each candidate's ε on each test model (null: its own neighbour).
-                "cross_test": {"models": [[n, s] for n, s in zip(plan.table.models, plan.table.scales)],
-                               "epsilon": [[float(e) if t else None for e, t in zip(er, tr)]
-                                           for er, tr in zip(plan.table.epsilon, plan.table.tested)]},
-                "scores": [[ranked[j].votes, ranked[j].mean_epsilon] for j in range(len(cands))],
-                # The planner's dynamic check: the candidates it simulated on the other neighbours
-                # (in the order simulated) and whether each held against every disturbance there.
-                "verify": {"candidates": [int(j) for j in plan.verified],
-                           "models": [] if plan.verify_table is None else
-                           [[n, s] for n, s in zip(plan.verify_table.models, plan.verify_table.scales)],
-                           "held": [] if plan.verify_table is None else tested_rows(plan.verify_table)},
-                "orders": {k: [int(j) for j in v] for k, v in orders.items()},
-                # null: not closed, its orders having closed before it (judge_all: none is null).
-                "static": [bool(static[j].form_closure) if j in static else None for j in range(len(cands))],
-                "static_epsilon": [float(static[j].epsilon) if j in static else None for j in range(len(cands))],
-                "evaluated": evaluated, **dynamic,
-                # The plan's own stages, and the judging: the scan, every candidate closed on the
-                # model, the evaluated ones simulated dynamically.
-                "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4),
-                            "judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4),
-                            "query": round(time.perf_counter() - t0, 4)},
-                "mj_collision_us": reference,
-            })
+            except Exception as exc:  # noqa: BLE001 - one query's failure is its record, never its model's end
+                records.append({**rec, "status": "error", "reason": f"{type(exc).__name__}: {exc}"})
     return records
+
+
+def _query(db, hand, obj, heavy, config: EvaluateConfig, exclude, cap, scan_directions: np.ndarray, seed: int,
+           renderer, reference: float) -> dict:
+    """One query's record (less its model, view set and centre): the scan from ``scan_directions``,
+    the plan, its orders judged statically on ``obj`` and dynamically on ``heavy`` (its dynamic
+    mass)."""
+    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
+    from cgdb_mj.grasping import static_grasp
+    from cgdb_mj.plan import plan_from_scan, tested_rows
+    from cgdb_mj.ranking import own_epsilon_order, random_order
+
+    mu = db.config.planner.mu
+    t0 = time.perf_counter()
+    scan = query_scan(db, obj, scan_directions, config, seed, renderer)
+    t_scan = time.perf_counter() - t0
+    plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
+                          clearance=config.clearance, verify=config.verify,
+                          verify_scan=config.verify_scan, screen=config.screen, reach=config.reach)
+    cands = plan.transferred
+    ranked = dict(zip(plan.order.tolist(), plan.candidates))  # transfer index -> its scores
+    orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
+
+    def close(j: int):
+        return static_grasp(hand, obj, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, mu=mu)
+
+    t = time.perf_counter()
+    static = judge_static(orders, config.top, len(cands), close, every=config.judge_all)
+    t_static = time.perf_counter() - t
+    evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
+    dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
+    t = time.perf_counter()
+    if config.dynamic:
+        def simulate(j: int, protocol: str):
+            # The squeeze protocol starts from the candidate's static closing: same geometry.
+            if protocol == "squeeze" and j not in static:
+                static[j] = close(j)
+            return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
+                                 mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None,
+                                 # The records keep whether a grasp held in all 6 directions.
+                                 config=UNTIL_FAILURE)
+
+        dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
+    return {
+        "status": "ok",
+        "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
+        "scales": {n: list(s) for n, s in plan.scales.items()},
+        "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
+        "skipped": [list(x) for x in plan.skipped],
+        "candidates": [[c.neighbour, c.scale, c.grasp, c.own_epsilon] for c in cands],
+        "backoff": [float(c.backoff) for c in cands],
+        # The cross-test itself, so that a ranking can be recomputed or another one tried
+        # from the records: each candidate's ε on each test model (null: its own neighbour).
+        "cross_test": {"models": [[n, s] for n, s in zip(plan.table.models, plan.table.scales)],
+                       "epsilon": [[float(e) if t else None for e, t in zip(er, tr)]
+                                   for er, tr in zip(plan.table.epsilon, plan.table.tested)]},
+        "scores": [[ranked[j].votes, ranked[j].mean_epsilon] for j in range(len(cands))],
+        # The planner's dynamic check: the candidates it simulated on the other neighbours
+        # (in the order simulated) and whether each held against every disturbance there.
+        "verify": {"candidates": [int(j) for j in plan.verified],
+                   "models": [] if plan.verify_table is None else
+                   [[n, s] for n, s in zip(plan.verify_table.models, plan.verify_table.scales)],
+                   "held": [] if plan.verify_table is None else tested_rows(plan.verify_table)},
+        "orders": {k: [int(j) for j in v] for k, v in orders.items()},
+        # null: not closed, its orders having closed before it (judge_all: none is null).
+        "static": [bool(static[j].form_closure) if j in static else None for j in range(len(cands))],
+        "static_epsilon": [float(static[j].epsilon) if j in static else None for j in range(len(cands))],
+        "evaluated": evaluated, **dynamic,
+        # The plan's own stages, and the judging: the scan, every candidate closed on the
+        # model, the evaluated ones simulated dynamically.
+        "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4),
+                    "judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4),
+                    "query": round(time.perf_counter() - t0, 4)},
+        "mj_collision_us": reference,
+    }
 
 
 PROTOCOLS = ("paper", "squeeze")
@@ -320,31 +338,43 @@ def _spec(objects: str, name: str):
     """The model ``name`` of the collection source ``objects`` (parsed once per worker)."""
     from cgdb_mj.collections import parse_source
 
-    if _WORKER.get("objects") != objects:
-        _WORKER.update(objects=objects, specs={m.name: m for m in parse_source(objects).models})
-    spec = _WORKER["specs"].get(name)
+    state = _worker()
+    if state.get("objects") != objects:
+        state.update(objects=objects, specs={m.name: m for m in parse_source(objects).models})
+    spec = state["specs"].get(name)
     if spec is None:
         raise CgdbInputError(f"unknown model {name!r} in {objects}")
     return spec
 
 
-_WORKER: dict = {}
+_LOCAL = threading.local()
+
+
+def _worker() -> dict:
+    """This thread's store, hand and collection: a Dask worker may run several models at once in
+    threads, and the scenes cached with a store's objects (one MjData each) must never be driven
+    by two of them."""
+    if not hasattr(_LOCAL, "state"):
+        _LOCAL.state = {}
+    return _LOCAL.state
 
 
 def _database(store: str):
     from cgdb_mj.database import Database
 
-    if _WORKER.get("store") != store:
-        _WORKER.update(store=store, db=Database(store))
-    return _WORKER["db"]
+    state = _worker()
+    if state.get("store") != store:
+        state.update(store=store, db=Database(store))
+    return state["db"]
 
 
 def _hand():
     from cgdb_mj.hands.barrett import BarrettHand
 
-    if "hand" not in _WORKER:
-        _WORKER["hand"] = BarrettHand()
-    return _WORKER["hand"]
+    state = _worker()
+    if "hand" not in state:
+        state["hand"] = BarrettHand()
+    return state["hand"]
 
 
 def _outcomes(rec: dict, analysis: str, top: int) -> dict[str, list[bool]]:
@@ -374,7 +404,9 @@ def record_cross_test(rec: dict):
 
 
 def report(records: list[dict], config: EvaluateConfig) -> dict:
-    """Every figure of the sweep, recomputed from the records alone."""
+    """Every figure of the sweep, recomputed from the records alone. The success shares are over
+    the queries that ran; failed ones are counted (``queries_failed``) and listed with their
+    reasons (``errors``), in no share."""
     top = config.top
     models = sorted({r["model"] for r in records})
     errors = [{"model": r["model"], "view_set": r["view_set"], "reason": r["reason"]} for r in records if r["status"] != "ok"]
@@ -405,10 +437,9 @@ def report(records: list[dict], config: EvaluateConfig) -> dict:
         out["dynamic_simulations"] = {"candidates": sum(len(r["evaluated"]) for r in ok),
                                       **{p: sum(x is not None for r in ok for x in r[f"dynamic_{p}"]) for p in PROTOCOLS}}
     secs = [r["seconds"]["query"] for r in ok]
-    refs = [r["mj_collision_us"] for r in ok]
     stages = sorted({k for r in ok for k in r["seconds"]} - {"query", "total"})
     out["seconds_per_query"] = {"median": float(np.median(secs)) if secs else None, "total": float(np.sum(secs)),
-                                "reference_mj_collision_us": float(np.median(refs)) if refs else None,
+                                "reference_mj_collision_us": _median_reference(ok),
                                 # Summed over the queries: where a sweep's worker time goes.
                                 "stages_total": {k: float(sum(r["seconds"].get(k, 0.0) for r in ok)) for k in stages}}
     return out
@@ -480,12 +511,17 @@ def _read_records(path: Path) -> list[dict]:
     text, archived = _records_text(path)
     good, bad = _parse_records(text)
     if bad or archived:
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
-        os.replace(tmp, path)
+        _rewrite(path, good)
     if archived:
         path.with_name(path.name + ".gz").unlink()
     return good
+
+
+def _rewrite(path: Path, records: list[dict]) -> None:
+    """``path`` replaced, atomically, by ``records`` one per line."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
+    os.replace(tmp, path)
 
 
 def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[list[dict], EvaluateConfig]:
@@ -512,13 +548,15 @@ def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[li
 
 def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | None = None, limit: int | None = None,
         workers: int | None = None, scheduler: str | None = None, progress: bool = True,
-        objects: str | None = None) -> dict:
+        objects: str | None = None, retry_failed: bool = False) -> dict:
     """Evaluate ``models`` (default: every model, or every (len / limit)-th) of ``store`` into
     ``out``, resuming what a killed run left and reusing the models an earlier sweep with the
     same settings evaluated there; the report covers ``models`` only. Returns the report (also
     written to ``out/evaluate.json`` with ``out/evaluate.png``). ``objects``: a collection source
     (`collections.parse_source`) whose models are evaluated against the whole store instead
-    (a store model of the same name is left out of matching)."""
+    (a store model of the same name is left out of matching). A model counts as done when all
+    its 6 queries are on record; ``retry_failed`` evaluates again the models with a failed query
+    (a worker lost to memory, a cluster's hiccup), their old records dropped."""
     from tqdm import tqdm
 
     from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
@@ -542,7 +580,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     if config.k > len(db) - 1:
         raise CgdbInputError(f"--k {config.k}: a query is matched against the store's other models, "
                              f"{len(db) - 1} in {store}")
-    names = list(models) if models else list(known)
+    names = list(dict.fromkeys(models)) if models else list(known)
     if limit is not None:
         if limit < 1:
             raise CgdbInputError(f"--limit {limit}: give a positive number of models")
@@ -554,21 +592,38 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     # The models are not part of the marker: a model's records depend only on the store, the
     # objects and the config, so a sweep of more models (a --limit run, then every model) in the
     # same folder reuses those already done.
-    settings = {"store": str(Path(store).resolve()), "objects": objects, "config": asdict(config)}
+    store = str(Path(store).resolve())  # what the workers open too, wherever a cluster runs them
+    settings = {"store": store, "objects": objects, "config": asdict(config)}
     marker = out / MARKER
     if marker.exists():
         held = json.loads(marker.read_text() or "{}")
         held.pop("models", None)  # a marker written before sweeps could grow
-        held["config"] = {**EARLIER_DEFAULTS, **held.get("config", {})}
+        try:
+            held["config"] = asdict(EvaluateConfig(**{**EARLIER_DEFAULTS, **held.get("config", {})}))
+        except (TypeError, CgdbInputError):
+            held["config"] = None  # settings this version cannot read: not the same sweep
         if _identity(held) != _identity(settings):
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
     path = out / "records.jsonl"
     records = _read_records(path)
+    views = {}
+    for r in records:
+        views.setdefault(r["model"], set()).add(r["view_set"])
+    # A model with a query missing (its write cut short) is evaluated again, as is, when asked,
+    # one with a failed query; their old lines go first, so nothing is on record twice.
+    redo = {n for n, v in views.items() if v != set(range(VIEW_SETS))}
+    if retry_failed:
+        asked = set(names)
+        redo |= {r["model"] for r in records if r["status"] != "ok" and r["model"] in asked}
+    if redo:
+        records = [r for r in records if r["model"] not in redo]
+        _rewrite(path, records)
     done = {r["model"] for r in records}
     pending = [n for n in names if n not in done]
     workers = workers or max(1, available_cores())
     bar = tqdm(total=len(names), initial=len(names) - len(pending), desc="evaluate", unit="model", disable=not progress)
+    started, t_start, n_before = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), time.perf_counter(), len(records)
     if pending:
         with open(path, "a") as f:
             def write(name: str, recs: list[dict]) -> None:
@@ -589,21 +644,39 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
 
             isolate_crashes(pending, run_batch, workers, lambda name: write(name, failed(
                 name, "its worker died while evaluating it (a crash in native code, or killed)")))
+        _log_run(out / RUNS, {"started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
+                              "models_computed": len(pending), "models_reused": len(names) - len(pending),
+                              "workers": None if scheduler else workers, "scheduler": scheduler,
+                              "reference_mj_collision_us": _median_reference(records[n_before:])})
     bar.close()
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
     rep = report(records, config)
     rep["configuration"] = {**settings, "models": names}
     rep["versions"] = versions()
+    rep["runs"] = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []
     (out / "evaluate.json").write_text(json.dumps(rep, indent=1))
     plot(rep, out / "evaluate.png", config.top)
     return rep
 
 
+def _log_run(path: Path, entry: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(entry) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _median_reference(records: list[dict]) -> float | None:
+    """Median same-run mj_collision reference (µs) of ``records``' queries, None when none has one."""
+    refs = [r["mj_collision_us"] for r in records if r.get("mj_collision_us") is not None]
+    return float(np.median(refs)) if refs else None
+
+
 def _identity(settings: dict) -> dict:
     """What a folder's records depend on: its settings but how deep the dynamic judging went
     (``judge_all``), which changes no figure; each record's nulls say what was not simulated."""
-    config = {k: v for k, v in settings.get("config", {}).items() if k != "judge_all"}
+    config = {k: v for k, v in (settings.get("config") or {}).items() if k != "judge_all"}
     return {**settings, "config": config}
 
 
@@ -641,6 +714,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the scan's hull may test up to N best-ranked candidates for that check")
     ap.add_argument("--reach", type=int, default=EvaluateConfig.reach, metavar="N",
                     help="the planner may try up to N more models in place of neighbours that do not fit the scan")
+    ap.add_argument("--retry-failed", action="store_true",
+                    help="evaluate again the models of this folder with a failed query (their old records dropped)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
@@ -650,7 +725,7 @@ def main(argv: list[str] | None = None) -> int:
                                 clearance=args.clearance, judge_all=args.judge_all, verify=args.verify,
                                 verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
-                  objects=args.objects)
+                  objects=args.objects, retry_failed=args.retry_failed)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

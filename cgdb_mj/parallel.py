@@ -176,13 +176,16 @@ def isolate_crashes(items: list, run_batch: Callable[[list, int], list], workers
     """Run ``items`` through ``run_batch(batch, n)`` on ``n`` workers, which handles what it
     computes and returns the items a dying local pool failed instead (a worker that crashes in
     native code, or is killed, takes the whole pool and every pending item with it, through no
-    fault of theirs). Those run again one at a time until the item that kills its worker shows
-    itself, which goes to ``died``, and the rest go back to a new pool of ``workers``."""
+    fault of theirs). A pool takes its items in order, so those it was running when it died are
+    the first ``workers + 1`` it failed (one more waits in its call queue): they run again one at a
+    time, an item that kills its worker alone goes to ``died``, and the rest, which only waited,
+    go back to a new pool of ``workers``. Each round settles its suspects, so it ends; a crash that
+    no item repeats alone (memory exhausted by the pool as a whole) costs a few lone runs, not a
+    sweep run one model at a time."""
     broken = run_batch(items, workers)
     while broken:
-        while broken:
-            item = broken.pop(0)
+        suspects, rest = broken[: workers + 1], broken[workers + 1:]
+        for item in suspects:
             if run_batch([item], 1):
                 died(item)
-                break
-        broken = run_batch(broken, workers) if broken else []
+        broken = run_batch(rest, workers) if rest else []

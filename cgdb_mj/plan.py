@@ -215,7 +215,7 @@ SCAN = "<scan>"
 
 def scan_hull(points: np.ndarray) -> ObjectModel:
     """The convex hull of the sensed ``points`` (n, 3), sensor frame, as a one-part object (the
-    store's density): the part of the object the planner knows, which lies inside the object."""
+    default density; the dynamic check gives it its mass): the part of the object the planner knows, which lies inside the object."""
     import trimesh
 
     hull = trimesh.convex.convex_hull(np.asarray(points, float))
@@ -334,13 +334,21 @@ def plan_from_scan(
     seconds["scale"] = seconds["align"] = 0.0
     relative, scales = {}, {}
     alignments, models, skipped, candidates = {}, [], [], []
-    fitted = set()
+    fitted, tried = set(), 0
     for name, view in zip(nb.names, nb.views):
         if len(fitted) == k:
             break
+        tried += 1
         t = time.perf_counter()
-        surface = cache.surface(name, align_params)
-        relative[name] = estimate_scale(sensor, surface, int(view))
+        try:
+            surface = cache.surface(name, align_params)
+            relative[name] = estimate_scale(sensor, surface, int(view))
+        except CgdbInputError as exc:
+            # A degenerate store model (too few surface points to see) is skipped like one that
+            # does not fit: the next-nearest may stand in, and the query goes on.
+            skipped.append((name, 1.0, f"cannot be aligned: {exc}"))
+            seconds["scale"] += time.perf_counter() - t
+            continue
         scales[name] = bracketing_scales(relative[name], db.scales)
         seconds["scale"] += time.perf_counter() - t
 
@@ -360,7 +368,7 @@ def plan_from_scan(
             for i, (T, dofs, eps) in enumerate(zip(g["T_object_palm"], g["pregrasp_dofs"], g["epsilon"])):
                 candidates.append(Candidate(a.T_sensor_model @ T, np.asarray(dofs, float), name, s, i, float(eps)))
         seconds["align"] += time.perf_counter() - t
-    nb = nb.nearest(len(relative))  # the models tried
+    nb = nb.nearest(tried)
 
     t = time.perf_counter()
     if hand is None:

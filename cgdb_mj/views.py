@@ -49,6 +49,7 @@ import logging
 import math
 import os
 import sys
+import threading
 import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -311,6 +312,9 @@ def points_to_depth(
 
 
 _BACKEND: str | None = None
+# The backend is chosen, and GL contexts are made, one thread at a time: two threads probing at
+# once (a Dask worker's) saw EGL fail for one of them, which then chose OSMesa in an EGL process.
+_GL_LOCK = threading.RLock()
 # Renderers still open at exit are closed before the interpreter tears PyOpenGL down.
 _OPEN_RENDERERS: weakref.WeakSet = weakref.WeakSet()
 
@@ -329,9 +333,10 @@ def gl_backend() -> str:
     the choice cannot change afterwards. Raises :class:`RendererUnavailable` when neither works.
     """
     global _BACKEND
-    if _BACKEND is None:
-        _BACKEND = _choose_backend()
-        log.info("offscreen rendering through %s", _BACKEND)
+    with _GL_LOCK:
+        if _BACKEND is None:
+            _BACKEND = _choose_backend()
+            log.info("offscreen rendering through %s", _BACKEND)
     return _BACKEND
 
 
@@ -464,8 +469,9 @@ class DepthRenderer:
         data = mujoco.MjData(self._model)
         mujoco.mj_forward(self._model, data)
         try:
-            self._gl = _gl_context_class(self.backend)(params.width, params.height)
-            _OPEN_RENDERERS.add(self)
+            with _GL_LOCK:
+                self._gl = _gl_context_class(self.backend)(params.width, params.height)
+                _OPEN_RENDERERS.add(self)
             self._gl.make_current()
         except (ImportError, RuntimeError, OSError) as exc:
             msg = f"cannot create a {self.backend} OpenGL context ({exc}): {_INSTALL_HINT}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gzip
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -158,7 +159,10 @@ def test_a_killed_sweep_resumes_to_the_same_report(store, static_sweep, tmp_path
     lines = [json.loads(x) for x in records.read_text().splitlines()]
     assert len(lines) == 12 and len({(r["model"], r["view_set"]) for r in lines}) == 12
     fresh = json.loads((static_sweep / "evaluate.json").read_text())
-    assert json.loads((out / "evaluate.json").read_text())["success"] == fresh["success"]
+    rep = json.loads((out / "evaluate.json").read_text())
+    assert rep["success"] == fresh["success"]
+    # The killed run left no line in runs.jsonl; the one that finished says what it computed.
+    assert [(r["models_computed"], r["models_reused"]) for r in rep["runs"]] == [(1, 1)]
 
 
 def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, static_sweep, tmp_path):
@@ -173,6 +177,9 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, stat
         json.loads((static_sweep / "evaluate.json").read_text())["success"]
     rep = json.loads((out / "evaluate.json").read_text())
     assert rep["models"] == 2 and rep["configuration"]["models"] == MODELS
+    # Each run that computed models is on record with its wall time and speed reference.
+    assert [(r["models_computed"], r["models_reused"]) for r in rep["runs"]] == [(1, 0), (1, 1)]
+    assert all(r["wall_seconds"] > 0 and r["reference_mj_collision_us"] > 0 and r["workers"] == 1 for r in rep["runs"])
     # Other settings in the same folder are refused.
     assert main([*sweep_args(store, out), "--seed", "1"]) == 2
     # A folder from before sweeps could grow (its marker lists the models) grows the same way.
@@ -180,6 +187,7 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, stat
     marker.write_text(json.dumps({**json.loads(marker.read_text()), "models": MODELS[:1]}))
     assert main(sweep_args(store, out)) == 0
     assert (out / "records.jsonl").read_text() == both
+    assert len(json.loads((out / "evaluate.json").read_text())["runs"]) == 2  # nothing computed, no run logged
     # ... and one from before the planner's dynamic check (no "verify") is a --verify 0 sweep.
     held = json.loads(marker.read_text())
     del held["config"]["verify"]
@@ -198,6 +206,39 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, stat
     (out / "records.jsonl").unlink()
     assert main(sweep_args(store, out, MODELS[:1])) == 0
     assert (out / "records.jsonl").read_text() == both and not (out / "records.jsonl.gz").exists()
+
+
+def test_a_model_with_a_query_missing_is_evaluated_again_and_a_failed_one_when_asked(store, static_sweep, tmp_path):
+    out = tmp_path / "partial"
+    shutil.copytree(static_sweep, out)
+    records = out / "records.jsonl"
+    fresh = json.loads((static_sweep / "evaluate.json").read_text())["success"]
+    lines = records.read_text().splitlines(keepends=True)
+    records.write_text("".join(lines[:9]))  # whole lines, but the second model's last 3 queries lost
+    assert main(sweep_args(store, out)) == 0
+    done = [json.loads(x) for x in records.read_text().splitlines()]
+    assert sorted((r["model"], r["view_set"]) for r in done) == sorted((m, v) for m in MODELS for v in range(6))
+    assert json.loads((out / "evaluate.json").read_text())["success"] == fresh
+    # A failed query stays on record (resuming computes nothing twice) unless asked to retry it.
+    done[0] = {**done[0], "status": "error", "reason": "its worker died while evaluating it"}
+    records.write_text("".join(json.dumps(r) + "\n" for r in done))
+    assert main([*sweep_args(store, out), "--models", *MODELS, MODELS[0]]) == 0  # a name twice is one model
+    rep = json.loads((out / "evaluate.json").read_text())
+    assert rep["queries_failed"] == 1 and rep["models"] == 2 and records.read_text().count("\n") == 12
+    assert main([*sweep_args(store, out), "--retry-failed"]) == 0
+    rep = json.loads((out / "evaluate.json").read_text())
+    assert rep["queries_failed"] == 0 and rep["success"] == fresh and records.read_text().count("\n") == 12
+
+
+def test_a_sweep_on_dask_workers_of_two_threads_gives_the_pools_report(store, static_sweep, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    config = EvaluateConfig(k=2, top=2, dynamic=False, verify=0)
+    # Two threads of one worker process evaluate both models at once: each keeps its own store,
+    # hand and cached scenes.
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
+        rep = run(str(store), tmp_path / "dask", config, models=MODELS, scheduler=cluster.scheduler_address, progress=False)
+    assert rep["success"] == json.loads((static_sweep / "evaluate.json").read_text())["success"]
+    assert rep["runs"][0]["scheduler"] == cluster.scheduler_address and rep["runs"][0]["workers"] is None
 
 
 def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):

@@ -67,3 +67,42 @@ def test_an_unreachable_scheduler_is_a_clear_error():
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
         with pytest.raises(CgdbInputError, match="cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
             parallel.executor(1, "tcp://127.0.0.1:9")
+
+
+def _pool(crash_first_run: bool):
+    """A stand-in for a local pool's batch runner (``isolate_crashes``' own argument, not a
+    dependency): items run in order; item "X" kills its worker, which fails it and every item
+    after it; with ``crash_first_run`` the first pool run dies at once (memory exhausted by the
+    pool as a whole), through no item's fault."""
+    log = {"done": [], "alone": 0, "pools": 0}
+
+    def run_batch(batch: list, n: int) -> list:
+        if n == 1:
+            log["alone"] += 1
+        else:
+            log["pools"] += 1
+            if crash_first_run and log["pools"] == 1:
+                return list(batch)
+        for k, item in enumerate(batch):
+            if item == "X":
+                return batch[k:]
+            log["done"].append(item)
+        return []
+
+    return run_batch, log
+
+
+def test_a_model_that_kills_its_worker_is_found_and_the_rest_computed_once():
+    run_batch, log = _pool(crash_first_run=False)
+    died: list = []
+    parallel.isolate_crashes(list("abcdXefgh"), run_batch, 2, died.append)
+    assert died == ["X"] and sorted(log["done"]) == list("abcdefgh")
+    assert log["alone"] == 3  # X and the two the pool held with it; the rest back in a pool
+
+
+def test_a_crash_no_model_repeats_alone_does_not_run_the_sweep_one_model_at_a_time():
+    run_batch, log = _pool(crash_first_run=True)
+    died: list = []
+    parallel.isolate_crashes(list("abcdefghij"), run_batch, 2, died.append)
+    assert died == [] and sorted(log["done"]) == list("abcdefghij")
+    assert log["alone"] == 3 and log["pools"] == 2
