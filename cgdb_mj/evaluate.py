@@ -504,24 +504,36 @@ def _records_text(path: Path) -> tuple[str, bool]:
     return "", False
 
 
-def _read_records(path: Path) -> list[dict]:
-    """The whole lines of ``records.jsonl``; a line a kill cut short is dropped (and the file
-    rewritten without it), so it is computed again. An archived ``records.jsonl.gz`` is unpacked
-    in its place, so a sweep of more models extends it."""
+def _read_records(path: Path, retry: Iterable[str] = ()) -> list[dict]:
+    """The records of the models wholly on record in ``records.jsonl``, so that the others are
+    computed again: a line a kill cut short is dropped, and so are the lines of a model with a
+    query missing (a write cut short at a line's end) and of the models in ``retry`` that have a
+    failed query; the file is rewritten without them, so nothing is on record twice. An archived
+    ``records.jsonl.gz`` is unpacked in its place, so a sweep of more models extends it."""
     text, archived = _records_text(path)
     good, bad = _parse_records(text)
-    if bad or archived:
-        _rewrite(path, good)
+    views: dict[str, set] = {}
+    for r in good:
+        views.setdefault(r["model"], set()).add(r["view_set"])
+    retry = set(retry)
+    redo = {n for n, v in views.items() if v != set(range(VIEW_SETS))}
+    redo |= {r["model"] for r in good if r["status"] != "ok" and r["model"] in retry}
+    good = [r for r in good if r["model"] not in redo]
+    if bad or archived or redo:
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
+        os.replace(tmp, path)
     if archived:
         path.with_name(path.name + ".gz").unlink()
     return good
 
 
-def _rewrite(path: Path, records: list[dict]) -> None:
-    """``path`` replaced, atomically, by ``records`` one per line."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
-    os.replace(tmp, path)
+def _append(f, entries: list[dict]) -> None:
+    """``entries`` one JSON line each at the end of the open file ``f``, in one write, flushed and
+    synced: a kill leaves whole entries or a cut last line, which the readers drop."""
+    f.write("".join(json.dumps(e) + "\n" for e in entries))
+    f.flush()
+    os.fsync(f.fileno())
 
 
 def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[list[dict], EvaluateConfig]:
@@ -606,31 +618,16 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
     path = out / "records.jsonl"
-    records = _read_records(path)
-    views = {}
-    for r in records:
-        views.setdefault(r["model"], set()).add(r["view_set"])
-    # A model with a query missing (its write cut short) is evaluated again, as is, when asked,
-    # one with a failed query; their old lines go first, so nothing is on record twice.
-    redo = {n for n, v in views.items() if v != set(range(VIEW_SETS))}
-    if retry_failed:
-        asked = set(names)
-        redo |= {r["model"] for r in records if r["status"] != "ok" and r["model"] in asked}
-    if redo:
-        records = [r for r in records if r["model"] not in redo]
-        _rewrite(path, records)
+    records = _read_records(path, retry=names if retry_failed else ())
     done = {r["model"] for r in records}
     pending = [n for n in names if n not in done]
     workers = workers or max(1, available_cores())
     bar = tqdm(total=len(names), initial=len(names) - len(pending), desc="evaluate", unit="model", disable=not progress)
-    started, t_start, n_before = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), time.perf_counter(), len(records)
     if pending:
+        started, t_start, n_before = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), time.perf_counter(), len(records)
         with open(path, "a") as f:
             def write(name: str, recs: list[dict]) -> None:
-                # One write per model, flushed and synced: a kill leaves whole models or a cut line.
-                f.write("".join(json.dumps(r) + "\n" for r in recs))
-                f.flush()
-                os.fsync(f.fileno())
+                _append(f, recs)  # one write per model: a kill leaves whole models or a cut line
                 records.extend(recs)
                 bar.update(1)
 
@@ -638,16 +635,17 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
                 return [{"model": name, "view_set": v, "status": "error", "reason": reason} for v in range(VIEW_SETS)]
 
             def run_batch(batch: list[str], n: int) -> list[str]:
-                broken = run_tasks([(name, evaluate_model, (str(store), name, config, objects)) for name in batch], n,
+                broken = run_tasks([(name, evaluate_model, (store, name, config, objects)) for name in batch], n,
                                    scheduler, write, lambda name, exc: write(name, failed(name, f"{type(exc).__name__}: {exc}")))
                 return [name for name in batch if name in broken]
 
             isolate_crashes(pending, run_batch, workers, lambda name: write(name, failed(
                 name, "its worker died while evaluating it (a crash in native code, or killed)")))
-        _log_run(out / RUNS, {"started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
-                              "models_computed": len(pending), "models_reused": len(names) - len(pending),
-                              "workers": None if scheduler else workers, "scheduler": scheduler,
-                              "reference_mj_collision_us": _median_reference(records[n_before:])})
+        with open(out / RUNS, "a") as f:
+            _append(f, [{"started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
+                         "models_computed": len(pending), "models_reused": len(names) - len(pending),
+                         "workers": None if scheduler else workers, "scheduler": scheduler,
+                         "reference_mj_collision_us": _median_reference(records[n_before:])}])
     bar.close()
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
@@ -658,13 +656,6 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     (out / "evaluate.json").write_text(json.dumps(rep, indent=1))
     plot(rep, out / "evaluate.png", config.top)
     return rep
-
-
-def _log_run(path: Path, entry: dict) -> None:
-    with open(path, "a") as f:
-        f.write(json.dumps(entry) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _median_reference(records: list[dict]) -> float | None:
