@@ -187,10 +187,10 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             try:
                 records.append({**rec, **_query(db, hand, obj, heavy, config, exclude, cap, directions[members], seed,
                                                 renderer, reference)})
-            except CgdbInputError as exc:
-                records.append({**rec, "status": "error", "reason": str(exc)})
             except Exception as exc:  # noqa: BLE001 - one query's failure is its record, never its model's end
-                records.append({**rec, "status": "error", "reason": f"{type(exc).__name__}: {exc}"})
+                # Bad input names its problem itself; anything else is named by its type too.
+                reason = str(exc) if isinstance(exc, CgdbInputError) else f"{type(exc).__name__}: {exc}"
+                records.append({**rec, "status": "error", "reason": reason})
     return records
 
 

@@ -347,11 +347,11 @@ def plan_from_scan(
             # A degenerate store model (too few surface points to see) is skipped like one that
             # does not fit: the next-nearest may stand in, and the query goes on.
             skipped.append((name, 1.0, f"cannot be aligned: {exc}"))
+            continue
         else:
             scales[name] = bracketing_scales(relative[name], db.scales)
-        seconds["scale"] += time.perf_counter() - t
-        if name not in scales:
-            continue
+        finally:
+            seconds["scale"] += time.perf_counter() - t
 
         t = time.perf_counter()
         for s in scales[name]:
