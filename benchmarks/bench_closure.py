@@ -2,9 +2,10 @@
 
 200 random approach poses: a random approach direction towards the centre of mass, a random roll
 and spread, fingers open; the palm first approaches to contact (GraspIt!'s approachToContact, not
-timed in the throughput), then `static_grasp` closes and evaluates. Run:
+timed in the throughput), then `static_grasp` closes and evaluates; each hand in turn, in one run
+with one same-run reference. Run:
 
-    python benchmarks/bench_closure.py [--n 200] [--object 025_mug] [--seed 0] [--json FILE]
+    python benchmarks/bench_closure.py [--n 200] [--object 025_mug] [--seed 0] [--hand barrett panda] [--json FILE]
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import time
 
 import numpy as np
 
-from cgdb_mj import BarrettHand, ObjectModel, static_grasp
+from cgdb_mj import ObjectModel, hands, static_grasp
 from cgdb_mj.collections import ycb
 from cgdb_mj.grasping import collision_seconds, sample_pregrasps
 
@@ -27,13 +28,25 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--object", default="025_mug")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hand", nargs="+", default=["barrett"], choices=hands.names(), help="hands, in turn")
     ap.add_argument("--json", default=None, help="write the figures here")
     args = ap.parse_args()
 
-    hand = BarrettHand()
     t = time.perf_counter()
     obj = ObjectModel.from_mesh(ycb()[args.object].load_mesh(), args.object)
     print(f"object {args.object}: {obj.n_parts} convex parts, load {time.perf_counter() - t:.2f} s (coacd cached after the first run)")
+    reference = collision_seconds(hands.load("barrett"))
+    out = {"object": args.object, "n": args.n, "seed": args.seed, "mj_collision_us": reference * 1e6, "hands": {}}
+    for name in args.hand:
+        print(f"--- {name}")
+        out["hands"][name] = bench(hands.load(name), obj, args, reference)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+def bench(hand, obj, args, reference: float) -> dict:
+    """Throughput and time shares of ``hand``'s static grasps on ``obj``."""
     poses = sample_pregrasps(hand, obj, args.n, args.seed)
     static_grasp(hand, obj, *poses[0])  # builds the scene once, outside the timing
 
@@ -42,9 +55,8 @@ def main() -> None:
     dt = time.perf_counter() - t
     closure = np.mean([r.form_closure for r in results])
     contacts = np.mean([r.n_contacts for r in results])
-    reference = collision_seconds(hand)
     print(f"static grasps: {len(results)} in {dt:.3f} s = {len(results) / dt:.0f} grasps/s on one core "
-          f"(same-run reference: mj_collision {reference * 1e6:.1f} µs on the reference box)")
+          f"(same-run reference: mj_collision {reference * 1e6:.1f} µs, Barrett on the reference box)")
     print(f"form closure {closure:.0%}, mean contacts {contacts:.1f}, mean ε of closures "
           f"{np.mean([r.epsilon for r in results if r.form_closure] or [0]):.4f}")
 
@@ -70,13 +82,9 @@ def main() -> None:
     for k, v in share.items():
         print(f"  {k:36s} {v / total:6.1%}")
     print(f"  {'Python and numpy (the rest)':36s} {1 - sum(share.values()) / total:6.1%}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"object": args.object, "n": len(results), "seed": args.seed, "seconds": dt,
-                       "grasps_per_second": len(results) / dt,
-                       "mj_collision_us": reference * 1e6, "form_closure": float(closure),
-                       "mean_contacts": float(contacts), "time_shares": {k: v / total for k, v in share.items()}},
-                      f, indent=1)
+    return {"seconds": dt, "grasps_per_second": len(results) / dt, "form_closure": float(closure),
+            "mean_contacts": float(contacts), "time_shares": {k: v / total for k, v in share.items()}}
+
 
 if __name__ == "__main__":
     main()

@@ -7,7 +7,10 @@ holding all 6 directions, static closure x dynamic outcome, median / 95th-percen
 object displacement, analyses per second on one core, beside a same-run reference (one mj_step and
 one mj_collision on the settled scenes), since machines differ.
 
-    python benchmarks/bench_dynamics.py [--n 300] [--seed 0] [--store assets/cgdb_models/ycb.zarr] [--out FILE]
+    python benchmarks/bench_dynamics.py [--n 300] [--seed 0] [--store assets/cgdb_models/ycb.zarr] [--hand barrett panda] [--out FILE]
+
+Several ``--hand`` run one after the other on their own stored grasps, in one run, beside one
+same-run reference (`grasping.collision_seconds`, the Barrett's scene of a box).
 
 ``--study`` instead compares physics options on a smaller sample (creep of a settled grasp with no
 load over 1 s, penetration, speed): the measurements behind the choices in cgdb_mj.dynamics.
@@ -28,9 +31,9 @@ from dataclasses import asdict, replace
 import mujoco
 import numpy as np
 
-from cgdb_mj import BarrettHand, Database
+from cgdb_mj import Database, hands
 from cgdb_mj.dynamics import _STATE, DynamicsConfig, disturbance_test, dynamic_grasp, dynamic_scene
-from cgdb_mj.grasping import static_scene
+from cgdb_mj.grasping import collision_seconds, static_scene
 from cgdb_mj.hands.barrett import PROXIMAL_OFFSET, distal_angle
 from cgdb_mj.masses import dynamic_object
 from cgdb_mj.scene import PhysicsOptions
@@ -38,11 +41,11 @@ from cgdb_mj.scene import PhysicsOptions
 DEFAULT_STORE = "assets/cgdb_models/ycb.zarr"
 
 
-def sample_grasps(db: Database, n: int, seed: int, per_object: int = 5) -> list[tuple[str, float, int]]:
-    """``n`` stored grasps (model, scale, row): ``per_object`` random grasps from each of
+def sample_grasps(db: Database, n: int, seed: int, per_object: int = 5, hand: str = "barrett") -> list[tuple[str, float, int]]:
+    """``n`` stored grasps of ``hand`` (model, scale, row): ``per_object`` random grasps from each of
     ``n / per_object`` random (model, scale) pairs, seeded; as the build does, the grasps of one
     object share its scenes (their build is timed apart)."""
-    counts = db.grasp_counts()
+    counts = db.grasp_counts(hand)
     pairs = [(i, j) for i in range(len(db)) for j in range(len(db.scales)) if counts[i, j] >= per_object]
     rng = np.random.default_rng(seed)
     chosen = rng.choice(len(pairs), size=min(len(pairs), math.ceil(n / per_object)), replace=False)
@@ -77,7 +80,7 @@ def run_protocol(hand, db, picks, protocol, config, objects) -> dict:
     t_close = t_dist = 0.0
     for (name, scale, k) in picks:
         obj = objects[(name, scale)]
-        g = db.grasps(name, scale)
+        g = db.grasps(name, scale, hand=hand.name)
         t = time.perf_counter()
         r = dynamic_grasp(hand, obj, g["T_object_palm"][k], g["pregrasp_dofs"][k], protocol=protocol, config=config)
         t_close += time.perf_counter() - t
@@ -94,7 +97,7 @@ def run_protocol(hand, db, picks, protocol, config, objects) -> dict:
     steps = sum(r.steps for r in results)
     # How far a coupled finger's distal joint is from proximal/3 + offset once settled, under load.
     lag = [abs(q[j + 1] - distal_angle(q[j] - PROXIMAL_OFFSET)) for r in results if r.valid
-           for q in [r.joint_angles] for f, j in enumerate((1, 4, 6)) if not r.breakaway[f]]
+           for q in [r.joint_angles] for f, j in enumerate((1, 4, 6)) if not r.breakaway[f]] if hand.name == "barrett" else [0.0]
     ref = reference_costs(hand, [objects[(p[0], p[1])] for p in picks][:60], results[:60], config)
     # The disturbance test's early exit against stepping every direction's whole second.
     full = replace(config, disturbance_early_exit=False)
@@ -165,7 +168,7 @@ def study(hand, db, picks, objects) -> dict:
         results = []
         for (name, scale, k) in picks:
             obj = objects[(name, scale)]
-            g = db.grasps(name, scale)
+            g = db.grasps(name, scale, hand=hand.name)
             r = dynamic_grasp(hand, obj, g["T_object_palm"][k], g["pregrasp_dofs"][k], protocol="squeeze", config=config)
             steps += r.steps
             results.append((obj, r))
@@ -189,13 +192,34 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=None, help="grasps in the sample (default 300; 40 with --study)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--store", default=DEFAULT_STORE)
-    ap.add_argument("--study", action="store_true", help="compare physics options instead")
+    ap.add_argument("--hand", nargs="+", default=["barrett"], choices=hands.names(), help="hands, one after the other")
+    ap.add_argument("--study", action="store_true", help="compare physics options instead (the first hand)")
     ap.add_argument("--out", default=None, help="write the figures as JSON to this file (default: nothing written)")
     args = ap.parse_args()
     n = args.n or (40 if args.study else 300)
-    hand = BarrettHand()
     db = Database(args.store)
-    picks = sample_grasps(db, n, args.seed)
+    reference = collision_seconds(hands.load("barrett"))
+    report = {"command": "python benchmarks/bench_dynamics.py " + " ".join(
+        f"--{k} {v}" if not isinstance(v, bool) else f"--{k}" for k, v in
+        (("n", n), ("seed", args.seed), ("store", args.store), ("hand", " ".join(args.hand)), ("study", args.study))
+        if v is not False),
+        "machine": platform.processor() or platform.machine(), "mujoco": mujoco.__version__,
+        "config": json.loads(json.dumps(asdict(DynamicsConfig()), default=str)),
+        "mj_collision_reference_us": reference * 1e6, "hands": {}}
+    print(f"same-run reference: mj_collision {reference * 1e6:.1f} us (Barrett, reference box)")
+    for name in args.hand:
+        hand = hands.load(name)
+        report["hands"][name] = bench_hand(hand, db, n, args)
+        if args.study:
+            break
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(report, f, indent=1)
+
+
+def bench_hand(hand, db: Database, n: int, args) -> dict:
+    """The figures of one hand's stored grasps (module docstring), printed and returned."""
+    picks = sample_grasps(db, n, args.seed, hand=hand.name)
     objects = {(p[0], p[1]): dynamic_object(db, p[0], p[1]) for p in picks}
     # Each object's scenes are built once, as in the build step, and timed apart.
     t = time.perf_counter()
@@ -203,38 +227,32 @@ def main() -> None:
         dynamic_scene(hand, obj, DynamicsConfig().physics)
         static_scene(hand, obj)
     scene_build = (time.perf_counter() - t) / len(objects)
-    report = {"command": "python benchmarks/bench_dynamics.py " + " ".join(
-        f"--{k} {v}" if not isinstance(v, bool) else f"--{k}" for k, v in
-        (("n", n), ("seed", args.seed), ("store", args.store), ("study", args.study)) if v is not False),
-        "machine": platform.processor() or platform.machine(), "mujoco": mujoco.__version__,
-        "config": json.loads(json.dumps(asdict(DynamicsConfig()), default=str)),
-        "objects": len(objects), "scene_build_s_per_object": scene_build}
-    print(f"{len(picks)} grasps of {len(objects)} (model, scale) pairs; scenes built in {scene_build:.3f} s per object")
+    report = {"objects": len(objects), "scene_build_s_per_object": scene_build}
+    print(f"--- {hand.name}: {len(picks)} grasps of {len(objects)} (model, scale) pairs; scenes built in "
+          f"{scene_build:.3f} s per object")
     if args.study:
         report["study"] = study(hand, db, picks, objects)
-    else:
-        for protocol in ("squeeze", "paper"):
-            rep = run_protocol(hand, db, picks, protocol, DynamicsConfig(), objects)
-            report[protocol] = rep
-            print(f"{protocol}: {rep['n']} grasps, held {rep['held']:.1%}, all 6 directions {rep['all_6_directions']:.1%}"
-                  f" {rep['directions_held_histogram']}")
-            for row, cells in rep["outcome_table"].items():
-                print(f"  {row}: {cells}")
-            print(f"  coupling lag (coupled fingers, settled) deg median {rep['coupling_lag_deg']['median']:.3f} max"
-                  f" {rep['coupling_lag_deg']['max']:.3f}; settle time median {rep['settle_time_s_median']:.2f} s;"
-                  f" fingers overlapping > 1 mm at the start in {rep['start_self_penetration_over_1mm']:.1%}")
-            print(f"  disturbance early exit agrees with the full second on {rep['early_exit_agrees_with_full_second']} held grasps")
-            print(f"  penetration mm median {rep['penetration_mm']['median']:.2f} p95 {rep['penetration_mm']['p95']:.2f}"
-                  f" max {rep['penetration_mm']['max']:.2f}; displacement mm median {rep['displacement_mm']['median']:.2f}"
-                  f" p95 {rep['displacement_mm']['p95']:.2f}; rotation deg median {rep['rotation_deg']['median']:.2f}"
-                  f" p95 {rep['rotation_deg']['p95']:.2f}")
-            print(f"  {rep['analyses_per_s']:.1f} analyses/s (close + settle), {rep['analyses_with_disturbance_per_s']:.1f}/s"
-                  f" with the 6-direction test, one core; {rep['steps_per_s_in_analysis']:.0f} steps/s in the analysis vs"
-                  f" reference mj_step {rep['reference']['mj_step_s'] * 1e6:.0f} us ({rep['reference_steps_per_s']:.0f}/s),"
-                  f" mj_collision {rep['reference']['mj_collision_s'] * 1e6:.0f} us")
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(report, f, indent=1)
+        return report
+    for protocol in ("squeeze", "paper"):
+        rep = run_protocol(hand, db, picks, protocol, DynamicsConfig(), objects)
+        report[protocol] = rep
+        print(f"{protocol}: {rep['n']} grasps, held {rep['held']:.1%}, all 6 directions {rep['all_6_directions']:.1%}"
+              f" {rep['directions_held_histogram']}")
+        for row, cells in rep["outcome_table"].items():
+            print(f"  {row}: {cells}")
+        print(f"  coupling lag (coupled fingers, settled) deg median {rep['coupling_lag_deg']['median']:.3f} max"
+              f" {rep['coupling_lag_deg']['max']:.3f}; settle time median {rep['settle_time_s_median']:.2f} s;"
+              f" fingers overlapping > 1 mm at the start in {rep['start_self_penetration_over_1mm']:.1%}")
+        print(f"  disturbance early exit agrees with the full second on {rep['early_exit_agrees_with_full_second']} held grasps")
+        print(f"  penetration mm median {rep['penetration_mm']['median']:.2f} p95 {rep['penetration_mm']['p95']:.2f}"
+              f" max {rep['penetration_mm']['max']:.2f}; displacement mm median {rep['displacement_mm']['median']:.2f}"
+              f" p95 {rep['displacement_mm']['p95']:.2f}; rotation deg median {rep['rotation_deg']['median']:.2f}"
+              f" p95 {rep['rotation_deg']['p95']:.2f}")
+        print(f"  {rep['analyses_per_s']:.1f} analyses/s (close + settle), {rep['analyses_with_disturbance_per_s']:.1f}/s"
+              f" with the 6-direction test, one core; {rep['steps_per_s_in_analysis']:.0f} steps/s in the analysis vs"
+              f" reference mj_step {rep['reference']['mj_step_s'] * 1e6:.0f} us ({rep['reference_steps_per_s']:.0f}/s),"
+              f" mj_collision {rep['reference']['mj_collision_s'] * 1e6:.0f} us")
+    return report
 
 
 if __name__ == "__main__":

@@ -14,6 +14,11 @@ _EXPORTS = {
     "CgdbInputError": "cgdb_mj.errors",
     # the hand, objects, scenes, static analysis and quality
     "BarrettHand": "cgdb_mj.hands.barrett",
+    "Hand": "cgdb_mj.hands.base",
+    "MjcfHand": "cgdb_mj.hands.mjcf",
+    "HandDescription": "cgdb_mj.hands.mjcf",
+    "DofSpec": "cgdb_mj.hands.mjcf",
+    "MotorSpec": "cgdb_mj.hands.mjcf",
     "ObjectModel": "cgdb_mj.objects",
     "CoacdParams": "cgdb_mj.objects",
     "GraspScene": "cgdb_mj.scene",

@@ -38,11 +38,13 @@ from tqdm import tqdm
 from cgdb_mj.cache import save_npz_atomic
 from cgdb_mj.collections import Collection, ModelSpec, parse_source
 from cgdb_mj.database import (
+    DEFAULT_HAND,
     FORMAT,
-    GRASP_ARRAYS,
     OLD_FORMATS,
     BuildConfig,
     Database,
+    grasp_arrays,
+    hand_step,
     write_bags,
     write_codebook,
     write_dynamics,
@@ -154,13 +156,13 @@ def view_features(store: str, name: str, config: BuildConfig) -> dict:
             "face_offsets": np.asarray(face_offsets)}
 
 
-def plan_model(store: str, name: str, scale: float, config: BuildConfig) -> dict:
-    """The planner's grasps for one model at one scale (runs in a worker)."""
-    from cgdb_mj.hands.barrett import BarrettHand
+def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND) -> dict:
+    """The planner's grasps of ``hand`` for one model at one scale (runs in a worker)."""
+    from cgdb_mj.hands import load as load_hand
     from cgdb_mj.planner import plan_grasps
 
     t = time.perf_counter()
-    planned = plan_grasps(BarrettHand(), Database(store).object_model(name, scale), config.planner)
+    planned = plan_grasps(load_hand(hand), Database(store).object_model(name, scale), config.planner)
     record = {"name": name, "status": "ok", "seconds": {"plan": time.perf_counter() - t},
               "reason": planned.reason, "candidates": planned.candidates,
               "grasps_tried": planned.grasps_tried, "closures": planned.closures}
@@ -169,12 +171,12 @@ def plan_model(store: str, name: str, scale: float, config: BuildConfig) -> dict
     return record
 
 
-def dynamics_model(store: str, name: str, scale: float, config: BuildConfig) -> dict:
+def dynamics_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND) -> dict:
     """The dynamic analysis (both protocols, with the disturbance test) of one model's stored
-    grasps at one scale (runs in a worker), with the object's mass from cgdb_mj.masses and the
-    planner's μ, so that the dynamic and the stored static analysis share one friction."""
+    grasps of ``hand`` at one scale (runs in a worker), with the object's mass from cgdb_mj.masses
+    and the planner's μ, so that the dynamic and the stored static analysis share one friction."""
     from cgdb_mj.dynamics import dynamic_grasp
-    from cgdb_mj.hands.barrett import BarrettHand
+    from cgdb_mj.hands import load as load_hand
     from cgdb_mj.masses import dynamic_mass, with_mass
 
     t = time.perf_counter()
@@ -182,8 +184,8 @@ def dynamics_model(store: str, name: str, scale: float, config: BuildConfig) -> 
     obj = db.object_model(name, scale)
     mass, source = dynamic_mass(name, scale, obj.mass)
     obj = with_mass(obj, mass)
-    hand = BarrettHand()
-    g = db.grasps(name, scale)
+    g = db.grasps(name, scale, hand=hand)
+    hand = load_hand(hand)
     record: dict = {"name": name, "status": "ok", "seconds": {}, "mass": mass, "mass_source": source}
     for protocol in ("paper", "squeeze"):
         rs = [dynamic_grasp(hand, obj, T, d, protocol=protocol, mu=config.planner.mu, disturb=True)
@@ -462,10 +464,13 @@ def build(
     progress: bool = True,
     model_timeout: float | None = DEFAULT_MODEL_TIMEOUT,
     command: Sequence[str] | None = None,
+    hand: str = DEFAULT_HAND,
 ) -> Path:
     """Build (or finish building) the store ``out`` from ``collection``: the given steps, each
     after the ones it needs (views need objects, the codebook needs views, grasps need objects,
-    dynamics need grasps).
+    dynamics need grasps). The grasps and dynamics steps are ``hand``'s (a `cgdb_mj.hands` name):
+    another hand's grasps are added to a store beside the Barrett's (`database.hand_step`), the
+    rest of the store untouched.
 
     ``model_timeout``: seconds one model may take in one step on a local pool (None: no limit);
     past it, its worker is killed and the model rejected with that reason. Each step records in
@@ -474,6 +479,10 @@ def build(
     if unknown:
         raise CgdbInputError(f"unknown build steps {sorted(unknown)}: choose from {', '.join(STEPS + OPTIONAL_STEPS)}")
     wanted = set(steps) | ({"views"} if "codebook" in steps else set()) | ({"grasps"} if "dynamics" in steps else set())
+    from cgdb_mj.hands import load as load_hand
+
+    n_dofs = load_hand(hand).n_dofs  # an unknown hand is an error before anything is written
+    grasps_step, dynamics_step = hand_step("grasps", hand), hand_step("dynamics", hand)
     path = Path(out)
     if len(collection) == 0:
         raise CgdbInputError(f"collection {collection.name!r} is empty: nothing to build")
@@ -534,38 +543,38 @@ def build(
         _build_codebook(root, Database(path), config)
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
 
-    if "grasps" in wanted and not done("grasps"):
-        items = [(f"{n}@{s}", (str(path), n, s, config)) for n in names for s in config.scales]
-        records = run_step(path, "grasps", items, plan_model, unit="model-scale", **run)
-        records = [r if r["status"] == "ok" else _no_grasps(r) for r in records]
-        write_grasps(root, records, len(names), len(config.scales))
+    if "grasps" in wanted and not done(grasps_step):
+        items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
+        records = run_step(path, grasps_step, items, plan_model, unit="model-scale", **run)
+        records = [r if r["status"] == "ok" else _no_grasps(r, n_dofs) for r in records]
+        write_grasps(root, records, len(names), len(config.scales), hand=hand, n_dofs=n_dofs)
         counts = np.array([len(r["epsilon"]) for r in records])
-        finish("grasps", {"model_scales": len(records), "grasps": int(counts.sum()),
-                          "share_with_5": float(np.mean(counts >= config.planner.min_wanted))})
+        finish(grasps_step, {"model_scales": len(records), "grasps": int(counts.sum()),
+                             "share_with_5": float(np.mean(counts >= config.planner.min_wanted))})
 
-    if "dynamics" in wanted and not done("dynamics"):
+    if "dynamics" in wanted and not done(dynamics_step):
         from dataclasses import asdict
 
         from cgdb_mj.dynamics import DynamicsConfig
 
         db = Database(path)
-        counts = db.grasp_counts()
-        items = [(f"{n}@{s}", (str(path), n, s, config)) for n in names for s in config.scales]
-        records = run_step(path, "dynamics", items, dynamics_model, **run)
+        counts = db.grasp_counts(hand)
+        items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
+        records = run_step(path, dynamics_step, items, dynamics_model, **run)
         failed = [r["name"] for r in records if r["status"] != "ok"]
         if failed:
             raise CgdbInputError(f"the dynamics step failed on {len(failed)} model scales ({', '.join(failed[:3])}): "
                                  "see the build log; run the build again after fixing the cause")
         sources = [records[i * len(config.scales)]["mass_source"] for i in range(len(names))]
         resolved = json.loads(json.dumps(asdict(DynamicsConfig()), default=str))
-        write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu)
+        write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu, hand=hand)
         share = {}
         for protocol in ("paper", "squeeze"):
             held = np.concatenate([r[f"{protocol}_held"] for r in records])
             dirs = np.concatenate([r[f"{protocol}_directions"] for r in records])
             share[protocol] = {"held": float(held.mean()), "all_6_directions": float(np.mean(dirs == 6))}
-        finish("dynamics", {"grasps": int(counts.sum()), "published_masses": sources.count("ycb_published"),
-                            **share})
+        finish(dynamics_step, {"grasps": int(counts.sum()), "published_masses": sources.count("ycb_published"),
+                               **share})
     return path
 
 
@@ -611,9 +620,9 @@ def _no_views(record: dict) -> dict:
             "face_descriptors": empty, "face_offsets": np.zeros(7, np.int64)}
 
 
-def _no_grasps(record: dict) -> dict:
+def _no_grasps(record: dict, n_dofs: int = 4) -> dict:
     """A failed planning task as an empty result that keeps its reason."""
-    empty = {k: np.zeros((0,) + shape) for k, shape in GRASP_ARRAYS.items()}
+    empty = {k: np.zeros((0,) + shape) for k, shape in grasp_arrays(n_dofs).items()}
     return {**record, **empty, "candidates": 0, "grasps_tried": 0, "closures": 0}
 
 
@@ -647,6 +656,9 @@ def main(argv: Iterable[str] | None = None) -> int:
     ap.add_argument("--model-timeout", type=float, default=DEFAULT_MODEL_TIMEOUT, metavar="SECONDS",
                     help="wall-clock limit per model and step on a local pool; a model past it is rejected "
                          "(0: no limit)")
+    ap.add_argument("--hand", default=DEFAULT_HAND,
+                    help="the hand of the grasps and dynamics steps (cgdb_mj.hands.names()); another hand's grasps are "
+                         "added to a finished store beside the Barrett's with --steps grasps,dynamics")
     ap.add_argument("--quiet", action="store_true", help="no progress bar and no INFO lines (warnings still shown)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
 
@@ -667,7 +679,8 @@ def main(argv: Iterable[str] | None = None) -> int:
                              planner=PlannerConfig(max_candidates=args.planner_candidates))
         path = build(coll, args.out, config, steps=[x for x in args.steps.split(",") if x],
                      workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
-                     model_timeout=args.model_timeout or None, command=["python -m cgdb_mj.build", *raw])
+                     model_timeout=args.model_timeout or None, command=["python -m cgdb_mj.build", *raw],
+                     hand=args.hand)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

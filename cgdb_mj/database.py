@@ -34,6 +34,13 @@ dynamics/        (optional step, `--steps dynamics`) the dynamic analysis of eve
 Stores without ``dynamics/`` (every store built before the step existed) read as before:
 ``Database.has("dynamics")`` is False and ``dynamic_results`` says how to add it.
 
+Grasps are kept per hand. The Barrett's (the paper's hand) are ``grasps/`` and ``dynamics/`` above,
+steps "grasps" and "dynamics"; another hand H's are ``hands/H/grasps/`` and ``hands/H/dynamics/``
+with the same arrays (``pregrasp_dofs`` and ``dofs`` (G, n_dofs) of H, the group's attrs
+``n_dofs``), steps "grasps:H" and "dynamics:H" (`hand_step`). A store written before hands were a
+parameter reads as Barrett-only; adding a hand's grasps (``build --hand H --steps grasps,dynamics``)
+leaves every other array as it was.
+
 Models are in the order of their collection (rejected ones left out), so a store does not depend
 on the order in which parallel workers finished.
 """
@@ -238,13 +245,34 @@ def write_bags(root: zarr.Group, packed: np.ndarray, directions: np.ndarray) -> 
 
 GRASP_ARRAYS = {"T_object_palm": (4, 4), "pregrasp_dofs": (4,), "dofs": (4,), "standoff": (),
                 "epsilon": (), "volume": (), "n_contacts": ()}
+DEFAULT_HAND = "barrett"
 
 
-def write_grasps(root: zarr.Group, records: list[dict], n_models: int, n_scales: int) -> None:
-    """Write the grasps step: per (model, scale), row ``model * n_scales + scale`` of the CSR
-    offsets, the planned grasps best ε first, with the planner's counts and reason."""
-    g = root.require_group("grasps")
-    for key, shape in GRASP_ARRAYS.items():
+def grasp_arrays(n_dofs: int = 4) -> dict[str, tuple[int, ...]]:
+    """The grasps step's arrays and their per-grasp shapes for a hand of ``n_dofs`` DOFs."""
+    return {**GRASP_ARRAYS, "pregrasp_dofs": (n_dofs,), "dofs": (n_dofs,)}
+
+
+def hand_step(step: str, hand: str = DEFAULT_HAND) -> str:
+    """The store's name of ``step`` ("grasps" or "dynamics") for ``hand``: the Barrett's are the
+    plain names (stores written before hands were a parameter), another hand's "step:hand"."""
+    return step if hand == DEFAULT_HAND else f"{step}:{hand}"
+
+
+def hand_group(step: str, hand: str = DEFAULT_HAND) -> str:
+    """The group (path in the store) of ``hand``'s ``step``: ``grasps`` or ``hands/H/grasps``."""
+    return step if hand == DEFAULT_HAND else f"hands/{hand}/{step}"
+
+
+def write_grasps(root: zarr.Group, records: list[dict], n_models: int, n_scales: int, *,
+                 hand: str = DEFAULT_HAND, n_dofs: int = 4) -> None:
+    """Write the grasps step of ``hand`` (with ``n_dofs`` DOFs): per (model, scale), row
+    ``model * n_scales + scale`` of the CSR offsets, the planned grasps best ε first, with the
+    planner's counts and reason."""
+    g = root.require_group(hand_group("grasps", hand))
+    if hand != DEFAULT_HAND:
+        g.attrs["n_dofs"] = int(n_dofs)
+    for key, shape in grasp_arrays(n_dofs).items():
         parts = [np.asarray(r[key]).reshape((-1,) + shape) for r in records]
         write_array(g, key, np.concatenate(parts) if parts else np.zeros((0,) + shape))
     offsets = np.zeros(len(records) + 1, np.int64)
@@ -261,10 +289,10 @@ DYNAMIC_ARRAYS = {"held": bool, "directions": np.int8, "reason": object, "epsilo
 
 
 def write_dynamics(root: zarr.Group, records: list[dict], n_models: int, n_scales: int, mass_source: list[str],
-                   config: dict, mu: float) -> None:
-    """Write the dynamics step: per (model, scale) record, in grasps/ row order, each grasp's
-    dynamic result under both protocols, the masses used and their source."""
-    g = root.require_group("dynamics")
+                   config: dict, mu: float, *, hand: str = DEFAULT_HAND) -> None:
+    """Write the dynamics step of ``hand``: per (model, scale) record, in its grasps' row order,
+    each grasp's dynamic result under both protocols, the masses used and their source."""
+    g = root.require_group(hand_group("dynamics", hand))
     for protocol in DYNAMIC_PROTOCOLS:
         for key, dtype in DYNAMIC_ARRAYS.items():
             name = f"{protocol}_{key}"
@@ -315,6 +343,13 @@ class Database:
 
     def __len__(self) -> int:
         return len(self.names)
+
+    @property
+    def hands(self) -> tuple[str, ...]:
+        """The hands whose grasps the store holds (`cgdb_mj.hands` names), the Barrett first."""
+        steps = self.steps
+        others = sorted(k.split(":", 1)[1] for k, v in steps.items() if k.startswith("grasps:") and v.get("complete"))
+        return ((DEFAULT_HAND,) if self.has("grasps") else ()) + tuple(others)
 
     @property
     def steps(self) -> dict:
@@ -482,27 +517,43 @@ class Database:
             self._memo[key] = a
         return self._memo[key]
 
-    def grasps(self, model: str | int, scale: float = 1.0) -> dict[str, np.ndarray | str]:
-        """The planned grasps of a model at a scale, best ε first: arrays ``T_object_palm`` (n, 4, 4)
-        pre-grasp palm poses in the object frame, ``pregrasp_dofs`` and ``dofs`` (n, 4), ``standoff``,
-        ``epsilon``, ``volume``, ``n_contacts`` (n,), and the planner's ``reason`` ("" when it
-        found at least its minimum)."""
-        self._need("grasps")
+    def _need_hand(self, step: str, hand: str) -> str:
+        """The group of ``hand``'s ``step``, or CgdbInputError saying how to add it."""
+        if not isinstance(hand, str):
+            raise CgdbInputError(f"hand={hand!r}: give a hand's name (cgdb_mj.hands.names())")
+        if hand != DEFAULT_HAND and not self.has(hand_step("grasps", hand)):
+            raise CgdbInputError(f"{self.path} holds no grasps for the hand {hand!r} (it has {', '.join(self.hands)}): "
+                                 f"add them with `python -m cgdb_mj.build --hand {hand} --steps grasps,dynamics`")
+        if hand != DEFAULT_HAND and not self.has(hand_step(step, hand)):
+            raise CgdbInputError(f"{self.path} has no {step} for the hand {hand!r}: add them with "
+                                 f"`python -m cgdb_mj.build --hand {hand} --steps {step}`")
+        if hand == DEFAULT_HAND:
+            self._need(step)
+        return hand_group(step, hand)
+
+    def grasps(self, model: str | int, scale: float = 1.0, hand: str = DEFAULT_HAND) -> dict[str, np.ndarray | str]:
+        """The planned grasps of ``hand`` (a `cgdb_mj.hands` name; the Barrett's by default) on a
+        model at a scale, best ε first: arrays ``T_object_palm`` (n, 4, 4) pre-grasp palm poses in
+        the object frame, ``pregrasp_dofs`` and ``dofs`` (n, n_dofs), ``standoff``, ``epsilon``,
+        ``volume``, ``n_contacts`` (n,), and the planner's ``reason`` ("" when it found at least
+        its minimum)."""
+        group = self._need_hand("grasps", hand)
         row = self.index(model) * len(self.scales) + self.scale_index(scale)
-        g = self.root["grasps"]
-        a, b = self._offsets("grasps/offsets", "grasps/epsilon")[row : row + 2]
+        g = self.root[group]
+        a, b = self._offsets(f"{group}/offsets", f"{group}/epsilon")[row : row + 2]
         out: dict[str, np.ndarray | str] = {k: g[k][a:b] for k in GRASP_ARRAYS}
         out["reason"] = str(g["reason"][row])
         return out
 
-    def dynamic_results(self, model: str | int, scale: float = 1.0) -> dict[str, np.ndarray]:
-        """The dynamic analysis of a model's stored grasps at a scale, rows as in ``grasps``: for
-        each protocol P ("paper", "squeeze") ``P_held``, ``P_directions`` (0-6 disturbance
-        directions held), ``P_reason``, ``P_epsilon``, ``P_displacement`` (m), ``P_penetration`` (m)."""
-        self._need("dynamics")
+    def dynamic_results(self, model: str | int, scale: float = 1.0, hand: str = DEFAULT_HAND) -> dict[str, np.ndarray]:
+        """The dynamic analysis of a model's stored grasps of ``hand`` at a scale, rows as in
+        ``grasps``: for each protocol P ("paper", "squeeze") ``P_held``, ``P_directions`` (0-6
+        disturbance directions held), ``P_reason``, ``P_epsilon``, ``P_displacement`` (m),
+        ``P_penetration`` (m)."""
+        group = self._need_hand("dynamics", hand)
         row = self.index(model) * len(self.scales) + self.scale_index(scale)
-        a, b = self.root["grasps/offsets"][row : row + 2]
-        g = self.root["dynamics"]
+        a, b = self.root[f"{hand_group('grasps', hand)}/offsets"][row : row + 2]
+        g = self.root[group]
         out = {}
         for protocol in DYNAMIC_PROTOCOLS:
             for key in DYNAMIC_ARRAYS:
@@ -517,10 +568,10 @@ class Database:
             return None
         return float(self.root["dynamics/mass"][self.index(model), self.scale_index(scale)])
 
-    def grasp_counts(self) -> np.ndarray:
-        """Number of stored grasps per (model, scale), (N, S) int."""
-        self._need("grasps")
-        return np.diff(self._offsets("grasps/offsets", "grasps/epsilon")).reshape(len(self), len(self.scales))
+    def grasp_counts(self, hand: str = DEFAULT_HAND) -> np.ndarray:
+        """Number of stored grasps of ``hand`` per (model, scale), (N, S) int."""
+        group = self._need_hand("grasps", hand)
+        return np.diff(self._offsets(f"{group}/offsets", f"{group}/epsilon")).reshape(len(self), len(self.scales))
 
     def scalar(self, key: str) -> np.ndarray:
         """A per-model-and-scale table from ``scales/``, (N, S, ...), object frame, SI units:
@@ -540,7 +591,8 @@ class Database:
 
     def summary(self) -> str:
         """The store's path, model count, scales and build steps, as one JSON line."""
-        return json.dumps({"path": str(self.path), "models": len(self), "scales": self.scales, "steps": self.steps})
+        return json.dumps({"path": str(self.path), "models": len(self), "scales": self.scales, "hands": self.hands,
+                           "steps": self.steps})
 
 
 if __name__ == "__main__":

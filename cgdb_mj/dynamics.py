@@ -2,16 +2,14 @@
 
 The palm is held at the pre-grasp pose; the object is free, with its mass, centre of mass and
 inertia; there is no gravity and no table (the paper judges "the intrinsic quality of the grasp").
-Each finger's motor drives its proximal joint and, through the coupling (distal = proximal/3 +
-43.28°), its distal joint, as the BH8-280 does. When the proximal link is stopped by contact
-(pressing on the object and its joint slower than ``stall_speed`` for ``stall_time``, and not before
-``arm_time``, so that a link touching at the pre-grasp does not break away at once) the breakaway
-clutch disengages: the coupling is switched off, the proximal joint is locked where it stopped and
-the finger's distal motor closes the distal joint alone (the real hand's behaviour). The system is
-stepped until it settles (every joint and the object slower than the bounds below for
-``settle_time``) or ``time_limit`` passes. A grasp is *held* when the object settled in contact with
-the hand, no step pressed a link deeper than ``max_penetration`` into it, and the Ferrari-Canny ε of
-the final contacts (``cgdb_mj.quality``, the same μ) is > 0.
+The hand's own motors close it (``Hand.add_dynamics``, driven by ``Hand.controller``): the Barrett's
+velocity servos through its finger coupling, with the breakaway clutch that disengages a finger's
+proximal joint when its link is stopped by contact (``arm_time``, ``stall_speed``, ``stall_time``;
+`cgdb_mj.hands.barrett.BarrettController`); a gripper's force-limited servos on its jaws. The
+system is stepped until it settles (every hand joint and the object slower than the bounds below
+for ``settle_time``) or ``time_limit`` passes. A grasp is *held* when the object settled in contact
+with the hand, no step pressed a link deeper than ``max_penetration`` into it, and the Ferrari-Canny
+ε of the final contacts (``cgdb_mj.quality``, the same μ) is > 0.
 
 Two protocols: ``"paper"`` closes the fingers from the pre-grasp on the free object (they may push
 it: the paper's analysis); ``"squeeze"`` closes them statically on the fixed object
@@ -44,11 +42,10 @@ Physics options (``cgdb_mj.scene.PhysicsOptions``), each set on purpose; measure
   dynamic scene has no margin and only touching pairs exert force; the final contacts for ε are
   those within 1 mm (``TOUCH_DISTANCE``, as in static analysis), from one extra collision query.
 - **timestep 2 ms**: the largest at which the stiff contacts stay stable with 40 g distal links.
-- **Motors**: velocity servos (gain 2 N m s/rad) closing at 2 rad/s (the real hand closes 140° in
-  about a second), torque-limited to 1.5 N m on the proximal joint and 0.75 N m on the distal joint
-  after breakaway (the MJCF's effort, the maker's ~1 N m fingertip range); a stalled finger presses
-  with its limit. Stalls are detected from contact and joint velocity, never from torque (a servo
-  is saturated throughout the free swing).
+- **Motors** are the hand's: the Barrett's velocity servos (gain 2 N m s/rad) close at 2 rad/s
+  (the real hand closes 140° in about a second), torque-limited to 1.5 N m on the proximal joint and
+  0.75 N m on the distal joint after breakaway (`hands.barrett.BarrettMotors`); a stalled finger
+  presses with its limit. Other hands' motors are in their modules (`cgdb_mj.hands`).
 - **Settling**: joints < 0.02 rad/s, the object < 2 mm/s and < 0.02 rad/s, for 50 ms; time limit
   3 s of simulated time (on the benchmark sample, 2 s left 7% more grasps unsettled). The controller runs every ``check_every`` = 5 steps (10 ms); between checks
   MuJoCo steps in C (``mj_step(nstep=...)``).
@@ -64,27 +61,10 @@ import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.grasping import DEFAULT_MU, PENETRATION_TOLERANCE, GraspResult, static_grasp
-from cgdb_mj.hands.barrett import (
-    DISTAL_OFFSET,
-    LINK_NAMES,
-    PROXIMAL_OFFSET,
-    BarrettHand,
-    check_dofs,
-    check_pose,
-    distal_angle,
-    joint_angles,
-)
+from cgdb_mj.hands.base import Hand, check_pose
 from cgdb_mj.objects import ObjectModel
 from cgdb_mj.quality import NO_CLOSURE, epsilon
-from cgdb_mj.scene import (
-    DISTAL_GROUP,
-    FINGERS,
-    HAND_PREFIX,
-    PROXIMAL_GROUP,
-    TOUCH_DISTANCE,
-    GraspScene,
-    PhysicsOptions,
-)
+from cgdb_mj.scene import TOUCH_DISTANCE, GraspScene, PhysicsOptions
 
 PROTOCOLS = ("paper", "squeeze")
 # The 6 disturbance directions, object frame: +x -x +y -y +z -z.
@@ -93,8 +73,6 @@ DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], 
 # Everything a step depends on in mjData (mocap pose, equalities' active flags, controls, warm start):
 # a settled state restored from it steps bit for bit as the original.
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
-
-_PROXIMAL_LINK = np.array([LINK_NAMES.index(f"{f}_proximal") for f in FINGERS])
 
 
 @dataclass(frozen=True)
@@ -153,9 +131,10 @@ class DynamicResult:
 
     ``held``: the object settled in contact with the hand, within the penetration bound, with ε > 0
     on the final contacts. ``reason`` says why not ("" when held): "pregrasp in collision",
-    "ejected", "not settled", "no contacts", "penetration", "no closure". ``dofs`` (4,) final DOFs
-    (a broken-away finger's DOF is its distal joint's, DOF = 3 (distal − 42.46°)), ``joint_angles``
-    (8,), ``breakaway`` (3,) which fingers' clutches disengaged. ``contact_points``/``normals`` (n, 3)
+    "ejected", "not settled", "no contacts", "penetration", "no closure". ``dofs`` (n_dofs,) final
+    DOFs (a broken-away Barrett finger's DOF is its distal joint's, DOF = 3 (distal − 42.46°)),
+    ``joint_angles`` (the hand's ``joint_names``), ``breakaway`` (n_clutches,) which clutches
+    disengaged (the Barrett's three fingers; empty for a hand without). ``contact_points``/``normals`` (n, 3)
     and ``contact_links`` (n,) are in the object's own (moved) frame, normals into the object.
     ``displacement`` (m) and ``rotation`` (rad): how far the object's centre of mass moved and
     turned while closing and settling; ``max_penetration`` (m) the deepest hand-object contact at any
@@ -166,9 +145,9 @@ class DynamicResult:
     hand-object contact at its checks, every 50 ms) are filled by :func:`disturbance_test`
     (None before; zeros for a grasp that was not held; NaN for the directions after the first
     failed one when ``DynamicsConfig.disturbance_all`` is False, which were not run).
-    ``settled_state`` (MuJoCo's mjSTATE_INTEGRATION vector), ``lock_angles`` (4,) (the spread
-    lock's and the three clutch locks' angles) and ``actuator_disable`` (the motors' group bits)
-    are what the disturbance test restores the scene from. ``start_self_penetration`` (m) is how
+    ``settled_state`` (MuJoCo's mjSTATE_INTEGRATION vector), ``lock_angles`` (the hand's locks:
+    the Barrett's spread lock's and three clutch locks' angles) and ``actuator_disable`` (the motors'
+    group bits) are what the disturbance test restores the scene from. ``start_self_penetration`` (m) is how
     deep hand links overlapped each other at the start (static analysis lets fingers pass through
     each other, so a squeeze can start from a closure the real hand cannot reach).
     """
@@ -215,7 +194,7 @@ class DynamicResult:
         return bool(self.held and self.directions_held == len(DIRECTIONS))
 
 
-def dynamic_scene(hand: BarrettHand, obj: ObjectModel, physics: PhysicsOptions) -> GraspScene:
+def dynamic_scene(hand: Hand, obj: ObjectModel, physics: PhysicsOptions) -> GraspScene:
     """The dynamic scene of ``hand`` and ``obj`` with ``physics``, built once and kept with ``obj``."""
     per_obj = obj.__dict__.setdefault("_dynamic_scenes", {})
     key = (id(hand), physics)
@@ -226,32 +205,20 @@ def dynamic_scene(hand: BarrettHand, obj: ObjectModel, physics: PhysicsOptions) 
 
 
 class _DynamicScene(GraspScene):
-    """A GraspScene with the ids the controller needs."""
+    """A GraspScene with the ids the simulation needs and the hand's controller."""
 
-    def __init__(self, hand: BarrettHand, obj: ObjectModel, physics: PhysicsOptions):
+    def __init__(self, hand: Hand, obj: ObjectModel, physics: PhysicsOptions):
         super().__init__(hand, obj, physics=physics)
         m = self.model
-        eq = lambda n: m.equality(HAND_PREFIX + n).id
-        self.coupling_eq = np.array([eq(f"{f}_coupling") for f in FINGERS])
-        self.lock_eq = np.array([eq(f"{f}_lock") for f in FINGERS])
-        self.spread_lock_eq = eq("spread_lock")
-        jnt = lambda n: m.joint(HAND_PREFIX + n)
-        self.hand_dof_adr = np.array([jnt(n).dofadr[0] for n in
-                                      ("f1_spread", "f1_proximal", "f1_distal", "f2_spread", "f2_proximal",
-                                       "f2_distal", "f3_proximal", "f3_distal")])
-        self.proximal_dof = self.hand_dof_adr[[1, 4, 6]]
         obj_joint = m.body(self.object_body).jntadr[0]
         self.obj_qpos = m.jnt_qposadr[obj_joint]
         self.obj_dof = m.jnt_dofadr[obj_joint]
         self.nstate = mujoco.mj_stateSize(m, _STATE)
-        # geom -> finger (0-2) of a proximal-link geom, -1 for any other geom.
-        self.geom_proximal_finger = np.full(m.ngeom, -1)
-        for i, link in enumerate(_PROXIMAL_LINK):
-            self.geom_proximal_finger[self.geom_link == link] = i
+        self.controller = hand.controller(self)
 
 
 def dynamic_grasp(
-    hand: BarrettHand,
+    hand: Hand,
     obj: ObjectModel,
     T_object_palm: np.ndarray,
     pregrasp_dofs: np.ndarray,
@@ -263,8 +230,8 @@ def dynamic_grasp(
     disturb: bool = False,
     closed: GraspResult | None = None,
 ) -> DynamicResult:
-    """Close the hand's motors from the pre-grasp (palm pose (4, 4) in the object frame, DOFs (4,)
-    rad) on the free object and time-step until it settles; with ``disturb``, run
+    """Close the hand's motors from the pre-grasp (palm pose (4, 4) in the object frame, DOFs
+    (n_dofs,)) on the free object and time-step until it settles; with ``disturb``, run
     :func:`disturbance_test` on a held grasp too. ``mu`` overrides ``config.physics.mu`` (one μ for
     the simulation and for ε); ``time_limit`` (s) overrides ``config.time_limit``. ``closed``: the
     `static_grasp` of this very pre-grasp on ``obj``'s geometry, when the caller has it already
@@ -273,15 +240,15 @@ def dynamic_grasp(
         raise CgdbInputError(f"config must be a DynamicsConfig, got {type(config).__name__}")
     if time_limit is not None:
         config = replace(config, time_limit=time_limit)
-    T, d0, physics = _check_inputs(T_object_palm, pregrasp_dofs, protocol, mu, config)
+    T, d0, physics = _check_inputs(hand, T_object_palm, pregrasp_dofs, protocol, mu, config)
     sc = dynamic_scene(hand, obj, physics)
     sc.set_palm_pose(T)
-    sc.set_joint_angles(joint_angles(d0))
+    sc.set_joint_angles(hand.joint_angles(d0))
     sc.data.qpos[sc.obj_qpos: sc.obj_qpos + 7] = [0, 0, 0, 1, 0, 0, 0]
     if sc.link_distances().min() < -PENETRATION_TOLERANCE:
-        return _invalid(protocol, mu, d0, T)
+        return _invalid(hand, protocol, mu, d0, T)
     if protocol == "paper":
-        q0, broken = joint_angles(d0), np.zeros(3, bool)
+        q0, broken = hand.joint_angles(d0), np.zeros(hand.n_clutches, bool)
     else:
         if closed is None:
             closed = static_grasp(hand, obj, T, d0, mu=mu)
@@ -289,15 +256,14 @@ def dynamic_grasp(
                   and closed.mu == mu):
             raise CgdbInputError("dynamic_grasp: closed is the static closing of another pre-grasp or μ")
         q0 = closed.joint_angles
-        # A finger whose distal joint is past its proximal joint's coupled angle broke away.
-        broken = q0[[2, 5, 7]] > distal_angle(q0[[1, 4, 6]] - PROXIMAL_OFFSET) + 1e-9
+        broken = hand.broken_clutches(q0)
     result = _simulate(sc, obj, T, d0, q0, broken, protocol, mu, config)
     if disturb and result.held:
         result = disturbance_test(hand, obj, result, config=config)
     return result
 
 
-def disturbance_test(hand: BarrettHand, obj: ObjectModel, result: DynamicResult, *,
+def disturbance_test(hand: Hand, obj: ObjectModel, result: DynamicResult, *,
                      config: DynamicsConfig = DynamicsConfig()) -> DynamicResult:
     """``result`` with the 6-direction disturbance test filled in: from its settled state, a force
     ``disturbance_accel`` × mass at the object's centre of mass along ±x, ±y, ±z (object frame) in
@@ -356,56 +322,38 @@ def disturbance_test(hand: BarrettHand, obj: ObjectModel, result: DynamicResult,
                    disturbance_displacement=disp, disturbance_rotation=rot, disturbance_penetration=pen)
 
 
-def _check_inputs(T_object_palm, pregrasp_dofs, protocol, mu, config):
+def _check_inputs(hand, T_object_palm, pregrasp_dofs, protocol, mu, config):
     if protocol not in PROTOCOLS:
         raise CgdbInputError(f"protocol={protocol!r}: choose one of {PROTOCOLS}")
     if not isinstance(mu, (int, float, np.floating)) or not math.isfinite(mu) or mu <= 0:
         raise CgdbInputError(f"mu={mu!r}: the friction coefficient must be a positive finite number")
-    return check_pose(T_object_palm), check_dofs(pregrasp_dofs), replace(config.physics, mu=float(mu))
+    return check_pose(T_object_palm), hand.check_dofs(pregrasp_dofs), replace(config.physics, mu=float(mu))
 
 
-def _invalid(protocol, mu, d0, T) -> DynamicResult:
+def _invalid(hand, protocol, mu, d0, T) -> DynamicResult:
     e = np.empty((0, 3))
     return DynamicResult(
         protocol=protocol, valid=False, held=False, reason="pregrasp in collision", mu=float(mu), dofs=d0.copy(),
-        joint_angles=joint_angles(d0), breakaway=np.zeros(3, bool), contact_points=e, contact_normals=e,
+        joint_angles=hand.joint_angles(d0), breakaway=np.zeros(hand.n_clutches, bool), contact_points=e, contact_normals=e,
         contact_links=np.empty(0, int), epsilon=NO_CLOSURE, displacement=0.0, rotation=0.0,
         max_penetration=0.0, settle_time=0.0, steps=0, T_object_palm=T,
     )
 
 
 def _restore(sc: _DynamicScene, result: DynamicResult) -> None:
-    """Model-level settings a settled state relies on: the clutch lock angles, the motors' groups."""
-    sc.model.eq_data[sc.lock_eq, 0] = result.lock_angles[1:]
-    sc.model.eq_data[sc.spread_lock_eq, 0] = result.lock_angles[0]
-    sc.model.opt.disableactuator = result.actuator_disable
-
-
-def _disable_bits(broken: np.ndarray) -> int:
-    """Actuator groups off: the distal motor of a coupled finger, the proximal motor of a broken one."""
-    bits = 0
-    for i, b in enumerate(broken):
-        bits |= 1 << ((PROXIMAL_GROUP if b else DISTAL_GROUP) + i)
-    return bits
+    """Model-level settings a settled state relies on (the hand's locks, the motors' groups)."""
+    sc.controller.restore(result.lock_angles, result.actuator_disable)
 
 
 def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, mu, config) -> DynamicResult:
     m, d = sc.model, sc.data
     cfg = config
+    ctl = sc.controller
     mujoco.mj_resetData(m, d)
     sc.set_palm_pose(T)
     sc.set_joint_angles(q0)
     d.qpos[sc.obj_qpos: sc.obj_qpos + 7] = [0, 0, 0, 1, 0, 0, 0]
-    broken = broken.copy()
-    # The spread lock and any clutch already disengaged (squeeze protocol) hold the start angles.
-    m.eq_data[sc.spread_lock_eq, 0] = q0[0]
-    m.eq_data[sc.spread_lock_eq, 1:] = 0
-    m.eq_data[sc.lock_eq, :] = 0
-    m.eq_data[sc.lock_eq, 0] = q0[[1, 4, 6]]
-    d.eq_active[sc.coupling_eq] = ~broken
-    d.eq_active[sc.lock_eq] = broken
-    m.opt.disableactuator = _disable_bits(broken)
-    d.ctrl[:] = cfg.physics.close_speed
+    ctl.start(q0, broken, cfg)
     mujoco.mj_forward(m, d)
     x0 = tuple(d.xipos[sc.object_body])
     n = d.ncon
@@ -419,19 +367,19 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
 
     dt = m.opt.timestep * cfg.check_every
     max_steps = math.ceil(cfg.time_limit / m.opt.timestep)
-    stall = np.zeros(3)
     settled_for = 0.0
     max_pen = 0.0
     steps = 0
     reason = ""
     settled = False
-    is_obj, geom_finger = sc.is_object_geom, sc.geom_proximal_finger
+    is_obj = sc.is_object_geom
     body, dof = sc.object_body, sc.obj_dof
-    hand_dof, prox_dof = sc.hand_dof_adr, sc.proximal_dof
+    hand_dof = sc.hand_dof_adr
+    no_pairs = np.empty((0, 2), int)
     while steps < max_steps:
         mujoco.mj_step(m, d, nstep=cfg.check_every)
         steps += cfg.check_every
-        pressing = np.zeros(3, bool)  # proximal links pressing on the object, per finger
+        pressing = no_pairs  # hand-object geom pairs in penetrating contact
         n = d.ncon
         if n:
             con = d.contact
@@ -439,25 +387,15 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
             mixed = is_obj[g[:, 0]] != is_obj[g[:, 1]]
             if mixed.any():
                 max_pen = max(max_pen, -float(dist[mixed].min()))
-                fingers = geom_finger[g[mixed & (dist < 0)]].max(axis=1)
-                pressing[fingers[fingers >= 0]] = True
+                pressing = g[mixed & (dist < 0)]
         dx = math.dist(d.xipos[body], x0)
         if not math.isfinite(dx) or dx > cfg.eject_distance:
             reason = "ejected"
             break
+        if ctl.update(steps * m.opt.timestep, dt, pressing):
+            settled_for = 0.0
+            continue
         v = d.qvel
-        # Breakaway: a proximal link stopped by contact (pressing, slow, for stall_time).
-        if steps * m.opt.timestep >= cfg.arm_time:
-            stall = np.where(pressing & (np.abs(v[prox_dof]) < cfg.stall_speed) & ~broken, stall + dt, 0.0)
-            newly = stall >= cfg.stall_time
-            if newly.any():
-                broken |= newly
-                m.eq_data[sc.lock_eq[newly], 0] = d.qpos[sc.qpos_adr[[1, 4, 6]]][newly]
-                d.eq_active[sc.coupling_eq[newly]] = 0
-                d.eq_active[sc.lock_eq[newly]] = 1
-                m.opt.disableactuator = _disable_bits(broken)
-                settled_for = 0.0
-                continue
         # Free joint velocity: linear in the world frame, angular in the body frame.
         ov = v[dof: dof + 6]
         calm = (np.abs(v[hand_dof]).max() < cfg.settle_joint_speed
@@ -485,16 +423,15 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
         elif eps <= 0:
             reason = "no closure"
     q = d.qpos[sc.qpos_adr].copy()
-    prox_dof = q[[1, 4, 6]] - PROXIMAL_OFFSET
-    finger_dof = np.where(broken, 3.0 * (q[[2, 5, 7]] - DISTAL_OFFSET), prox_dof)
+    lock_angles, disabled = ctl.hand_state()
     return DynamicResult(
         protocol=protocol, valid=True, held=not reason, reason=reason, mu=float(mu),
-        dofs=np.concatenate([[q[0]], finger_dof]), joint_angles=q, breakaway=broken,
+        dofs=ctl.final_dofs(q), joint_angles=q, breakaway=ctl.breakaway.copy(),
         contact_points=points, contact_normals=normals, contact_links=link, epsilon=eps,
         displacement=math.dist(d.xipos[sc.object_body], x0),
         rotation=_angle_between(quat0, d.xquat[sc.object_body]), max_penetration=max_pen,
         settle_time=steps * m.opt.timestep, steps=steps, T_object_palm=T, start_self_penetration=self_pen,
-        settled_state=state, lock_angles=m.eq_data[np.r_[sc.spread_lock_eq, sc.lock_eq], 0].copy(), actuator_disable=int(m.opt.disableactuator),
+        settled_state=state, lock_angles=lock_angles, actuator_disable=disabled,
     )
 
 

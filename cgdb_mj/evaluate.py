@@ -85,7 +85,8 @@ class EvaluateConfig:
     may try in place of neighbours that do not fit the scan,
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
-    `judge_dynamic`; the figures are the same, the records fuller)."""
+    `judge_dynamic`; the figures are the same, the records fuller). ``hand``: the hand whose
+    stored grasps are planned with, cross-tested and judged (a `cgdb_mj.hands` name)."""
 
     k: int = 3
     top: int = 5
@@ -98,8 +99,13 @@ class EvaluateConfig:
     verify_scan: bool = True
     screen: int = 15
     reach: int = 3
+    hand: str = "barrett"
 
     def __post_init__(self) -> None:
+        from cgdb_mj.hands import names as hand_names
+
+        if self.hand not in hand_names():
+            raise CgdbInputError(f"--hand {self.hand!r}: choose one of {', '.join(hand_names())}")
         if type(self.k) is not int or self.k < 1:
             raise CgdbInputError(f"--k {self.k!r}: give a positive number of neighbours")
         if type(self.top) is not int or self.top < 1:
@@ -160,7 +166,7 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
     from cgdb_mj.masses import dynamic_mass, dynamic_object, with_mass
 
     db = _database(store)
-    hand = _hand()
+    hand = _hand(config.hand)
     if objects is None:
         obj = db.object_model(name, 1.0)
         heavy = dynamic_object(db, name, 1.0, obj) if config.dynamic else None
@@ -368,13 +374,13 @@ def _database(store: str):
     return state["db"]
 
 
-def _hand():
-    from cgdb_mj.hands.barrett import BarrettHand
+def _hand(name: str):
+    from cgdb_mj.hands import load as load_hand
 
-    state = _worker()
-    if "hand" not in state:
-        state["hand"] = BarrettHand()
-    return state["hand"]
+    hands = _worker().setdefault("hands", {})
+    if name not in hands:
+        hands[name] = load_hand(name)
+    return hands[name]
 
 
 def _outcomes(rec: dict, analysis: str, top: int) -> dict[str, list[bool]]:
@@ -574,9 +580,13 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
 
     db = _database(store)
-    for step in ("views", "codebook", "grasps"):
+    for step in ("views", "codebook"):
         if not db.has(step):
             raise CgdbInputError(f"{store} has no {step}: the sweep needs views, a codebook and grasps")
+    if config.hand not in db.hands:
+        held = f"grasps for {', '.join(db.hands)}" if db.hands else "no grasps"
+        raise CgdbInputError(f"{store} holds {held}, not for --hand {config.hand}: "
+                             f"add them with `python -m cgdb_mj.build --hand {config.hand} --steps grasps,dynamics`")
     if objects is None:
         known = list(db.names)
         for n in models or ():
@@ -686,6 +696,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheduler", default=None, help="a Dask distributed scheduler address instead of local processes")
     ap.add_argument("--limit", type=int, default=None, help="evaluate only about this many models, evenly spaced")
     ap.add_argument("--models", nargs="+", default=None, help="evaluate these models only")
+    ap.add_argument("--hand", default=EvaluateConfig.hand, help="the hand whose stored grasps are planned with, "
+                    "cross-tested and judged (cgdb_mj.hands.names())")
     ap.add_argument("--k", type=int, default=3, help="nearest neighbours")
     ap.add_argument("--top", type=int, default=5, help="candidates of each order simulated dynamically")
     ap.add_argument("--sensor", default="clean", choices=("clean", "noisy"), help="the database's views, or noisy simulated scans")
@@ -714,7 +726,8 @@ def main(argv: list[str] | None = None) -> int:
             raise CgdbInputError(f"--workers {args.workers}: give at least 1")
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
                                 clearance=args.clearance, judge_all=args.judge_all, verify=args.verify,
-                                verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
+                                verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach,
+                                hand=args.hand)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects, retry_failed=args.retry_failed)
     except CgdbInputError as exc:

@@ -128,22 +128,41 @@ def _step_arrays(step: str, root: StoreGroup) -> list[str]:
         n_caps = len(root["caps"].attrs.get("omegas", [])) if "caps" in root else 0
         return (["codebook/words", "bags/packed", "bags/sizes"]
                 + [f"caps/{i}/{k}" for i in range(n_caps) for k in ("packed", "sizes")])
-    if step == "grasps":
-        from cgdb_mj.database import GRASP_ARRAYS
+    base, _, hand = step.partition(":")
+    if base == "grasps":
+        from cgdb_mj.database import GRASP_ARRAYS, hand_group
 
-        return (["grasps/offsets", "grasps/reason"] + [f"grasps/{k}" for k in GRASP_ARRAYS]
-                + [f"grasps/{k}" for k in ("candidates", "grasps_tried", "closures")])
-    if step == "dynamics":
-        from cgdb_mj.database import DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS
+        g = hand_group("grasps", hand or "barrett")
+        return ([f"{g}/offsets", f"{g}/reason"] + [f"{g}/{k}" for k in GRASP_ARRAYS]
+                + [f"{g}/{k}" for k in ("candidates", "grasps_tried", "closures")])
+    if base == "dynamics":
+        from cgdb_mj.database import DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS, hand_group
 
-        return ([f"dynamics/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS]
-                + ["dynamics/mass", "dynamics/mass_source"])
+        g = hand_group("dynamics", hand or "barrett")
+        return ([f"{g}/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS]
+                + [f"{g}/mass", f"{g}/mass_source"])
     return []
 
 
 def complete_steps(root: StoreGroup) -> list[str]:
+    """The finished steps: the fixed ones in order, then other hands' grasps and dynamics."""
     steps = root.attrs.get("steps", {})
-    return [s for s in ("objects", "views", "codebook", "grasps", "dynamics") if steps.get(s, {}).get("complete")]
+    fixed = [s for s in ("objects", "views", "codebook", "grasps", "dynamics") if steps.get(s, {}).get("complete")]
+    hands = sorted(s for s, v in steps.items() if s.partition(":")[0] in ("grasps", "dynamics") and ":" in s
+                   and isinstance(v, dict) and v.get("complete"))
+    return fixed + hands
+
+
+def _hand_steps(steps: list[str], base: str) -> list[tuple[str, str]]:
+    """(hand, group) of every finished ``base`` step ("grasps" or "dynamics") in ``steps``."""
+    from cgdb_mj.database import hand_group
+
+    out = []
+    for step in steps:
+        b, _, hand = step.partition(":")
+        if b == base:
+            out.append((hand or "barrett", hand_group(base, hand or "barrett")))
+    return out
 
 
 class _Meta:
@@ -286,26 +305,30 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
         for name in [k for k in c.arrays if k.startswith("caps/") and k.endswith("/packed")]:
             c.shape(name, (n, None, w))
             c.shape(name[: -len("packed")] + "sizes", c.arrays[name].shape[:2])
-    if "grasps" in steps:
-        from cgdb_mj.database import GRASP_ARRAYS
+    for hand, gg in _hand_steps(steps, "grasps"):
+        from cgdb_mj.database import grasp_arrays
 
-        c.shape("grasps/offsets", (n * s + 1,))
-        g = c.arrays["grasps/epsilon"].shape[0]
-        for k, tail in GRASP_ARRAYS.items():
-            c.shape(f"grasps/{k}", (g,) + tail)
+        n_dofs = 4 if hand == "barrett" else root[gg].attrs.get("n_dofs")
+        if not isinstance(n_dofs, int) or n_dofs < 1:
+            c.fail(f"group {gg} has n_dofs={n_dofs!r} in its attrs, not a positive count")
+        c.shape(f"{gg}/offsets", (n * s + 1,))
+        g = c.arrays[f"{gg}/epsilon"].shape[0]
+        for k, tail in grasp_arrays(n_dofs).items():
+            c.shape(f"{gg}/{k}", (g,) + tail)
         if deep:
-            out["grasps/offsets"] = c.offsets("grasps/offsets", n * s, "grasps/epsilon")
+            out[f"{gg}/offsets"] = c.offsets(f"{gg}/offsets", n * s, f"{gg}/epsilon")
         for k in ("candidates", "grasps_tried", "closures"):
-            c.shape(f"grasps/{k}", (n, s))
-        c.shape("grasps/reason", (n * s,))
-    if "dynamics" in steps:
-        from cgdb_mj.database import DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS
+            c.shape(f"{gg}/{k}", (n, s))
+        c.shape(f"{gg}/reason", (n * s,))
+    for hand, dg in _hand_steps(steps, "dynamics"):
+        from cgdb_mj.database import DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS, hand_group
 
-        g = c.arrays["grasps/epsilon"].shape[0] if "grasps/epsilon" in c.arrays else None
+        eps = f"{hand_group('grasps', hand)}/epsilon"
+        g = c.arrays[eps].shape[0] if eps in c.arrays else None
         for k in (f"{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS):
-            c.shape(f"dynamics/{k}", (g,))
-        c.shape("dynamics/mass", (n, s))
-        c.shape("dynamics/mass_source", (n,))
+            c.shape(f"{dg}/{k}", (g,))
+        c.shape(f"{dg}/mass", (n, s))
+        c.shape(f"{dg}/mass_source", (n,))
     return out
 
 
@@ -358,12 +381,13 @@ def verify(root: StoreGroup, path: Path) -> dict:
             sizes = name[: -len("packed")] + "sizes"
             if not np.array_equal(cardinality(values[name]), values[sizes]):
                 c.fail(f"array {sizes} disagrees with the bags of {name}")
-    if "grasps/epsilon" in values:
-        if values["grasps/epsilon"].size and not (values["grasps/epsilon"] > 0).all():
-            c.fail("array grasps/epsilon holds stored grasps that are not in form closure (ε <= 0)")
-        counts = np.diff(offsets["grasps/offsets"]).reshape(values["grasps/closures"].shape)
-        if np.any(counts > np.maximum(values["grasps/closures"], 0)):
-            c.fail("arrays grasps/offsets and grasps/closures disagree: more grasps stored than closures found")
+    for _, gg in _hand_steps(complete_steps(root), "grasps"):
+        eps = values[f"{gg}/epsilon"]
+        if eps.size and not (eps > 0).all():
+            c.fail(f"array {gg}/epsilon holds stored grasps that are not in form closure (ε <= 0)")
+        counts = np.diff(offsets[f"{gg}/offsets"]).reshape(values[f"{gg}/closures"].shape)
+        if np.any(counts > np.maximum(values[f"{gg}/closures"], 0)):
+            c.fail(f"arrays {gg}/offsets and {gg}/closures disagree: more grasps stored than closures found")
     return {"arrays": len(values), "chunks": chunks, "bytes": int(nbytes)}
 
 

@@ -1,4 +1,4 @@
-"""Pictures of grasps: the Barrett hand at poses and DOFs beside an object mesh or a point cloud, lit
+"""Pictures of grasps: a hand (`cgdb_mj.hands`) at poses and DOFs beside an object mesh or a point cloud, lit
 and coloured, rendered with MuJoCo's offscreen renderer (the GL backend of `cgdb_mj.views`).
 
 `render_scene` returns an RGB image (H, W, 3) uint8; `plan_picture` draws a plan's best grasps on
@@ -13,14 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cgdb_mj.hands.barrett import JOINT_NAMES, BarrettHand, check_pose, joint_angles, pose_to_mocap
+from cgdb_mj.hands.base import PALM_BODY, Hand, check_pose, pose_to_mocap
 from cgdb_mj.views import _gl_context_class, gl_backend
 
 HAND_COLOURS = ((0.85, 0.45, 0.15, 1.0), (0.2, 0.5, 0.85, 1.0), (0.3, 0.7, 0.3, 1.0), (0.7, 0.3, 0.7, 1.0))
 
 
 def render_scene(
-    hand: BarrettHand,
+    hand: Hand,
     grasps: Sequence[tuple[np.ndarray, np.ndarray]] = (),
     *,
     meshes: Sequence[tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]] = (),
@@ -33,7 +33,7 @@ def render_scene(
     max_points: int = 3000,
 ) -> np.ndarray:
     """RGB image (height, width, 3) uint8 of the hand at each of ``grasps`` ((T_frame_palm (4, 4),
-    DOFs (4,)) pairs; one hand per grasp, coloured in turn), ``meshes`` ((vertices (V, 3), faces
+    DOFs (n_dofs,)) pairs; one hand per grasp, coloured in turn), ``meshes`` ((vertices (V, 3), faces
     (F, 3), rgba) in the same frame) and ``points`` (n, 3) (at most ``max_points`` drawn, as small
     spheres). The camera looks at the centre of the meshes and points from ``view_direction`` (3,)
     (from the centre towards the camera) or else ``azimuth``, ``elevation`` (degrees, MuJoCo's free
@@ -69,10 +69,10 @@ def render_scene(
     model = spec.compile()
     data = mujoco.MjData(model)
     for i, (T, dofs) in enumerate(grasps):
-        body = model.body(f"hand{i}/palm")
+        body = model.body(f"hand{i}/{PALM_BODY}")
         pos, quat = pose_to_mocap(check_pose(T, "grasp pose"))
         data.mocap_pos[body.mocapid[0]], data.mocap_quat[body.mocapid[0]] = pos, quat
-        for name, q in zip(JOINT_NAMES, joint_angles(np.asarray(dofs, float))):
+        for name, q in zip(hand.joint_names, hand.joint_angles(np.asarray(dofs, float))):
             data.qpos[model.joint(f"hand{i}/{name}").qposadr[0]] = q
         colour = HAND_COLOURS[i % len(HAND_COLOURS)]
         for g in range(model.ngeom):
@@ -108,10 +108,14 @@ def render_scene(
     return rgb[::-1].copy()
 
 
-def plan_picture(plan, sensor, *, path: str | Path | None = None, top: int = 3, hand: BarrettHand | None = None) -> np.ndarray:
+def plan_picture(plan, sensor, *, path: str | Path | None = None, top: int = 3, hand: Hand | None = None) -> np.ndarray:
     """The ``top`` best grasps of ``plan`` on the scan's points, with the first aligned neighbour's
     mesh overlaid (translucent), sensor frame; written to ``path`` (PNG) when given."""
-    h = hand if hand is not None else BarrettHand()
+    if hand is None:
+        from cgdb_mj.hands import load
+
+        hand = load()
+    h = hand
     grasps = [(c.T_sensor_palm, c.pregrasp_dofs) for c in plan.candidates[:top]]
     meshes = []
     if plan.models:

@@ -173,8 +173,8 @@ class _ModelCache:
         return self._get(("dynamic", name, scale),
                          lambda: dynamic_object(self.db, name, scale, self.object_model(name, scale)))
 
-    def grasps(self, name: str, scale: float) -> dict:
-        return self._get(("grasps", name, scale), lambda: self.db.grasps(name, scale))
+    def grasps(self, name: str, scale: float, hand: str) -> dict:
+        return self._get(("grasps", name, scale, hand), lambda: self.db.grasps(name, scale, hand=hand))
 
     def surface(self, name: str, params: AlignParams) -> ModelSurface:
         """The model's alignment surface at scale 1.0 (scaled copies share its views)."""
@@ -237,13 +237,12 @@ def clear_of_scan(hand, scan: ObjectModel, candidates: list[Candidate], max_back
     parts the sensor did not see.
     """
     from cgdb_mj.grasping import static_scene
-    from cgdb_mj.hands.barrett import joint_angles
 
     sc = static_scene(hand, scan)
     out = []
     for c in candidates:
         T = np.asarray(c.T_sensor_palm, float)
-        sc.set_joint_angles(joint_angles(c.pregrasp_dofs))
+        sc.set_joint_angles(hand.joint_angles(c.pregrasp_dofs))
         sc.set_palm_pose(T)
 
         def inside(back: float) -> bool:
@@ -289,8 +288,8 @@ def plan_from_scan(
     """Ranked pre-grasps for the object ``sensor`` saw, from the ``k`` nearest models of ``db``.
 
     ``sensor``: the scan normalised to the store's view geometry
-    (``sensor.normalize_sensor_views(..., params=db.config.views)``). ``hand``: the BarrettHand
-    to cross-test with (one is made when None). ``exclude``: model names left out of matching
+    (``sensor.normalize_sensor_views(..., params=db.config.views)``). ``hand``: the hand whose
+    stored grasps are transferred and cross-tested (`cgdb_mj.hands`; the Barrett when None). ``exclude``: model names left out of matching
     (leave-one-out experiments). ``simulate``: the cross-test hook (`ranking.static_simulate`
     of ``hand`` by default). ``omega``, ``prior`` and ``cap`` (a sensed Cap already known, e.g. a
     stored database Cap in the paper's experiment) go to `neighbours.nearest_models`.
@@ -312,11 +311,19 @@ def plan_from_scan(
     """
     seconds: dict[str, float] = {}
     t = time.perf_counter()
-    for step in ("views", "codebook", "grasps"):
+    for step in ("views", "codebook"):
         if not db.has(step):
             raise CgdbInputError(f"{db.path} has no {step}: planning needs views, a codebook and grasps "
                                  f"(`python -m cgdb_mj.build --steps {step}`)")
     excluded = {exclude} if isinstance(exclude, str) else set(exclude)
+    if hand is None:
+        from cgdb_mj.hands import load as load_hand
+
+        hand = load_hand()
+    if hand.name not in db.hands:
+        held = f"grasps for {', '.join(db.hands)}" if db.hands else "no grasps"
+        raise CgdbInputError(f"{db.path} holds {held}, not for the hand {hand.name!r}: add them with "
+                             f"`python -m cgdb_mj.build --hand {hand.name} --steps grasps,dynamics`")
     _check_count("k", k, "a positive number of neighbours", least=1)
     if not (isinstance(clearance, (int, float)) and np.isfinite(clearance) and clearance >= 0):
         raise CgdbInputError(f"clearance={clearance!r}: give a back-off in metres, >= 0")
@@ -360,7 +367,7 @@ def plan_from_scan(
             if not a.ok:
                 skipped.append((name, s, a.reason))
                 continue
-            g = cache.grasps(name, s)
+            g = cache.grasps(name, s, hand.name)
             if len(g["epsilon"]) == 0:
                 skipped.append((name, s, f"no stored grasps ({g['reason'] or 'none planned'})"))
                 continue
@@ -372,10 +379,6 @@ def plan_from_scan(
     nb = nb.nearest(tried)
 
     t = time.perf_counter()
-    if hand is None:
-        from cgdb_mj.hands.barrett import BarrettHand
-
-        hand = BarrettHand()
     # Built once, when the clearing or the dynamic check first needs it (0.1 s for 30,000 points).
     hull = functools.cache(lambda: scan_hull(sensor.points))
     if clearance > 0 and candidates:
@@ -452,12 +455,13 @@ def main(argv: list[str] | None = None) -> int:
     from cgdb_mj.demo import DEFAULT_DATABASE
     from cgdb_mj.sensor import load_depth, normalize_sensor_views
 
-    ap = argparse.ArgumentParser(prog="python -m cgdb_mj.plan", description="Ranked Barrett pre-grasps from segmented depth images.",
+    ap = argparse.ArgumentParser(prog="python -m cgdb_mj.plan", description="Ranked pre-grasps from segmented depth images.",
                                  formatter_class=HelpFormatter)
     ap.add_argument("--depth", nargs="+", required=True, help="depth images: .npy metres or 16-bit .png millimetres, background 0")
     ap.add_argument("--intrinsics", required=True, help="a (3, 3) .npy or fx,fy,cx,cy in pixels")
     ap.add_argument("--poses", required=True, help="a (k, 4, 4) .npy of camera poses in the sensor frame (OpenCV camera axes)")
     ap.add_argument("--db", default=str(DEFAULT_DATABASE), help="the store to plan from")
+    ap.add_argument("--hand", default="barrett", help="the hand whose stored grasps are transferred (cgdb_mj.hands.names())")
     ap.add_argument("--out", required=True, type=Path, help="folder for plan.json and plan.png")
     ap.add_argument("--k", type=int, default=3, help="nearest neighbours")
     ap.add_argument("--exclude", nargs="*", default=[], help="model names left out of matching (e.g. the scanned object itself)")
@@ -475,13 +479,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
+        from cgdb_mj.hands import load as load_hand
+
+        hand = load_hand(args.hand)
         db = Database(args.db)
         if not Path(args.poses).is_file():
             raise CgdbInputError(f"no poses file at {args.poses}")
         depths = [load_depth(p) for p in args.depth]
         sensor = normalize_sensor_views(depths, _intrinsics(args.intrinsics), np.load(args.poses, allow_pickle=False),
                                         params=db.config.views)
-        plan = plan_from_scan(sensor, db, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
+        plan = plan_from_scan(sensor, db, hand, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
                               verify=args.verify, verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -490,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "plan.json").write_text(json.dumps(plan.to_dict(), indent=1))
     from cgdb_mj.pictures import plan_picture
 
-    plan_picture(plan, sensor, path=args.out / "plan.png", top=args.top)
+    plan_picture(plan, sensor, path=args.out / "plan.png", top=args.top, hand=hand)
     best = plan.candidates[0] if plan.candidates else None
     if best is None:
         print(f"warning: {no_candidate_reason(plan)}", file=sys.stderr)

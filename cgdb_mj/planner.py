@@ -10,13 +10,15 @@ A candidate is a point of the search space
 - the approach line: it passes ``offset`` from the centre of mass, perpendicular to the approach;
 - the stand-off: after the palm has moved along the line to the first touch (GraspIt!'s
   approachToContact), it backs off by 0-3 cm, from where the fingers close;
-- the pre-grasp hand posture in the eigengrasp span: spread (EG1) and a common closure of the three
-  fingers (EG2), the fingers at most slightly closed.
+- the pre-grasp hand posture, the hand's own search space (``Hand.random_posture``): for the
+  Barrett the eigengrasp span, spread (EG1) and a common closure of the three fingers (EG2), the
+  fingers at most slightly closed; for a gripper its opening.
 
 The search first samples the space at random (approach direction uniform on the sphere, roll and
-spread uniform, offset uniform in a disc), then mixes further random samples with perturbations of
+spread uniform, offset uniform in a disc; for a parallel jaw, ``Hand.search`` "antipodal", the jaws'
+closing line along the normal of a random surface point instead, the approach random across it), then mixes further random samples with perturbations of
 the best distinct grasps found so far: a small tilt of the approach and roll, a shift of the line,
-stand-off, spread and closure changes. The result is a selection from all the form-closure
+stand-off and posture changes (``Hand.perturb_posture``). The result is a selection from all the form-closure
 candidates found that is both good and spread over the object (refinement alone would fill all 15
 places with variants of the single best approach): in ε order, a grasp is kept unless it duplicates
 one already kept, or its neighbourhood (``neighbour_distance`` 3 cm and ``neighbour_angle`` 45 deg)
@@ -45,14 +47,13 @@ from scipy.spatial import ConvexHull, QhullError
 
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.grasping import DEFAULT_MU, GraspResult, approach_to_contact, static_grasp, static_scene
-from cgdb_mj.hands.barrett import DOF_UPPER, BarrettHand
+from cgdb_mj.hands.base import Hand
 from cgdb_mj.objects import ObjectModel
 
 log = logging.getLogger(__name__)
 
-# Clearance (m) beyond the fingertip reference points: the distal links are boxes 21 mm thick
-# centred on them, so no part of the hand reaches further than 11 mm past a tip.
-_START_CLEARANCE = 0.015
+# A parallel jaw's closing line passes at least this far (m) inside the sampled surface point.
+ANTIPODAL_DEPTH = 0.003
 # Approach step (m): every hand link is at least 19 mm thick, so a 10 mm step cannot carry one
 # across a wall of the object unseen; half approachToContact's default, for half the steps.
 _APPROACH_STEP = 0.01
@@ -73,17 +74,17 @@ class PlannerConfig:
     Distinctness (``min_position_distance``, ``min_angle_distance``) and spread
     (``neighbour_distance``, ``neighbour_angle``) as in the module docstring.
 
-    Search space: stand-off in ``standoff_range``; pre-grasp finger closure (EG2) in
-    [0, ``max_pregrasp_closure``]; the approach line passes within ``offset_fraction`` x the
+    Search space: stand-off in ``standoff_range``; the Barrett's pre-grasp finger closure (EG2) in
+    [0, ``max_pregrasp_closure``] rad (other hands' postures come with the hand); the approach line passes within ``offset_fraction`` x the
     object's max radius of its centre of mass. The first ``explore_candidates`` are random, later
     ones random with probability ``explore_share``, else perturbations of a kept grasp by normal
     steps of ``tilt_sigma`` (approach), ``roll_sigma``, ``offset_sigma`` (line shift),
-    ``standoff_sigma``, ``spread_sigma`` and ``closure_sigma``.
+    ``standoff_sigma``, and the Barrett's ``spread_sigma`` and ``closure_sigma``.
 
     Objects are not searched when they cannot fit the hand: smaller than ``min_object_size``
     (largest bounding-box extent), or larger than the open hand in every way (each convex part
-    wider, in its narrowest direction, than ``max_part_width``; the open fingertips are 32 cm
-    apart). ``mu`` is the friction coefficient for ε; ``seed`` seeds the search.
+    wider, in its narrowest direction, than ``max_part_width``; the Barrett's open fingertips are
+    32 cm apart; a hand may narrow it, `Hand.max_part_width`). ``mu`` is the friction coefficient for ε; ``seed`` seeds the search.
     """
 
     max_candidates: int = 1000
@@ -148,13 +149,16 @@ class PlannerConfig:
         if not 0 <= lo <= hi:
             raise CgdbInputError(
                 f"PlannerConfig.standoff_range must be (lo, hi) with 0 <= lo <= hi, got {self.standoff_range!r}")
-        if not 0 <= self.max_pregrasp_closure <= DOF_UPPER[1]:
-            raise CgdbInputError(f"PlannerConfig.max_pregrasp_closure must be within [0, {DOF_UPPER[1]:.3f}] rad, "
-                                 f"got {self.max_pregrasp_closure!r}")
+        if not 0 <= self.max_pregrasp_closure <= _BARRETT_CLOSURE_LIMIT:
+            raise CgdbInputError(f"PlannerConfig.max_pregrasp_closure must be within [0, {_BARRETT_CLOSURE_LIMIT:.3f}] "
+                                 f"rad, got {self.max_pregrasp_closure!r}")
         if not 0 <= self.explore_share <= 1:
             raise CgdbInputError(f"PlannerConfig.explore_share must be within [0, 1], got {self.explore_share!r}")
         if self.max_seconds is not None and not self.max_seconds > 0:
             raise CgdbInputError(f"PlannerConfig.max_seconds must be > 0 or None, got {self.max_seconds!r}")
+
+
+_BARRETT_CLOSURE_LIMIT = float(np.deg2rad(140.0))  # a Barrett finger DOF's upper limit
 
 
 def _real(v) -> bool:
@@ -167,8 +171,8 @@ class PlannedGrasps:
     """The distinct form-closure grasps planned for one object (at one scale), best ε first.
 
     Arrays (n = ``n_grasps`` <= ``config.max_grasps``, read-only), object frame:
-    ``T_object_palm`` (n, 4, 4) pre-grasp palm poses; ``pregrasp_dofs`` (n, 4) and ``dofs`` (n, 4)
-    the DOFs (rad) before and after closing; ``standoff`` (n,) m the pre-grasp's distance back from
+    ``T_object_palm`` (n, 4, 4) pre-grasp palm poses; ``pregrasp_dofs`` and ``dofs`` (n, n_dofs)
+    the DOFs before and after closing; ``standoff`` (n,) m the pre-grasp's distance back from
     touch along the approach; ``epsilon`` (n,) Ferrari-Canny ε (> 0); ``volume`` (n,) GWS volume;
     ``n_contacts`` (n,) int.
 
@@ -224,17 +228,17 @@ def touch_positions(T_object_palm: np.ndarray, standoff: np.ndarray) -> np.ndarr
     return T_object_palm[:, :3, 3] + standoff[:, None] * T_object_palm[:, :3, 2]
 
 
-def plan_grasps(hand: BarrettHand, obj: ObjectModel, config: PlannerConfig = PlannerConfig()) -> PlannedGrasps:
+def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerConfig()) -> PlannedGrasps:
     """Search ``obj`` for up to ``config.max_grasps`` distinct form-closure grasps with ``hand``.
 
     Never raises for an object the hand cannot grasp: the result then holds fewer grasps (maybe
     none) and says why in ``reason``. Deterministic for a config (see the module docstring).
     """
     t0 = time.perf_counter()
-    too = _size_problem(obj, config)
+    too = _size_problem(hand, obj, config)
     if too:
         log.info("%s: not searched: %s", obj.name, too)
-        return _result(obj, config, _Archive(0), [], too, "size", 0, 0, time.perf_counter() - t0)
+        return _result(hand, obj, config, _Archive(0), [], too, "size", 0, 0, time.perf_counter() - t0)
 
     search = _Search(hand, obj, config)
     rng = np.random.default_rng(config.seed)
@@ -270,44 +274,66 @@ def plan_grasps(hand: BarrettHand, obj: ObjectModel, config: PlannerConfig = Pla
     seconds = time.perf_counter() - t0
     log.info("%s: %d grasps from %d candidates (%d closures) in %.1f s, stopped by %s",
              obj.name, len(selected), candidates, archive.n, seconds, stopped_by)
-    return _result(obj, config, archive, selected, reason, stopped_by, candidates, search.grasps_tried, seconds)
+    return _result(hand, obj, config, archive, selected, reason, stopped_by, candidates, search.grasps_tried, seconds)
 
 
 @dataclass(frozen=True)
 class _Candidate:
     """A point of the search space: palm rotation (3, 3) (columns x, y, approach), a point (3,) of
-    the approach line, stand-off (m), spread and pre-grasp closure (rad)."""
+    the approach line, stand-off (m) and the hand's pre-grasp posture (`Hand.random_posture`)."""
 
     R: np.ndarray
     line_point: np.ndarray
     standoff: float
-    spread: float
-    closure: float
+    posture: tuple[float, ...]
 
 
 class _Search:
     """Samples, perturbs and evaluates candidates on one object."""
 
-    def __init__(self, hand: BarrettHand, obj: ObjectModel, config: PlannerConfig):
+    def __init__(self, hand: Hand, obj: ObjectModel, config: PlannerConfig):
         self.hand, self.obj, self.config = hand, obj, config
         self.scene = static_scene(hand, obj)
         # What MuJoCo collides with: the convex parts' vertices.
         self.vertices = np.concatenate([v for v, _ in obj.parts])
-        # The widest the hand gets around its approach axis (spread at 90 deg, fingers open).
-        tips = hand.fingertips(np.array([np.pi / 2, 0.0, 0.0, 0.0]))
-        self.footprint = float(np.linalg.norm(tips[:, :2], axis=1).max()) + _START_CLEARANCE
+        self.footprint = hand.footprint()
+        self._face_cdf: np.ndarray | None = None  # the mesh's faces by area, for antipodal sampling
         self.max_offset = config.offset_fraction * obj.max_radius
         self.grasps_tried = 0
 
     def random_candidate(self, rng: np.random.Generator) -> _Candidate:
+        if self.hand.search == "antipodal":
+            return self.antipodal_candidate(rng)
         c = self.config
         approach = _unit(rng.normal(size=3))
         x = _unit(np.cross(approach, rng.normal(size=3)))
         R = np.column_stack([x, np.cross(approach, x), approach])
         r, phi = self.max_offset * np.sqrt(rng.random()), rng.uniform(0.0, 2 * np.pi)
         line_point = self.obj.center_of_mass + r * (np.cos(phi) * R[:, 0] + np.sin(phi) * R[:, 1])
-        return _Candidate(R, line_point, rng.uniform(*c.standoff_range), rng.uniform(0.0, np.pi),
-                          rng.uniform(0.0, c.max_pregrasp_closure))
+        return _Candidate(R, line_point, rng.uniform(*c.standoff_range), self.hand.random_posture(rng, c))
+
+    def antipodal_candidate(self, rng: np.random.Generator) -> _Candidate:
+        """A parallel jaw's candidate: the jaws close (palm +y) along the normal of a random surface
+        point (area-weighted over the mesh), through a point inside it: ``ANTIPODAL_DEPTH`` deep
+        (a thin wall, a handle) or, as often, uniformly up to half the jaws' opening (a thicker
+        part, centred), so that one jaw meets that face square on and the other the far side; the
+        approach is random across the normal."""
+        c = self.config
+        mesh = self.obj.mesh
+        if self._face_cdf is None:
+            self._face_cdf = np.cumsum(mesh.area_faces) / mesh.area
+        f = min(int(np.searchsorted(self._face_cdf, rng.random())), len(mesh.faces) - 1)
+        a, b = rng.random(2)
+        if a + b > 1.0:
+            a, b = 1.0 - a, 1.0 - b
+        tri = mesh.triangles[f]
+        point = tri[0] + a * (tri[1] - tri[0]) + b * (tri[2] - tri[0])
+        normal = mesh.face_normals[f]
+        approach = _unit(np.cross(normal, rng.normal(size=3)))
+        R = np.column_stack([np.cross(normal, approach), normal, approach])
+        half = max(ANTIPODAL_DEPTH, min(self.hand.max_part_width, c.max_part_width) / 2)
+        depth = ANTIPODAL_DEPTH if rng.random() < 0.5 else rng.uniform(ANTIPODAL_DEPTH, half)
+        return _Candidate(R, point - depth * normal, rng.uniform(*c.standoff_range), self.hand.random_posture(rng, c))
 
     def perturb(self, parent: _Candidate, rng: np.random.Generator) -> _Candidate:
         c = self.config
@@ -319,19 +345,13 @@ class _Search:
         return _Candidate(
             R, parent.line_point + shift,
             float(np.clip(parent.standoff + rng.normal(scale=c.standoff_sigma), lo, hi)),
-            float(np.clip(parent.spread + rng.normal(scale=c.spread_sigma), 0.0, np.pi)),
-            float(np.clip(parent.closure + rng.normal(scale=c.closure_sigma), 0.0, c.max_pregrasp_closure)),
+            self.hand.perturb_posture(parent.posture, rng, c),
         )
-
-    def pregrasp_dofs(self, cand: _Candidate) -> np.ndarray:
-        """DOFs (4,) of the candidate's posture in the eigengrasp span (EG1 spread, EG2 closure)."""
-        origin = self.hand.eigengrasp_origin
-        return self.hand.dofs_from_eigen(np.array([cand.spread - origin[0], cand.closure - origin[1]]))
 
     def evaluate(self, cand: _Candidate) -> GraspResult | None:
         """Approach to touch, back off by the stand-off, close: the grasp, or None when the
         approach line meets nothing under the hand."""
-        dofs = self.pregrasp_dofs(cand)
+        dofs = self.hand.dofs_from_posture(cand.posture)
         approach = cand.R[:, 2]
         # Start just above everything under the hand's footprint, so the approach takes few steps.
         rel = self.vertices - cand.line_point
@@ -340,7 +360,7 @@ class _Search:
         under = across < self.footprint
         if not under.any():
             return None
-        reach = max(float(self.hand.fingertips(dofs)[:, 2].max()), 0.0) + _START_CLEARANCE
+        reach = self.hand.reach(dofs)
         height = reach - float(along[under].min())  # start height above the line point, against the approach
         T = np.eye(4)
         T[:3, :3] = cand.R
@@ -420,16 +440,17 @@ class _Archive:
         return sorted(out, key=lambda i: (-eps[i], i))
 
 
-def _size_problem(obj: ObjectModel, config: PlannerConfig) -> str:
+def _size_problem(hand: Hand, obj: ObjectModel, config: PlannerConfig) -> str:
     """Why the hand cannot grasp ``obj`` at all, or "" when it may."""
     size = float(np.max(obj.extents))
     if size < config.min_object_size:
         return (f"too small for the hand: {size * 1000:.1f} mm across, below the "
                 f"{config.min_object_size * 1000:.0f} mm the closed fingers can hold")
     widths = [_min_width(v) for v, _ in obj.parts]
-    if min(widths) > config.max_part_width:
+    span = min(config.max_part_width, hand.max_part_width)
+    if min(widths) > span:
         return (f"too large for the hand: every convex part is at least {min(widths) * 100:.1f} cm wide, "
-                f"more than the {config.max_part_width * 100:.0f} cm the open hand spans")
+                f"more than the {span * 100:.0f} cm the open hand spans")
     return ""
 
 
@@ -453,7 +474,7 @@ def _shortfall_reason(n: int, closures: int, candidates: int, stopped_by: str, c
             f"(stopped by {stopped_by})")
 
 
-def _result(obj, config, archive: _Archive, selected: list[int], reason: str, stopped_by: str,
+def _result(hand, obj, config, archive: _Archive, selected: list[int], reason: str, stopped_by: str,
             candidates: int, grasps_tried: int, seconds: float) -> PlannedGrasps:
     results = [archive.results[i] for i in selected]
     cands = [archive.candidates[i] for i in selected]
@@ -467,8 +488,8 @@ def _result(obj, config, archive: _Archive, selected: list[int], reason: str, st
         object_name=obj.name,
         scale=obj.scale,
         T_object_palm=stack([r.T_object_palm for r in results], (4, 4)),
-        pregrasp_dofs=stack([r.pregrasp_dofs for r in results], (4,)),
-        dofs=stack([r.dofs for r in results], (4,)),
+        pregrasp_dofs=stack([r.pregrasp_dofs for r in results], (hand.n_dofs,)),
+        dofs=stack([r.dofs for r in results], (hand.n_dofs,)),
         standoff=stack([c.standoff for c in cands], ()),
         epsilon=stack([r.epsilon for r in results], ()),
         # The GWS volume needs the whole 6-D hull: only for the grasps kept.

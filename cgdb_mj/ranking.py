@@ -55,7 +55,7 @@ import numpy as np
 @dataclass(frozen=True)
 class Candidate:
     """A pre-grasp borrowed from a neighbour. ``T_sensor_palm`` (4, 4) palm pose in the sensor frame
-    (GraspIt!'s hand frame, approach +z), ``pregrasp_dofs`` (4,) rad; ``neighbour`` the source
+    (GraspIt!'s hand frame, approach +z), ``pregrasp_dofs`` (n_dofs,) the hand's DOFs; ``neighbour`` the source
     model's name, ``scale`` its stored scale, ``grasp`` the grasp's row among that model-scale's
     stored grasps, ``own_epsilon`` its stored ε on that model; ``backoff`` (m) how far the palm was
     moved back along its approach from the transferred pose to clear the scan (`plan.clear_of_scan`)."""
@@ -110,13 +110,13 @@ def in_model_frame(candidate: Candidate, model: TestModel) -> np.ndarray:
 
 
 def static_simulate(hand=None, **static_grasp_kwargs) -> Simulate:
-    """A ``simulate`` hook that closes the Barrett hand statically (`grasping.static_grasp`) from the
-    candidate's pre-grasp on the model's ``payload`` (an ObjectModel): (ε > 0, ε). MuJoCo is
-    imported when the hook is made, not with this module."""
+    """A ``simulate`` hook that closes ``hand`` (`cgdb_mj.hands`; the Barrett when None)
+    statically (`grasping.static_grasp`) from the candidate's pre-grasp on the model's ``payload``
+    (an ObjectModel): (ε > 0, ε). MuJoCo is imported when the hook is made, not with this module."""
     from cgdb_mj.grasping import static_grasp
-    from cgdb_mj.hands.barrett import BarrettHand
+    from cgdb_mj.hands import load
 
-    h = hand if hand is not None else BarrettHand()
+    h = hand if hand is not None else load()
 
     def simulate(candidate: Candidate, model: TestModel) -> tuple[bool, float]:
         r = static_grasp(h, model.payload, in_model_frame(candidate, model), candidate.pregrasp_dofs, **static_grasp_kwargs)
@@ -190,16 +190,17 @@ def random_order(n: int, seed: int) -> np.ndarray:
 
 
 def dynamic_simulate(hand=None, **dynamic_grasp_kwargs) -> Simulate:
-    """A ``simulate`` hook that runs the dynamic analysis (`dynamics.dynamic_grasp`, the squeeze
+    """A ``simulate`` hook that runs the dynamic analysis of ``hand`` (the Barrett when None;
+    `dynamics.dynamic_grasp`, the squeeze
     protocol and the disturbance test unless ``dynamic_grasp_kwargs`` say otherwise) from the
     candidate's pre-grasp on the model's ``payload`` (an ObjectModel with its dynamic mass,
     `masses.dynamic_object`): (held against all 6 disturbances, or held at all with
     ``disturb=False``; ε of the settled grasp). The disturbance test stops at the first direction
     that fails (`dynamics.UNTIL_FAILURE`, unless a ``config`` is given): the verdict is the same."""
     from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
-    from cgdb_mj.hands.barrett import BarrettHand
+    from cgdb_mj.hands import load
 
-    h = hand if hand is not None else BarrettHand()
+    h = hand if hand is not None else load()
     kwargs = {"protocol": "squeeze", "disturb": True, "config": UNTIL_FAILURE, **dynamic_grasp_kwargs}
 
     def simulate(candidate: Candidate, model: TestModel) -> tuple[bool, float]:

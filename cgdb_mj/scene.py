@@ -1,4 +1,4 @@
-"""MJCF scenes that host the hand and an object, composed with MjSpec.
+"""MJCF scenes that host a hand (any `cgdb_mj.hands.Hand`) and an object, composed with MjSpec.
 
 The object sits at the world origin, so the world frame is the object frame; the hand's palm is a
 mocap body placed at ``T_object_palm``. The object is fixed (static analysis) or free (dynamic
@@ -12,13 +12,10 @@ geom (MuJoCo combines a pair's frictions by the maximum, so both sides must carr
 margin 0 (MuJoCo 4 adds the two geoms' margins and its solver pushes a pair apart to that distance,
 whatever the gap: a 1 mm margin made links hover 2 mm off the object), so only touching pairs
 exert force, and ``touching_contacts`` asks for the 1 mm touch band separately; stiffer
-contacts and equalities (solref/solimp); fingers colliding with each other and with the palm,
-except each proximal link with the palm, whose boxes overlap at the joint housings by design;
-multi-CCD on (a flat pad on a flat face gets a contact patch and does not rock on one point);
-the spread locked by an equality; per finger a proximal lock (the breakaway clutch, off until
-breakaway) and two velocity-servo motors with torque limits, one on the proximal joint (drives the
-coupled finger) and one on the distal joint (drives it alone after breakaway), switched by actuator
-group (``ACTUATOR_GROUPS``).
+contacts and equalities (solref/solimp); hand links colliding with each other (except the pairs
+the hand excludes); multi-CCD on (a flat pad on a flat face gets a contact patch and does not rock
+on one point); and the hand's own motors, locks and exclusions (``Hand.add_dynamics``: the
+Barrett's clutch and velocity servos, a gripper's force-limited servos).
 """
 
 from __future__ import annotations
@@ -28,7 +25,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from cgdb_mj.hands.barrett import JOINT_NAMES, LINK_NAMES, BarrettHand, check_pose, pose_to_mocap
+from cgdb_mj.hands.base import PALM_BODY, Hand, check_pose, pose_to_mocap
 from cgdb_mj.objects import ObjectModel
 
 HAND_PREFIX = "hand/"
@@ -37,12 +34,6 @@ OBJECT_BODY = "object"
 # to this separation because it is the geoms' margin.
 TOUCH_DISTANCE = 1e-3
 
-FINGERS = ("f1", "f2", "f3")
-# Actuator groups of the dynamic scene's motors, finger i: proximal motor PROXIMAL_GROUP + i,
-# distal motor DISTAL_GROUP + i (MuJoCo switches actuators off by group: opt.disableactuator).
-PROXIMAL_GROUP = 1
-DISTAL_GROUP = 4
-
 
 @dataclass(frozen=True)
 class PhysicsOptions:
@@ -50,9 +41,8 @@ class PhysicsOptions:
 
     ``mu`` is the sliding friction of every hand and object geom (torsional ``torsional`` m,
     rolling ``rolling``; condim 4); ``solref``/``solimp`` apply to contacts, ``eq_solref``/
-    ``eq_solimp`` to the joint couplings and locks. The motors are velocity servos: gain
-    ``motor_kv`` N m s/rad towards ``close_speed`` rad/s, at most ``proximal_torque`` N m on a
-    proximal joint and ``distal_torque`` N m on a distal joint.
+    ``eq_solimp`` to the joint couplings and locks. The motors belong to the hand
+    (``Hand.add_dynamics``).
     """
 
     mu: float = 0.5
@@ -69,10 +59,6 @@ class PhysicsOptions:
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     eq_solref: tuple[float, float] = (0.004, 1.0)
     eq_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
-    motor_kv: float = 2.0
-    close_speed: float = 2.0
-    proximal_torque: float = 1.5
-    distal_torque: float = 0.75
 
 
 class GraspScene:
@@ -82,7 +68,7 @@ class GraspScene:
     is what static analysis needs and what makes it fast.
     """
 
-    def __init__(self, hand: BarrettHand, obj: ObjectModel, *, free_object: bool = False,
+    def __init__(self, hand: Hand, obj: ObjectModel, *, free_object: bool = False,
                  physics: PhysicsOptions | None = None):
         self.hand = hand
         self.obj = obj
@@ -95,6 +81,7 @@ class GraspScene:
             g.margin = TOUCH_DISTANCE
         if physics is not None:
             _make_dynamic(spec, physics)
+            hand.add_dynamics(spec, physics, HAND_PREFIX)
         body = spec.worldbody.add_body(name=OBJECT_BODY)
         # The object always has a free joint: MuJoCo never collides two bodies welded to the world,
         # and the mocap palm is one. A static scene simply never steps it.
@@ -121,13 +108,13 @@ class GraspScene:
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self.qpos_adr = np.array([m.joint(HAND_PREFIX + n).qposadr[0] for n in JOINT_NAMES])
-        self._proximal_adr = self.qpos_adr[[1, 4, 6]].tolist()
-        self._distal_adr = self.qpos_adr[[2, 5, 7]].tolist()
-        self.mocap_id = m.body(HAND_PREFIX + "palm").mocapid[0]
-        # geom -> hand link index (LINK_NAMES), -1 for object geoms.
-        body_link = {m.body(HAND_PREFIX + n).id: i for i, n in enumerate(LINK_NAMES)}
-        body_link[m.body(HAND_PREFIX + "palm").id] = LINK_NAMES.index("palm")
+        self.qpos_adr = np.array([m.joint(HAND_PREFIX + n).qposadr[0] for n in hand.joint_names])
+        self.hand_dof_adr = np.array([m.joint(HAND_PREFIX + n).dofadr[0] for n in hand.joint_names])
+        self.mocap_id = m.body(HAND_PREFIX + PALM_BODY).mocapid[0]
+        # geom -> hand link index (hand.link_names), -1 for object geoms. A link is its body and
+        # the bodies welded to it (a file's root body under the mocap palm).
+        body_link = {m.body(HAND_PREFIX + b).id: i for i, n in enumerate(hand.link_names)
+                     for b in hand.link_bodies(n)}
         self.geom_link = np.array([body_link.get(int(b), -1) for b in m.geom_bodyid])
         self.object_body = m.body(OBJECT_BODY).id
         self.is_object_geom = m.geom_bodyid == self.object_body
@@ -150,22 +137,13 @@ class GraspScene:
         self.data.mocap_pos[self.mocap_id] = position
 
     def set_joint_angles(self, q: np.ndarray) -> None:
-        """Set the hand's 8 joint angles (JOINT_NAMES order, rad)."""
+        """Set the hand's joint values (``hand.joint_names`` order, rad or m)."""
         self.data.qpos[self.qpos_adr] = q
-
-    def set_finger_angles(self, proximal: np.ndarray, distal: np.ndarray) -> None:
-        """Set the proximal and distal joint angles (3,) each, rad, fingers F1 F2 F3; the spread stays."""
-        qpos = self.data.qpos
-        # Six scalar stores: a fancy-indexed store costs 20 times as much, and closings call this
-        # tens of thousands of times.
-        for a, p, b, q in zip(self._proximal_adr, proximal, self._distal_adr, distal):
-            qpos[a] = p
-            qpos[b] = q
 
     def contacts(self, *, patches: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Hand-object contacts at the current configuration, within TOUCH_DISTANCE.
 
-        Returns ``link`` (n,) int (LINK_NAMES index), ``dist`` (n,) m (negative = penetration),
+        Returns ``link`` (n,) int (``hand.link_names`` index), ``dist`` (n,) m (negative = penetration),
         ``points`` (n, 3) m and ``normals`` (n, 3) unit, pointing into the object, object frame.
         ``patches`` asks MuJoCo for several points per convex pair (multi-CCD), so that a flat pad
         on a flat face gives a contact patch rather than one point.
@@ -210,12 +188,12 @@ class GraspScene:
         return self.current_contacts()
 
     def link_distances(self) -> np.ndarray:
-        """Smallest hand-object distance per link (len(LINK_NAMES),) in m; inf where none is within
-        TOUCH_DISTANCE."""
+        """Smallest hand-object distance per link (len(hand.link_names),) in m; inf where none is
+        within TOUCH_DISTANCE."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
-        out = np.full(len(LINK_NAMES), np.inf)
+        out = np.full(len(self.hand.link_names), np.inf)
         n = d.ncon
         if n:
             con = d.contact
@@ -227,7 +205,7 @@ class GraspScene:
         return out
 
     def penetrating_links(self) -> set[int]:
-        """The links (LINK_NAMES indices) that penetrate the object now (distance < 0): the one
+        """The links (``hand.link_names`` indices) that penetrate the object now (distance < 0): the one
         question a closing asks per step, answered from the penetrating contacts alone."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
@@ -254,7 +232,7 @@ class GraspScene:
 
 
 def _make_dynamic(spec: mujoco.MjSpec, p: PhysicsOptions) -> None:
-    """Turn the hand part of ``spec`` into the dynamic scene's (see the module docstring)."""
+    """The physics of a dynamic scene on every geom and equality of ``spec`` (the module docstring)."""
     o = spec.option
     o.timestep = p.timestep
     o.integrator = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
@@ -267,29 +245,10 @@ def _make_dynamic(spec: mujoco.MjSpec, p: PhysicsOptions) -> None:
         g.friction = [p.mu, p.torsional, p.rolling]
         g.margin = 0.0
         g.solref, g.solimp = p.solref, p.solimp
-        # Hand geoms also collide with each other (bit 4); parent-child pairs stay filtered.
-        g.contype |= 4
-        g.conaffinity |= 4
-    for f in FINGERS:
-        ex = spec.add_exclude()
-        ex.bodyname1, ex.bodyname2 = HAND_PREFIX + "palm", HAND_PREFIX + f"{f}_proximal"
+        # Hand geoms also collide with each other (bit 4); parent-child pairs stay filtered, and
+        # visual-only geoms (no collision bits) stay visual.
+        if g.contype or g.conaffinity:
+            g.contype |= 4
+            g.conaffinity |= 4
     for eq in spec.equalities:
         eq.solref, eq.solimp = p.eq_solref, p.eq_solimp
-    joint = mujoco.mjtEq.mjEQ_JOINT
-    # The spread's worm drive is not back-drivable: locked where the pre-grasp puts it.
-    spec.add_equality(name=HAND_PREFIX + "spread_lock", type=joint, name1=HAND_PREFIX + "f1_spread",
-                      solref=p.eq_solref, solimp=p.eq_solimp)
-    for f in FINGERS:
-        # The breakaway clutch: holds the proximal joint where it stopped (polycoef[0] set then).
-        spec.add_equality(name=HAND_PREFIX + f"{f}_lock", type=joint, name1=HAND_PREFIX + f"{f}_proximal",
-                          active=False, solref=p.eq_solref, solimp=p.eq_solimp)
-    for a in list(spec.actuators):
-        spec.delete(a)
-    for group, part, torque in ((PROXIMAL_GROUP, "proximal", p.proximal_torque), (DISTAL_GROUP, "distal", p.distal_torque)):
-        for i, f in enumerate(FINGERS):
-            a = spec.add_actuator(name=HAND_PREFIX + f"{f}_{part}_motor", target=HAND_PREFIX + f"{f}_{part}",
-                                  trntype=mujoco.mjtTrn.mjTRN_JOINT, group=group + i)
-            a.set_to_velocity(kv=p.motor_kv)
-            a.forcelimited = True
-            a.forcerange = [-torque, torque]
-

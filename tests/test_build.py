@@ -249,6 +249,7 @@ def test_dask_cluster_build_equals_process_pool_build(tmp_path, small_store):
         (["--source", "shapenet:/x", "--out", "o.zarr"], "unknown model source"),
         (["--source", "folder:/does/not/exist", "--out", "o.zarr"], "does not exist"),
         (["--source", "psb:/does/not/exist", "--out", "o.zarr"], "does not exist"),
+        (["--source", "primitives:1", "--out", "o.zarr", "--hand", "robotiq"], "unknown hand 'robotiq'"),
     ],
 )
 def test_bad_sources_give_one_line_errors(tmp_path, capsys, monkeypatch, args, message):

@@ -1,0 +1,335 @@
+"""The hand interface: the registry, the Panda gripper through every stage, hands from MJCF / URDF."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from cgdb_mj import CgdbInputError, ObjectModel, dynamic_grasp, plan_grasps, PlannerConfig, static_grasp
+from cgdb_mj import hands
+from cgdb_mj.dynamics import dynamic_scene
+from cgdb_mj.hands import DofSpec, HandDescription, MjcfHand, MotorSpec
+from cgdb_mj.hands.panda import DESCRIPTION as PANDA
+from cgdb_mj.masses import with_mass
+from cgdb_mj.scene import PhysicsOptions
+
+# Palm above the object looking down (approach -z of the object), the jaws' travel along object x.
+DOWN = np.array([[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+OPENING = 0.079  # m between the Panda's open pads
+
+
+def box(x, y, z, name="box") -> ObjectModel:
+    b = trimesh.creation.box((x, y, z))
+    return ObjectModel.from_parts(b, ((np.asarray(b.vertices), np.asarray(b.faces, np.int32)),), name)
+
+
+def above(obj: ObjectModel, height: float, shift=(0.0, 0.0)) -> np.ndarray:
+    T = DOWN.copy()
+    T[:3, 3] = [shift[0], shift[1], obj.extents[2] / 2 + height]
+    return T
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return hands.load("panda")
+
+
+def test_registry_names_and_load():
+    assert hands.names() == ("barrett", "panda", "inspire")
+    assert isinstance(hands.load("barrett"), hands.BarrettHand)
+    for name in hands.names():
+        h = hands.load(name)
+        assert isinstance(h, hands.Hand) and h.name == name
+    with pytest.raises(CgdbInputError, match="unknown hand 'robotiq'.*barrett, panda, inspire"):
+        hands.load("robotiq")
+
+
+def test_panda_palm_frame_and_open_pads(panda):
+    """GraspIt!'s frame: the pads face each other across palm y, 79 mm apart when open, centred on
+    the approach axis 19-35 mm past the palm surface."""
+    m, d = panda.model, mujoco.MjData(panda.model)
+    for dofs, gap in ((np.zeros(2), OPENING), (np.array([0.02, 0.01]), OPENING - 0.03)):
+        d.qpos[:] = panda.joint_angles(dofs)
+        mujoco.mj_kinematics(m, d)
+        pads = [m.geom(f"panda/finger{i}_pad_collision").id for i in (1, 2)]
+        y = d.geom_xpos[pads, 1]
+        inner = np.abs(y) - 0.004  # the pad boxes are 8 mm thick across the travel
+        assert y[0] > 0 > y[1]
+        assert inner.sum() == pytest.approx(gap, abs=1e-4)
+        np.testing.assert_allclose(d.geom_xpos[pads, 0], 0.0, atol=1e-6)
+        np.testing.assert_allclose(d.geom_xpos[pads, 2], 0.0274, atol=5e-4)
+    assert panda.reach(np.zeros(2)) == pytest.approx(0.040 + 0.005 + 0.0035, abs=1e-3)
+
+
+@pytest.mark.parametrize("width", [0.02, 0.04, 0.06])
+def test_panda_jaws_close_on_the_object_sides(panda, width):
+    obj = box(width, 0.05, 0.08)
+    r = static_grasp(panda, obj, above(obj, 0.03), np.zeros(2))
+    assert r.valid and r.form_closure
+    np.testing.assert_allclose(r.dofs, (OPENING - width) / 2, atol=2e-4)
+    assert set(r.contact_link_names) == {"leftfinger", "rightfinger"}
+    # Contacts on the box's two x faces, normals pointing into it.
+    assert np.allclose(np.abs(r.contact_points[:, 0]), width / 2, atol=1e-3)
+    assert np.all(r.contact_normals[:, 0] * np.sign(r.contact_points[:, 0]) < -0.9)
+
+
+def test_panda_off_centre_each_jaw_stops_at_its_side(panda):
+    obj = box(0.04, 0.05, 0.08)
+    r = static_grasp(panda, obj, above(obj, 0.03, shift=(0.01, 0.0)), np.zeros(2))
+    # The palm 1 cm towards +x: the jaw on +x (palm +y... object +x) travels 1 cm less.
+    assert r.form_closure
+    assert sorted(r.dofs) == pytest.approx([0.0195 - 0.01, 0.0195 + 0.01], abs=2e-4)
+
+
+def test_panda_too_wide_and_in_collision(panda):
+    wide = box(0.10, 0.05, 0.08)
+    r = static_grasp(panda, wide, above(wide, 0.05), np.zeros(2))
+    assert r.valid and not r.form_closure  # the fingers close above the box, on nothing
+    r = static_grasp(panda, wide, above(wide, -0.01), np.zeros(2))
+    assert not r.valid
+
+
+def test_panda_dynamic_grasp_holds_with_its_force_limit(panda):
+    """70 N per jaw and μ 0.5 hold a 1 kg box against 10 m/s² in all six directions; 0.5 N cannot."""
+    obj = with_mass(box(0.04, 0.05, 0.08), 1.0)
+    T = above(obj, 0.03)
+    for protocol in ("squeeze", "paper"):
+        res = dynamic_grasp(panda, obj, T, np.zeros(2), protocol=protocol, disturb=True)
+        assert res.held and res.directions_held == 6, (protocol, res.reason)
+        np.testing.assert_allclose(res.dofs, 0.0195, atol=1e-3)
+        assert res.max_penetration < 1.5e-3 and res.breakaway.shape == (0,)
+    weak = MjcfHand(replace(PANDA, motor=replace(PANDA.motor, force=0.5)))
+    res = dynamic_grasp(weak, obj, T, np.zeros(2), protocol="squeeze", disturb=True)
+    assert res.directions_held < 6
+
+
+@pytest.mark.parametrize("name", ["panda", "inspire"])
+def test_shipped_hand_no_self_penetration_open(name):
+    h = hands.load(name)
+    sc = dynamic_scene(h, box(0.04, 0.05, 0.08), PhysicsOptions())
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 1.0, 1.0]  # far from the object
+    sc.set_palm_pose(T)
+    sc.set_joint_angles(h.joint_angles(np.zeros(h.n_dofs)))
+    mujoco.mj_forward(sc.model, sc.data)
+    assert sc.data.ncon == 0
+
+
+def test_panda_planner_finds_distinct_grasps(panda):
+    p = plan_grasps(panda, box(0.04, 0.05, 0.08), PlannerConfig(max_candidates=300, seed=0))
+    assert p.n_grasps >= 5 and np.all(p.epsilon > 0)
+    assert p.pregrasp_dofs.shape == (p.n_grasps, 2) and np.all(p.pregrasp_dofs == 0)
+    assert not plan_grasps(panda, box(0.12, 0.12, 0.12), PlannerConfig(max_candidates=50)).n_grasps
+
+
+URDF = """<robot name="jaw">
+  <link name="base">
+    <inertial><mass value="0.5"/><inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision><origin xyz="0 0 -0.02"/><geometry><box size="0.04 0.12 0.04"/></geometry></collision>
+  </link>
+  <link name="left">
+    <inertial><mass value="0.05"/><inertia ixx="1e-5" iyy="1e-5" izz="1e-5" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision><origin xyz="0 0 0.03"/><geometry><box size="0.02 0.01 0.06"/></geometry></collision>
+  </link>
+  <link name="right">
+    <inertial><mass value="0.05"/><inertia ixx="1e-5" iyy="1e-5" izz="1e-5" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision><origin xyz="0 0 0.03"/><geometry><box size="0.02 0.01 0.06"/></geometry></collision>
+  </link>
+  <joint name="left_slide" type="prismatic"><parent link="base"/><child link="left"/><origin xyz="0 0.05 0"/>
+    <axis xyz="0 -1 0"/><limit lower="0" upper="0.045" effort="50" velocity="0.1"/></joint>
+  <joint name="right_slide" type="prismatic"><parent link="base"/><child link="right"/><origin xyz="0 -0.05 0"/>
+    <axis xyz="0 1 0"/><limit lower="0" upper="0.045" effort="50" velocity="0.1"/></joint>
+</robot>
+"""
+
+
+def urdf_description(tmp_path, **changes) -> HandDescription:
+    path = tmp_path / "jaw.urdf"
+    path.write_text(URDF)
+    base = HandDescription(name="jaw", file=path, root_body="world",
+                           dofs=(DofSpec("left", ("left_slide",), 0.045), DofSpec("right", ("right_slide",), 0.045)),
+                           motor=MotorSpec(speed=0.05, force=40.0, kv=1000.0))
+    return replace(base, **changes)
+
+
+def test_urdf_hand_grasps(tmp_path):
+    """A lab's own gripper from a URDF: the jaws' inner faces start 9 cm apart, a 3 cm box is
+    gripped after 3 cm of travel each, and the motors hold it."""
+    h = MjcfHand(urdf_description(tmp_path))
+    assert h.link_names == ("palm", "left", "right")
+    obj = box(0.03, 0.03, 0.08)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0, 0, 0.08]
+    r = static_grasp(h, obj, T, np.zeros(2))
+    assert r.form_closure
+    np.testing.assert_allclose(r.dofs, 0.03, atol=2e-4)
+    assert dynamic_grasp(h, obj, T, np.zeros(2), protocol="squeeze").held
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"root_body": "base_link"}, "has no body 'base_link'"),
+    ({"palm_site": "tcp"}, "has no site 'tcp'"),
+    ({"dofs": (DofSpec("left", ("left_slide",), 0.045), DofSpec("right", ("rigth_slide",), 0.045))},
+     "has no joint 'rigth_slide'"),
+    ({"dofs": (DofSpec("left", ("left_slide",), 0.045),)}, r"joints \['right_slide'\] are driven by no DOF"),
+    ({"dofs": (DofSpec("left", ("left_slide",), 0.045, closes=False),
+               DofSpec("right", ("right_slide",), 0.045, closes=False))}, "has no closing DOF"),
+    ({"motor": None}, "has no actuator: give HandDescription.motor"),
+    ({"file": "missing.urdf"}, "file not found"),
+])
+def test_bad_descriptions_are_one_line_errors(tmp_path, changes, message):
+    with pytest.raises(CgdbInputError, match=message) as err:
+        MjcfHand(urdf_description(tmp_path, **changes))
+    assert "\n" not in str(err.value)
+
+
+def test_file_that_does_not_compile(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body name='b'><joint name='j' type='slide'/><geom type='box'/></body>"
+                   "</worldbody></mujoco>")
+    with pytest.raises(CgdbInputError, match="bad.xml does not compile") as err:
+        MjcfHand(urdf_description(tmp_path, file=bad))
+    assert "\n" not in str(err.value)
+
+
+def test_plan_from_scan_refuses_a_hand_the_store_has_no_grasps_for(tmp_path):
+    from cgdb_mj import Database, plan_from_scan
+    from cgdb_mj.demo import DEFAULT_DATABASE
+
+    db = Database(DEFAULT_DATABASE)
+    with pytest.raises(CgdbInputError, match="holds grasps for barrett, .*not for the hand .jaw.: add them with"):
+        plan_from_scan(None, db, hand=MjcfHand(urdf_description(tmp_path)))
+
+
+def _files(folder) -> dict:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_store_keeps_grasps_per_hand(tmp_path):
+    """A hand's grasps and dynamics added to a finished store: the Barrett's arrays keep every byte,
+    the store lists both hands, verify covers the new arrays, and a second run computes nothing."""
+    from cgdb_mj import BuildConfig, Database, build
+    from cgdb_mj.collections import Collection, primitives
+
+    src = primitives(1, seed=5)
+    coll = Collection(src.name, src.models[:2], src.missing)
+    config = BuildConfig(planner=PlannerConfig(max_candidates=40, plateau=40, give_up_after=40), scales=(1.0, 1.25))
+    out = build(coll, tmp_path / "db.zarr", config, steps=["objects", "grasps"], workers=1, progress=False)
+    before = _files(out / "grasps") | {"objects:" + k: v for k, v in _files(out / "parts").items()}
+    assert Database(out).hands == ("barrett",)
+    with pytest.raises(CgdbInputError, match="holds no grasps for the hand 'panda'.*--hand panda --steps grasps"):
+        Database(out).grasps(coll.models[0].name, 1.0, hand="panda")
+    build(coll, out, config, steps=["grasps", "dynamics"], workers=1, progress=False, hand="panda")
+    after = _files(out / "grasps") | {"objects:" + k: v for k, v in _files(out / "parts").items()}
+    assert after == before
+    db = Database(out)
+    assert db.hands == ("barrett", "panda") and db.has("dynamics:panda") and not db.has("dynamics")
+    db.verify()
+    counts = db.grasp_counts("panda")
+    assert counts.shape == (2, 2) and counts.sum() > 0
+    i, j = np.unravel_index(int(np.argmax(counts)), counts.shape)
+    name, scale = coll.models[i].name, config.scales[j]
+    g = db.grasps(name, scale, hand="panda")
+    assert g["pregrasp_dofs"].shape == (counts[i, j], 2) and np.all(g["epsilon"] > 0)
+    assert len(db.dynamic_results(name, scale, hand="panda")["squeeze_held"]) == counts[i, j]
+    with pytest.raises(CgdbInputError, match="unknown hand"):
+        build(coll, out, config, steps=["grasps"], workers=1, progress=False, hand="robotiq")
+    # Already complete: a second run rewrites nothing.
+    panda = _files(out / "hands")
+    build(coll, out, config, steps=["grasps", "dynamics"], workers=1, progress=False, hand="panda")
+    assert _files(out / "hands") == panda
+
+
+# --- the Inspire five-finger hand ---
+
+@pytest.fixture(scope="module")
+def inspire():
+    return hands.load("inspire")
+
+
+def _geom_points(h, geom: str, dofs) -> np.ndarray:
+    """The world (palm-frame) vertices of a collision geom's mesh at ``dofs``."""
+    m, d = h.model, mujoco.MjData(h.model)
+    d.qpos[:] = h.joint_angles(np.asarray(dofs, float))
+    mujoco.mj_kinematics(m, d)
+    g = m.geom(geom).id
+    i = m.geom_dataid[g]
+    v = m.mesh_vert[m.mesh_vertadr[i]: m.mesh_vertadr[i] + m.mesh_vertnum[i]]
+    return d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T
+
+
+def test_inspire_palm_frame_fingers_and_couplings(inspire):
+    """GraspIt!'s frame: the palm's inner face at z = 0 with the hand behind it, the fingers
+    along +y curling towards +z (the approach) as they close, the opposed thumb in front of the
+    palm; each finger's two joints move in the ratio of their ranges."""
+    palm = _geom_points(inspire, "inspire/r_palm_col", np.zeros(6))
+    assert palm[:, 2].max() == pytest.approx(0.0, abs=1e-3) and palm[:, 2].min() < -0.04
+    open_tip = _geom_points(inspire, "inspire/r_index_distal_col", np.zeros(6))
+    closed_tip = _geom_points(inspire, "inspire/r_index_distal_col", [0, 0, 1, 0, 0, 0])
+    assert open_tip[:, 1].min() > 0.06 and open_tip[:, 2].max() < 0.0
+    assert closed_tip[:, 2].max() > 0.0 and closed_tip[:, 1].max() < open_tip[:, 1].min()
+    thumb = _geom_points(inspire, "inspire/r_thumb_distal_col", [1, 0, 0, 0, 0, 0])
+    assert thumb[:, 2].min() > 0.05
+    q = inspire.joint_angles([0.5, 0.5, 0.5, 0, 0, 0])
+    names = [n.split("/")[1] for n in inspire.joint_names]
+    assert q[names.index("joint_r_index_distal")] == pytest.approx(0.91)
+    assert q[names.index("joint_r_thumb_proximal_1")] == pytest.approx(0.65)
+    assert q[names.index("joint_r_middle_proximal")] == 0.0
+
+
+def test_inspire_collision_meshes_are_exact_hulls(inspire):
+    """Lightening the CAD meshes keeps every collision hull to within a micrometre (MuJoCo collides
+    with the hull) and makes the hand's meshes 4x lighter."""
+    full = MjcfHand(replace(inspire.description, max_mesh_faces=None))
+    assert inspire.model.nmeshface * 4 < full.model.nmeshface
+    for g in range(inspire.model.ngeom):
+        if not inspire.model.geom_contype[g]:
+            continue
+        name = inspire.model.geom(g).name
+        light, exact = _geom_points(inspire, name, np.full(6, 0.3)), _geom_points(full, name, np.full(6, 0.3))
+        np.testing.assert_allclose(light.min(0), exact.min(0), atol=1e-6)
+        np.testing.assert_allclose(light.max(0), exact.max(0), atol=1e-6)
+
+
+def _cylinder(radius: float, mass: float) -> ObjectModel:
+    c = trimesh.creation.cylinder(radius=radius, height=0.15, sections=24)
+    return with_mass(ObjectModel.from_parts(c, ((np.asarray(c.vertices), np.asarray(c.faces, np.int32)),), "cyl"), mass)
+
+
+def test_inspire_wraps_a_cylinder_and_holds_it(inspire):
+    """A 200 g cylinder (4 cm across) held between the curling fingers and the opposed thumb, 6 cm
+    along the palm and 1 mm in front of it: every finger and the thumb close on it with ε > 0, and
+    the hand's motors hold it through the squeeze against all six disturbances; with the thumb
+    short of full opposition the closing has no closure."""
+    obj = _cylinder(0.02, 0.2)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([[0, 0, 1], [1, 0, 0], [0, 1, 0]])  # palm x along the axis
+    T[:3, 3] = -(T[:3, :3] @ [0.0, 0.06, 0.021])  # the axis at palm (y, z) = (60, 21) mm
+    pre = np.array([1.0, 0, 0, 0, 0, 0])
+    r = static_grasp(inspire, obj, T, pre)
+    assert r.valid and r.form_closure and r.epsilon > 0.01, r
+    assert {"r_thumb_distal", "r_index_distal", "r_pinky_distal"} <= set(r.contact_link_names)
+    assert np.all(r.dofs[1:] > 0.2) and r.dofs[0] == 1.0
+    held = dynamic_grasp(inspire, obj, T, pre, protocol="squeeze", disturb=True)
+    assert held.held and held.directions_held == 6, held.reason
+    assert held.dofs[0] == pytest.approx(1.0, abs=0.02)  # the thumb's swing held where it was
+    assert not static_grasp(inspire, obj, T, np.array([0.7, 0, 0, 0, 0, 0])).form_closure
+
+
+def test_inspire_planner_searches_opposition_and_closure(inspire):
+    p = plan_grasps(inspire, _cylinder(0.025, 0.2), PlannerConfig(max_candidates=200, seed=0))
+    assert p.n_grasps >= 5 and np.all(p.epsilon > 0)
+    pre = p.pregrasp_dofs
+    assert pre.shape == (p.n_grasps, 6)
+    np.testing.assert_allclose(pre[:, 1:], pre[:, 1:2] * np.ones(5))  # one closure for all five
+    assert np.all(pre[:, 1] <= 0.3) and np.ptp(pre[:, 0]) > 0.1  # the thumb's swing searched
+
+
+def test_posture_ranges_are_checked(inspire):
+    with pytest.raises(CgdbInputError, match="posture_ranges must be 2 values within"):
+        MjcfHand(replace(inspire.description, posture_ranges=(1.0, 1.5)))
