@@ -96,7 +96,9 @@ def render_scene(
             u = np.asarray(view_direction, float) / np.linalg.norm(view_direction)
             azimuth, elevation = np.degrees(np.arctan2(-u[1], -u[0])), np.degrees(np.arcsin(np.clip(-u[2], -1, 1)))
         cam.lookat[:], cam.distance, cam.azimuth, cam.elevation = centre, 2.5 * max(radius, 0.05) + 0.25, azimuth, elevation
-        mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), None, cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
+        opt = mujoco.MjvOption()
+        opt.sitegroup[:] = 0  # a hand file's sites are markers (robosuite's grip-axis cylinders), not the hand
+        mujoco.mjv_updateScene(model, data, opt, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
         rect = mujoco.MjrRect(0, 0, width, height)
         mujoco.mjr_render(rect, scene, con)
         rgb = np.empty((height, width, 3), np.uint8)

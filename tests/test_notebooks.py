@@ -55,7 +55,23 @@ def _check_sweep_records(ns: dict) -> None:
     assert ns["replay_agrees"]
 
 
+def _check_hands(ns: dict) -> None:
+    # What the notebook shows: every shipped hand has grasps in the store, each hand's best stored
+    # grasp re-simulates to its stored ε, and each hand plans from the scan of an object left out
+    # of the store, its nearest models' grasps of that hand closing on the true object.
+    from cgdb_mj import hands
+
+    assert set(ns["counts"]) == set(hands.names())
+    assert {h for h, *_ in ns["resimulated"]} == set(hands.names())
+    for h, model, stored, again in ns["resimulated"]:
+        assert again == pytest.approx(stored, abs=1e-4), (h, model)
+    for h, plan in ns["plans"].items():
+        assert ns["name"] not in plan.neighbours.names and plan.candidates, h
+        assert any(ns["top_closed"][h]), (h, ns["top_closed"][h])
+
+
 CHECKS = {"neighbours_and_alignment.ipynb": _check_neighbours_and_alignment,
+          "hands.ipynb": _check_hands,
           "explore_database.ipynb": _check_explore_database,
           "sweep_records.ipynb": _check_sweep_records}
 
