@@ -1,7 +1,9 @@
 """cgdb_mj: data-driven grasping from partial sensor data, on MuJoCo.
 
 The public names are imported lazily so that ``import cgdb_mj`` stays cheap (no MuJoCo model,
-renderer or Dask at import time).
+renderer or Dask at import time). None is named as a submodule: importing ``cgdb_mj.build`` makes
+``cgdb_mj.build`` that module, so the build and alignment functions are ``cgdb_mj.build.build``
+and ``cgdb_mj.align.align``.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ _EXPORTS = {
     # the database
     "Database": "cgdb_mj.database",
     "BuildConfig": "cgdb_mj.database",
-    "build": "cgdb_mj.build",
     "PlannerConfig": "cgdb_mj.planner",
     "PlannedGrasps": "cgdb_mj.planner",
     "plan_grasps": "cgdb_mj.planner",
@@ -75,7 +76,6 @@ _EXPORTS = {
     "AlignParams": "cgdb_mj.align",
     "Alignment": "cgdb_mj.align",
     "ModelSurface": "cgdb_mj.align",
-    "align": "cgdb_mj.align",
     "Candidate": "cgdb_mj.ranking",
     "TestModel": "cgdb_mj.ranking",
     "cross_test": "cgdb_mj.ranking",

@@ -50,3 +50,16 @@ def test_the_version_is_the_packages():
     except PackageNotFoundError:  # run from a checkout that was never installed
         pytest.skip("cgdb_mj is not installed")
     assert installed == cgdb_mj.__version__
+
+
+def test_public_names_survive_importing_every_submodule():
+    """`from cgdb_mj import NAME` gives the function or class after any submodule has been imported
+    (a submodule of the same name would replace it on the package)."""
+    import importlib
+    import pkgutil
+
+    for m in pkgutil.walk_packages(cgdb_mj.__path__, "cgdb_mj."):
+        if not m.name.endswith("__main__"):
+            importlib.import_module(m.name)
+    shadowed = [n for n in cgdb_mj.__all__ if type(getattr(cgdb_mj, n)).__name__ == "module"]
+    assert not shadowed, f"public names that are submodules too: {shadowed}"

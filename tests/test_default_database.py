@@ -34,6 +34,9 @@ def test_the_default_database_bags_are_its_codebooks_and_each_model_matches_itse
 # docs/database.md: the command that built it (--out aside: it was built elsewhere and moved in).
 DEFAULT_DATABASE_COMMAND = ["python -m cgdb_mj.build", "--source", "ycb:graspable", "--max-faces", "4000",
                             "--steps", "objects,views,codebook,grasps,dynamics"]
+# assets/cgdb_models/README.md: each further hand added to it by one command.
+HAND_COMMAND = ["python -m cgdb_mj.build", "--source", "ycb:graspable", "--max-faces", "4000",
+                "--hand", "HAND", "--steps", "grasps,dynamics", "--workers", "2"]
 
 
 def test_the_default_database_is_ycb_graspable_decimated_to_4000_faces():
@@ -47,11 +50,15 @@ def test_the_default_database_is_ycb_graspable_decimated_to_4000_faces():
     assert db.config.max_faces == 4000
     assert all(len(db.mesh(name, 1.0).faces) <= 4000 for name in db.names[::5])
     # And the store says so itself: one documented command wrote every step (docs/database.md).
-    assert set(db.provenance) == set(db.steps) == {"objects", "views", "codebook", "grasps", "dynamics"}
+    per_hand = {f"{step}:{hand}" for hand in ("panda", "inspire") for step in ("grasps", "dynamics")}
+    assert set(db.provenance) == set(db.steps) == {"objects", "views", "codebook", "grasps", "dynamics"} | per_hand
+    assert db.hands == ("barrett", "inspire", "panda")
     for step, made in db.provenance.items():
         cmd = made["command"]
         out = cmd.index("--out")
-        assert cmd[:out] + cmd[out + 2:] == DEFAULT_DATABASE_COMMAND, step
+        _, _, hand = step.partition(":")
+        wanted = [hand if w == "HAND" else w for w in HAND_COMMAND] if hand else DEFAULT_DATABASE_COMMAND
+        assert cmd[:out] + cmd[out + 2:] == wanted, step
         assert made["versions"]["cgdb_mj"] and made["versions"]["mujoco"], step
 
 

@@ -213,7 +213,8 @@ def _files(folder) -> dict:
 def test_a_store_keeps_grasps_per_hand(tmp_path):
     """A hand's grasps and dynamics added to a finished store: the Barrett's arrays keep every byte,
     the store lists both hands, verify covers the new arrays, and a second run computes nothing."""
-    from cgdb_mj import BuildConfig, Database, build
+    from cgdb_mj import BuildConfig, Database
+    from cgdb_mj.build import build
     from cgdb_mj.collections import Collection, primitives
 
     src = primitives(1, seed=5)

@@ -125,7 +125,9 @@ def test_an_older_store_is_refused_with_the_fix_and_upgrade_keeps_every_value(st
     old_path = store.with_name("old.zarr")
     with pytest.raises(CgdbInputError, match="older format.*upgrade"):
         Database(old_path)
-    assert upgrade(old_path) == {"arrays": 69, "identical": True}
+    arrays = sum(not isinstance(a, zarr.Group) for _, a in root.members(max_depth=None))
+    assert arrays > 100  # the Barrett's arrays and two more hands'
+    assert upgrade(old_path) == {"arrays": arrays, "identical": True}
     a, b = Database(old_path), Database(store)
     assert a.verify() == b.verify()
     for name, arr in root.members(max_depth=None):
@@ -136,7 +138,8 @@ def test_an_older_store_is_refused_with_the_fix_and_upgrade_keeps_every_value(st
 def test_the_verify_command_names_the_damage(store):
     cmd = [sys.executable, "-m", "cgdb_mj.database", "verify", str(store)]
     ok = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert ok.returncode == 0 and json.loads(ok.stdout)["verify"]["arrays"] == 69
+    arrays = sum(not isinstance(a, zarr.Group) for _, a in zarr.open_group(str(store), mode="r").members(max_depth=None))
+    assert ok.returncode == 0 and json.loads(ok.stdout)["verify"]["arrays"] == arrays
     path = chunk(store, "grasps/epsilon")
     data = bytearray(path.read_bytes())
     data[-6] ^= 1

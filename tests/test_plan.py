@@ -205,7 +205,7 @@ def test_bad_input_is_one_clear_error(db, scan, tmp_path):
         normalize_sensor_views(np.zeros((1, 240, 320), np.float32), K, np.eye(4)[None])
     # A store without grasps.
     copy = store_without_step(DEFAULT_DATABASE, tmp_path / "nograsps.zarr", "grasps")
-    with pytest.raises(CgdbInputError, match="no grasps"):
+    with pytest.raises(CgdbInputError, match="holds grasps for inspire, panda, not for the hand 'barrett': add them"):
         plan_from_scan(scan, Database(copy))
 
 
