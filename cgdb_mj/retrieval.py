@@ -252,7 +252,17 @@ DEFAULT_PRIOR = 40.0
 _STATISTICS_VERSION = 2
 
 
-def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str = "affinity_propagation",
+def codebook_choice(n_models: int, n_words: int | None, method: str | None) -> tuple[int, str]:
+    """The codebook (words, method) for ``n_models`` models: what was asked, else the build's rule
+    (`build.default_codebook`: the paper's 1500 affinity-propagation words, 8000 k-means words
+    from 300 models on), so that a split is described as a store of it would be."""
+    from cgdb_mj.build import default_codebook
+
+    words, default_method = default_codebook(n_models)
+    return (words if n_words is None else n_words), (method or default_method)
+
+
+def run(psb_root: str, split: str, out: str, *, n_words: int | None = None, method: str | None = None,
         descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
         scheduler: str | None = None, limit: int | None = None, seed: int = 0,
         codebook_features: int | None = None, prior: float = DEFAULT_PRIOR,
@@ -292,10 +302,11 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
     # Checked before the views are made: a bad setting should not cost the whole run.
     omega_values = distinguishable_omegas(directions, tuple(omegas))
     prior = check_prior(prior)
-    _check_count("n_words (--words)", n_words)
+    if n_words is not None:
+        _check_count("n_words (--words)", n_words)
     if codebook_features is not None:
         _check_count("codebook_features (--codebook-features)", codebook_features)
-    if method not in ("affinity_propagation", "kmeans") or descriptor not in ("rootsift", "sift"):
+    if method not in (None, "affinity_propagation", "kmeans") or descriptor not in ("rootsift", "sift"):
         raise CgdbInputError(f"method={method!r} / descriptor={descriptor!r}: use affinity_propagation or kmeans, "
                              "rootsift or sift")
     if not scheduler:
@@ -320,6 +331,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int = 1500, method: str
         raise
     if limit is not None:
         coll = Collection(coll.name, coll.models[:limit], coll.missing)
+    n_words, method = codebook_choice(len(coll.models), n_words, method)
     views, sift = ViewParams(), SiftParams()
     try:
         futures = {submit(model_descriptors, spec, views, sift): i for i, spec in enumerate(coll)}
@@ -522,9 +534,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="a PSB-layout root: benchmark/db/.../m<id>.off and benchmark/classification/v1/base/<split>.cla")
     ap.add_argument("--split", default="train", choices=("train", "test"), help="the .cla split whose models are ranked")
     ap.add_argument("--out", required=True, help="directory for retrieval.json, retrieval.png, codebook.npz and distances/")
-    ap.add_argument("--words", type=int, default=1500, help="codebook size (words)")
-    ap.add_argument("--method", default="affinity_propagation", choices=("affinity_propagation", "kmeans"),
-                    help="codebook: the paper's sparse affinity propagation, or MiniBatchKMeans (fast)")
+    ap.add_argument("--words", type=int, default=None,
+                    help="codebook size (default: as build gives a store of the split: 1500; 8000 for 300 models or more)")
+    ap.add_argument("--method", default=None, choices=("affinity_propagation", "kmeans"),
+                    help="codebook: the paper's sparse affinity propagation, or MiniBatchKMeans (fast) (default: as "
+                         "build: affinity_propagation; kmeans for 300 models or more)")
     ap.add_argument("--descriptor", default="rootsift", choices=("rootsift", "sift"),
                     help="the codebook's descriptor space (sift: the paper's raw SIFT)")
     ap.add_argument("--prior", type=float, default=DEFAULT_PRIOR,

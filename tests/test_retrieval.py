@@ -277,3 +277,13 @@ def test_a_split_whose_models_all_fail_is_refused_with_their_errors(tmp_path):
         off.write_text("OFF\n0 0 0\n")  # no vertices, no faces
     with pytest.raises(CgdbInputError, match="0 of 2 models could be described, and retrieval needs two; m1: .*; m2: "):
         retrieval.run(str(tmp_path), "train", str(tmp_path / "out"), workers=1, method="kmeans")
+
+
+def test_the_codebook_follows_the_builds_rule_unless_asked():
+    from cgdb_mj.build import LARGE_STORE
+    from cgdb_mj.retrieval import codebook_choice
+
+    assert codebook_choice(644, None, None) == (8000, "kmeans")  # a PSB split, as a store of it
+    assert codebook_choice(LARGE_STORE - 1, None, None) == (1500, "affinity_propagation")
+    assert codebook_choice(644, 1500, "affinity_propagation") == (1500, "affinity_propagation")
+    assert codebook_choice(40, 3000, None) == (3000, "affinity_propagation")
