@@ -60,7 +60,9 @@ from cgdb_mj.codebook import Codebook
 from cgdb_mj.descriptors import CapIndex
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.features import OPENCV_DESCRIPTORS, SiftParams
-from cgdb_mj.integrity import ARRAY_CONFIG, FORMAT, OLD_FORMATS, check_layout, checked_offsets, compressors, open_root
+from cgdb_mj.integrity import (DEFAULT_HAND, DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS, FORMAT, GRASP_ARRAYS, OLD_FORMATS, check_layout,
+                               checked_offsets, grasp_arrays, hand_group, hand_step, open_root, write_array)
+from cgdb_mj.integrity import upgrade as upgrade_store
 from cgdb_mj.integrity import verify as verify_store
 from cgdb_mj.objects import DEFAULT_DENSITY, CoacdParams, ObjectModel
 from cgdb_mj.planner import PlannerConfig
@@ -148,24 +150,6 @@ def csr(arrays: list[np.ndarray], dtype: np.typing.DTypeLike, width: int) -> tup
     return values.reshape(-1, width), offsets
 
 
-def write_array(group: zarr.Group, name: str, data: np.ndarray, *, chunks: tuple[int, ...] | None = None) -> None:
-    """(Over)write ``group/name`` with ``data``, chunked along the first axis (~4 MB chunks, or
-    ``chunks``), every chunk written and checksummed (`cgdb_mj.integrity`)."""
-    data = np.asarray(data)
-    kw = dict(compressors=compressors(), config=ARRAY_CONFIG, overwrite=True)
-    if data.dtype.kind in "UOT":
-        arr = group.create_array(name, shape=data.shape, dtype=str, chunks=chunks or "auto", **kw)
-        if data.size:
-            arr[...] = data.astype(object)
-        return
-    if chunks is None:
-        row = max(1, int(np.prod(data.shape[1:])) * data.dtype.itemsize)
-        chunks = (max(1, min(len(data), (4 << 20) // row)),) + data.shape[1:] if data.ndim else ()
-    arr = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or None, **kw)
-    if data.size:
-        arr[...] = data
-
-
 def write_objects(root: zarr.Group, records: list[dict], rejected: list[dict]) -> None:
     """Write the objects step (models, mesh, parts, scales, rejected) from per-model records
     (see ``cgdb_mj.build.build_object``), in the given order."""
@@ -243,27 +227,6 @@ def write_bags(root: zarr.Group, packed: np.ndarray, directions: np.ndarray) -> 
     c.attrs["omegas"] = [float(o) for o in omegas]
 
 
-GRASP_ARRAYS = {"T_object_palm": (4, 4), "pregrasp_dofs": (4,), "dofs": (4,), "standoff": (),
-                "epsilon": (), "volume": (), "n_contacts": ()}
-DEFAULT_HAND = "barrett"
-
-
-def grasp_arrays(n_dofs: int = 4) -> dict[str, tuple[int, ...]]:
-    """The grasps step's arrays and their per-grasp shapes for a hand of ``n_dofs`` DOFs."""
-    return {**GRASP_ARRAYS, "pregrasp_dofs": (n_dofs,), "dofs": (n_dofs,)}
-
-
-def hand_step(step: str, hand: str = DEFAULT_HAND) -> str:
-    """The store's name of ``step`` ("grasps" or "dynamics") for ``hand``: the Barrett's are the
-    plain names (stores written before hands were a parameter), another hand's "step:hand"."""
-    return step if hand == DEFAULT_HAND else f"{step}:{hand}"
-
-
-def hand_group(step: str, hand: str = DEFAULT_HAND) -> str:
-    """The group (path in the store) of ``hand``'s ``step``: ``grasps`` or ``hands/H/grasps``."""
-    return step if hand == DEFAULT_HAND else f"hands/{hand}/{step}"
-
-
 def write_grasps(root: zarr.Group, records: list[dict], n_models: int, n_scales: int, *,
                  hand: str = DEFAULT_HAND, n_dofs: int = 4) -> None:
     """Write the grasps step of ``hand`` (with ``n_dofs`` DOFs): per (model, scale), row
@@ -281,11 +244,6 @@ def write_grasps(root: zarr.Group, records: list[dict], n_models: int, n_scales:
     for key in ("candidates", "grasps_tried", "closures"):
         write_array(g, key, np.array([r[key] for r in records], np.int64).reshape(n_models, n_scales))
     write_array(g, "reason", np.array([r["reason"] for r in records], dtype=object))
-
-
-DYNAMIC_PROTOCOLS = ("paper", "squeeze")
-DYNAMIC_ARRAYS = {"held": bool, "directions": np.int8, "reason": object, "epsilon": np.float64,
-                  "displacement": np.float64, "penetration": np.float64}
 
 
 def write_dynamics(root: zarr.Group, records: list[dict], n_models: int, n_scales: int, mass_source: list[str],
@@ -595,9 +553,40 @@ class Database:
                            "steps": self.steps})
 
 
-if __name__ == "__main__":
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cgdb_mj.database verify|upgrade|info STORE``: 0 when the store is sound, 2 with
+    one line naming the problem otherwise."""
+    import argparse
     import sys
 
-    from cgdb_mj.integrity import main
+    from cgdb_mj import __version__
+    from cgdb_mj.cli import HelpFormatter
+
+    ap = argparse.ArgumentParser(prog="python -m cgdb_mj.database",
+                                 description="Check a whole store (verify), rewrite an older one (upgrade), or say what it "
+                                             "holds and which commands built it (info).",
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("command", choices=("verify", "upgrade", "info"),
+                    help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
+                         "of an older format in the current one; info: models, scales, steps and each step's "
+                         "provenance (command and library versions)")
+    ap.add_argument("store", help="the store directory (STORE.zarr)")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    args = ap.parse_args(argv)
+    try:
+        if args.command == "upgrade":
+            result = upgrade_store(args.store)
+        else:
+            db = Database(args.store)
+            result = db.verify() if args.command == "verify" else {**json.loads(db.summary()), "provenance": db.provenance}
+    except CgdbInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"store": args.store, args.command: result}))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
 
     sys.exit(main())

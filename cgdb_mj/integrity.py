@@ -1,7 +1,7 @@
 """A store that checks itself: checksummed chunks, no fill values, invariants checked on open.
 
 zarr answers a missing chunk with the array's fill value and, without a checksum codec, decodes a
-flipped byte into other values. A cgdb_mj store (``database.FORMAT``) is written so that neither can
+flipped byte into other values. A cgdb_mj store (``FORMAT``) is written so that neither can
 pass unseen:
 
 - every array's chunks end in a CRC-32C checksum (``zarr.codecs.Crc32cCodec``, after zstd), so a
@@ -45,6 +45,53 @@ def compressors() -> tuple:
 
 
 ARRAY_CONFIG = {"write_empty_chunks": True}
+
+
+def write_array(group: zarr.Group, name: str, data: np.ndarray, *, chunks: tuple[int, ...] | None = None) -> None:
+    """(Over)write ``group/name`` with ``data``, chunked along the first axis (~4 MB chunks, or
+    ``chunks``), every chunk written and checksummed (`cgdb_mj.integrity`)."""
+    data = np.asarray(data)
+    kw = dict(compressors=compressors(), config=ARRAY_CONFIG, overwrite=True)
+    if data.dtype.kind in "UOT":
+        arr = group.create_array(name, shape=data.shape, dtype=str, chunks=chunks or "auto", **kw)
+        if data.size:
+            arr[...] = data.astype(object)
+        return
+    if chunks is None:
+        row = max(1, int(np.prod(data.shape[1:])) * data.dtype.itemsize)
+        chunks = (max(1, min(len(data), (4 << 20) // row)),) + data.shape[1:] if data.ndim else ()
+    arr = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or None, **kw)
+    if data.size:
+        arr[...] = data
+
+
+# The layout of the grasps and dynamics steps, per grasp (the reader is cgdb_mj.database).
+GRASP_ARRAYS = {"T_object_palm": (4, 4), "pregrasp_dofs": (4,), "dofs": (4,), "standoff": (),
+                "epsilon": (), "volume": (), "n_contacts": ()}
+
+
+def grasp_arrays(n_dofs: int = 4) -> dict[str, tuple[int, ...]]:
+    """The grasps step's arrays and their per-grasp shapes for a hand of ``n_dofs`` DOFs."""
+    return {**GRASP_ARRAYS, "pregrasp_dofs": (n_dofs,), "dofs": (n_dofs,)}
+
+
+DYNAMIC_PROTOCOLS = ("paper", "squeeze")
+DYNAMIC_ARRAYS = {"held": bool, "directions": np.int8, "reason": object, "epsilon": np.float64,
+                  "displacement": np.float64, "penetration": np.float64}
+
+
+DEFAULT_HAND = "barrett"  # a store's plain grasps/ and dynamics/ are the Barrett's
+
+
+def hand_step(step: str, hand: str = DEFAULT_HAND) -> str:
+    """The store's name of ``step`` ("grasps" or "dynamics") for ``hand``: the Barrett's are the
+    plain names (stores written before hands were a parameter), another hand's "step:hand"."""
+    return step if hand == DEFAULT_HAND else f"{step}:{hand}"
+
+
+def hand_group(step: str, hand: str = DEFAULT_HAND) -> str:
+    """The group (path in the store) of ``hand``'s ``step``: ``grasps`` or ``hands/H/grasps``."""
+    return step if hand == DEFAULT_HAND else f"hands/{hand}/{step}"
 
 
 def damaged(path: Path | str, what: str, exc: BaseException | None = None) -> CgdbInputError:
@@ -130,13 +177,11 @@ def _step_arrays(step: str, root: StoreGroup) -> list[str]:
                 + [f"caps/{i}/{k}" for i in range(n_caps) for k in ("packed", "sizes")])
     base, _, hand = step.partition(":")
     if base == "grasps":
-        from cgdb_mj.database import GRASP_ARRAYS, hand_group
 
         g = hand_group("grasps", hand or "barrett")
         return ([f"{g}/offsets", f"{g}/reason"] + [f"{g}/{k}" for k in GRASP_ARRAYS]
                 + [f"{g}/{k}" for k in ("candidates", "grasps_tried", "closures")])
     if base == "dynamics":
-        from cgdb_mj.database import DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS, hand_group
 
         g = hand_group("dynamics", hand or "barrett")
         return ([f"{g}/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS]
@@ -155,8 +200,6 @@ def complete_steps(root: StoreGroup) -> list[str]:
 
 def _hand_steps(steps: list[str], base: str) -> list[tuple[str, str]]:
     """(hand, group) of every finished ``base`` step ("grasps" or "dynamics") in ``steps``."""
-    from cgdb_mj.database import hand_group
-
     out = []
     for step in steps:
         b, _, hand = step.partition(":")
@@ -306,7 +349,6 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
             c.shape(name, (n, None, w))
             c.shape(name[: -len("packed")] + "sizes", c.arrays[name].shape[:2])
     for hand, gg in _hand_steps(steps, "grasps"):
-        from cgdb_mj.database import grasp_arrays
 
         n_dofs = 4 if hand == "barrett" else root[gg].attrs.get("n_dofs")
         if not isinstance(n_dofs, int) or n_dofs < 1:
@@ -321,7 +363,6 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
             c.shape(f"{gg}/{k}", (n, s))
         c.shape(f"{gg}/reason", (n * s,))
     for hand, dg in _hand_steps(steps, "dynamics"):
-        from cgdb_mj.database import DYNAMIC_ARRAYS, DYNAMIC_PROTOCOLS, hand_group
 
         eps = f"{hand_group('grasps', hand)}/epsilon"
         g = c.arrays[eps].shape[0] if eps in c.arrays else None
@@ -408,8 +449,6 @@ def upgrade(path: Path | str) -> dict:
     ``format`` set to FORMAT. Written beside the store (``PATH.upgrade.tmp``), checked value for
     value against the old store, then swapped in (the old store kept as ``PATH.old`` until the
     swap is done). Returns {"arrays": n, "identical": True}."""
-    from cgdb_mj.database import write_array
-
     path = Path(path)
     if not (path / "zarr.json").is_file():
         raise CgdbInputError(f"no cgdb_mj database at {path}")
@@ -450,38 +489,3 @@ def upgrade(path: Path | str) -> dict:
     os.replace(tmp, path)
     shutil.rmtree(backup)
     return {"arrays": n, "identical": True}
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m cgdb_mj.database verify|upgrade|info STORE``: 0 when the store is sound, 2 with
-    one line naming the problem otherwise."""
-    import argparse
-    import sys
-
-    from cgdb_mj import __version__
-    from cgdb_mj.cli import HelpFormatter
-
-    ap = argparse.ArgumentParser(prog="python -m cgdb_mj.database",
-                                 description="Check a whole store (verify), rewrite an older one (upgrade), or say what it "
-                                             "holds and which commands built it (info).",
-                                 formatter_class=HelpFormatter)
-    ap.add_argument("command", choices=("verify", "upgrade", "info"),
-                    help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
-                         "of an older format in the current one; info: models, scales, steps and each step's "
-                         "provenance (command and library versions)")
-    ap.add_argument("store", help="the store directory (STORE.zarr)")
-    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    args = ap.parse_args(argv)
-    try:
-        if args.command == "upgrade":
-            result = upgrade(args.store)
-        else:
-            from cgdb_mj.database import Database
-
-            db = Database(args.store)
-            result = db.verify() if args.command == "verify" else {**json.loads(db.summary()), "provenance": db.provenance}
-    except CgdbInputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps({"store": args.store, args.command: result}))
-    return 0

@@ -67,7 +67,7 @@ def test_a_build_marks_its_work_folder_and_records_its_command(tmp_path, capsys)
     prov = Database(out).root.attrs["provenance"]["objects"]
     assert prov["command"][:3] == ["python -m cgdb_mj.build", "--source", "primitives:1:0"]
     # `python -m cgdb_mj.database info` shows it to whoever finds the store.
-    from cgdb_mj.integrity import main as database_main
+    from cgdb_mj.database import main as database_main
 
     capsys.readouterr()
     assert database_main(["info", str(out)]) == 0
