@@ -334,3 +334,13 @@ def test_inspire_planner_searches_opposition_and_closure(inspire):
 def test_posture_ranges_are_checked(inspire):
     with pytest.raises(CgdbInputError, match="posture_ranges must be 2 values within"):
         MjcfHand(replace(inspire.description, posture_ranges=(1.0, 1.5)))
+
+
+def test_pictures_leave_out_a_hand_files_marker_sites(panda):
+    """robosuite's files carry marker sites (a 20 m green grip-axis cylinder): a picture shows the
+    hand, not them."""
+    from cgdb_mj.pictures import render_scene
+
+    rgb = render_scene(panda, [(np.eye(4), np.zeros(2))], width=200, height=150).astype(int)
+    green = rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]) > 60
+    assert green.mean() < 0.001, green.mean()
