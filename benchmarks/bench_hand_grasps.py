@@ -41,7 +41,7 @@ def hand_figures(db: Database, hand: str) -> dict:
     spanned = []
     held = {p: [] for p in DYNAMIC_PROTOCOLS}
     all_six = {p: [] for p in DYNAMIC_PROTOCOLS}
-    has_dynamics = db.has(hand_step("dynamics", hand)) if hand != "barrett" else db.has("dynamics")
+    has_dynamics = db.has(hand_step("dynamics", hand))
     for i, model in enumerate(db.names):
         for j, scale in enumerate(db.scales):
             reason = db.grasps(model, scale, hand)["reason"]

@@ -510,7 +510,8 @@ class Database:
         ``P_penetration`` (m)."""
         group = self._need_hand("dynamics", hand)
         row = self.index(model) * len(self.scales) + self.scale_index(scale)
-        a, b = self.root[f"{hand_group('grasps', hand)}/offsets"][row : row + 2]
+        gg = hand_group("grasps", hand)
+        a, b = self._offsets(f"{gg}/offsets", f"{gg}/epsilon")[row : row + 2]
         g = self.root[group]
         out = {}
         for protocol in DYNAMIC_PROTOCOLS:

@@ -178,12 +178,12 @@ def _step_arrays(step: str, root: StoreGroup) -> list[str]:
     base, _, hand = step.partition(":")
     if base == "grasps":
 
-        g = hand_group("grasps", hand or "barrett")
+        g = hand_group("grasps", hand or DEFAULT_HAND)
         return ([f"{g}/offsets", f"{g}/reason"] + [f"{g}/{k}" for k in GRASP_ARRAYS]
                 + [f"{g}/{k}" for k in ("candidates", "grasps_tried", "closures")])
     if base == "dynamics":
 
-        g = hand_group("dynamics", hand or "barrett")
+        g = hand_group("dynamics", hand or DEFAULT_HAND)
         return ([f"{g}/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS]
                 + [f"{g}/mass", f"{g}/mass_source"])
     return []
@@ -204,7 +204,7 @@ def _hand_steps(steps: list[str], base: str) -> list[tuple[str, str]]:
     for step in steps:
         b, _, hand = step.partition(":")
         if b == base:
-            out.append((hand or "barrett", hand_group(base, hand or "barrett")))
+            out.append((hand or DEFAULT_HAND, hand_group(base, hand or DEFAULT_HAND)))
     return out
 
 
@@ -350,7 +350,7 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
             c.shape(name[: -len("packed")] + "sizes", c.arrays[name].shape[:2])
     for hand, gg in _hand_steps(steps, "grasps"):
 
-        n_dofs = 4 if hand == "barrett" else root[gg].attrs.get("n_dofs")
+        n_dofs = 4 if hand == DEFAULT_HAND else root[gg].attrs.get("n_dofs")
         if not isinstance(n_dofs, int) or n_dofs < 1:
             c.fail(f"group {gg} has n_dofs={n_dofs!r} in its attrs, not a positive count")
         c.shape(f"{gg}/offsets", (n * s + 1,))

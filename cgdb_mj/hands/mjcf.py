@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.hands.base import PALM_BODY, Controller, Hand
+from cgdb_mj.hands.base import PALM_BODY, Controller, Hand, pose_to_mocap
 
 if TYPE_CHECKING:
     from cgdb_mj.scene import GraspScene, PhysicsOptions
@@ -189,6 +189,7 @@ class MjcfHand(Hand):
         self._posture_upper = np.array(ranges, float)
         if desc.max_mesh_faces is not None and not (isinstance(desc.max_mesh_faces, int) and desc.max_mesh_faces >= 4):
             raise CgdbInputError(f"hand {desc.name!r}: max_mesh_faces={desc.max_mesh_faces!r} must be an integer >= 4")
+        self._light_meshes: dict = {}  # lightened mesh arrays by file, read once per hand (spec() runs per scene)
         self._T_world_palm = self._palm_frame(file_model)
         self._links(file_model)
         self._motors(file_model)
@@ -297,7 +298,7 @@ class MjcfHand(Hand):
         """The file under a mocap body ``palm`` at the palm frame, geoms as collision or visual."""
         child = mujoco.MjSpec.from_file(str(self.xml_path))
         if self.description.max_mesh_faces is not None:
-            _lighten_meshes(child, self.xml_path, self.description.max_mesh_faces)
+            _lighten_meshes(child, self.xml_path, self.description.max_mesh_faces, self._light_meshes)
         for g in child.geoms:
             if g.contype or g.conaffinity:
                 g.contype, g.conaffinity = 2, 1
@@ -307,10 +308,8 @@ class MjcfHand(Hand):
         spec = mujoco.MjSpec()
         spec.compiler.autolimits = True
         palm = spec.worldbody.add_body(name=PALM_BODY, mocap=True)
-        T = np.linalg.inv(self._T_world_palm)  # the file's world frame in the palm frame
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).ravel())
-        frame = palm.add_frame(pos=T[:3, 3].tolist(), quat=quat.tolist())
+        pos, quat = pose_to_mocap(np.linalg.inv(self._T_world_palm))  # the file's world frame in the palm frame
+        frame = palm.add_frame(pos=pos.tolist(), quat=quat.tolist())
         spec.attach(child, prefix=self._ns, frame=frame)
         return spec
 
@@ -479,7 +478,7 @@ class _ServoController(Controller):
         # Per actuator: the row of its joint in joint_names, and whether a closing DOF drives it.
         self.rows = np.array([hand.joint_names.index(m.joint(m.actuator_trnid[a, 0]).name.removeprefix(HAND_PREFIX))
                               for a in range(m.nu)], int)
-        self.closing = (hand._gain[self.rows] != 0) @ hand._closes if m.nu else np.zeros(0, bool)
+        self.closing = (hand._gain[self.rows] != 0) @ hand._closes
         self.ctrl = rate[self.rows] if motor is not None else closed[self.rows]
         self.holds = motor is not None and not motor.backdrivable
         if self.holds:
@@ -498,7 +497,7 @@ class _ServoController(Controller):
 
     def start(self, q0: np.ndarray, broken: np.ndarray, config) -> None:
         self.config = config
-        self.scene.data.ctrl[:] = np.where(self.closing, self.ctrl, q0[self.rows] if len(self.rows) else self.ctrl)
+        self.scene.data.ctrl[:] = np.where(self.closing, self.ctrl, q0[self.rows])
         if self.holds:
             self.held[:] = False
             self.stall[:] = 0.0
@@ -554,14 +553,11 @@ class _ServoController(Controller):
         return np.clip(out, h.dof_lower, h.dof_upper)
 
 
-def _lighten_meshes(spec: mujoco.MjSpec, xml_path: Path, max_faces: int) -> None:
+def _lighten_meshes(spec: mujoco.MjSpec, xml_path: Path, max_faces: int, memo: dict) -> None:
     """Replace each mesh file of ``spec`` with more than ``max_faces`` faces by lighter vertices and
     faces given to MjSpec directly: a mesh of a colliding geom by its convex hull (exact: MuJoCo
-    collides with the hull anyway), a visual mesh by its quadric decimation. Cached by content."""
-    import trimesh
-
-    from cgdb_mj import cache
-
+    collides with the hull anyway), a visual mesh by its quadric decimation. Cached by content on
+    disk, and in ``memo`` by (file, hull) for the hand's later specs."""
     colliding = {g.meshname for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH and (g.contype or g.conaffinity)}
     base = xml_path.parent / (spec.meshdir or "")
     for mesh in spec.meshes:
@@ -569,17 +565,29 @@ def _lighten_meshes(spec: mujoco.MjSpec, xml_path: Path, max_faces: int) -> None
             continue
         path = Path(mesh.file) if Path(mesh.file).is_absolute() else base / mesh.file
         hull = mesh.name in colliding
-        key = cache.content_key(np.frombuffer(path.read_bytes(), np.uint8), max_faces, hull, "hull-or-quadric-1")
-        arrays = cache.load_arrays("hand_meshes", key)
+        arrays = memo.get((path, hull))
         if arrays is None:
-            tm = trimesh.load(path, force="mesh", process=True)
-            if len(tm.faces) > max_faces:
-                tm = tm.convex_hull if hull else tm.simplify_quadric_decimation(face_count=max_faces)
-            arrays = {"vertices": np.asarray(tm.vertices, np.float64), "faces": np.asarray(tm.faces, np.int32)}
-            cache.store_arrays("hand_meshes", key, arrays)
+            arrays = memo[path, hull] = _lightened(path, max_faces, hull)
         mesh.file = ""
         mesh.uservert = arrays["vertices"].ravel().tolist()
         mesh.userface = arrays["faces"].ravel().tolist()
+
+
+def _lightened(path: Path, max_faces: int, hull: bool) -> dict[str, np.ndarray]:
+    """One mesh file's lightened arrays (see `_lighten_meshes`), from the disk cache when there."""
+    import trimesh
+
+    from cgdb_mj import cache
+
+    key = cache.content_key(np.frombuffer(path.read_bytes(), np.uint8), max_faces, hull, "hull-or-quadric-1")
+    arrays = cache.load_arrays("hand_meshes", key)
+    if arrays is None:
+        tm = trimesh.load(path, force="mesh", process=True)
+        if len(tm.faces) > max_faces:
+            tm = tm.convex_hull if hull else tm.simplify_quadric_decimation(face_count=max_faces)
+        arrays = {"vertices": np.asarray(tm.vertices, np.float64), "faces": np.asarray(tm.faces, np.int32)}
+        cache.store_arrays("hand_meshes", key, arrays)
+    return arrays
 
 
 def _compile_file(path: Path, name: str) -> mujoco.MjModel:
