@@ -564,17 +564,32 @@ def main(argv: list[str] | None = None) -> int:
     from cgdb_mj.cli import HelpFormatter
 
     ap = argparse.ArgumentParser(prog="python -m cgdb_mj.database",
-                                 description="Check a whole store (verify), rewrite an older one (upgrade), or say what it "
-                                             "holds and which commands built it (info).",
+                                 description="Check a whole store (verify), rewrite an older one (upgrade), say what it "
+                                             "holds and which commands built it (info), or write an interactive 3D page "
+                                             "of a model's grasps (show).",
                                  formatter_class=HelpFormatter)
-    ap.add_argument("command", choices=("verify", "upgrade", "info"),
+    ap.add_argument("command", choices=("verify", "upgrade", "info", "show"),
                     help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
                          "of an older format in the current one; info: models, scales, steps and each step's "
-                         "provenance (command and library versions)")
+                         "provenance (command and library versions); show: a self-contained HTML page of MODEL "
+                         "with its stored grasps (cgdb_mj.view3d)")
     ap.add_argument("store", help="the store directory (STORE.zarr)")
+    ap.add_argument("model", nargs="?", help="show: the model's name")
+    ap.add_argument("--scale", type=float, default=1.0, help="show: the stored scale")
+    ap.add_argument("--hand", default=DEFAULT_HAND, help="show: whose stored grasps (cgdb_mj.hands.names())")
+    ap.add_argument("--grasps", type=int, default=None, metavar="N", help="show: at most the N best grasps (default all)")
+    ap.add_argument("--dynamic", choices=("paper", "squeeze"), default=None,
+                    help="show: instead, simulate grasp row --grasp under this protocol with the disturbance test "
+                         "and show where the object settled")
+    ap.add_argument("--grasp", type=int, default=0, metavar="ROW", help="show --dynamic: the grasp row (0 is the best ε)")
+    ap.add_argument("--out", type=Path, default=None, metavar="PAGE.html", help="show: the page to write")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     args = ap.parse_args(argv)
     try:
+        if args.command == "show":
+            return _show(args)
+        if args.model is not None:
+            raise CgdbInputError(f"{args.command} takes a store only, not a model ({args.model!r})")
         if args.command == "upgrade":
             result = upgrade_store(args.store)
         else:
@@ -584,6 +599,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps({"store": args.store, args.command: result}))
+    return 0
+
+
+def _show(args) -> int:
+    import time
+
+    from cgdb_mj.view3d import check_out_path, stored_view
+
+    if args.model is None or args.out is None:
+        raise CgdbInputError("show needs a MODEL and --out PAGE.html")
+    out = check_out_path(args.out)
+    t = time.perf_counter()
+    page = stored_view(Database(args.store), args.model, args.scale, args.hand, dynamic=args.dynamic,
+                       grasp=args.grasp, max_grasps=args.grasps)
+    page.save(out)
+    print(f"wrote {out} ({len(page.html) / 1e6:.1f} MB, {time.perf_counter() - t:.1f} s): {page.title}")
     return 0
 
 

@@ -21,7 +21,7 @@ HAND_COLOURS = ((0.85, 0.45, 0.15, 1.0), (0.2, 0.5, 0.85, 1.0), (0.3, 0.7, 0.3, 
 
 def render_scene(
     hand: Hand,
-    grasps: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+    grasps: Sequence = (),
     *,
     meshes: Sequence[tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]] = (),
     points: np.ndarray | None = None,
@@ -32,14 +32,17 @@ def render_scene(
     view_direction: np.ndarray | None = None,
     max_points: int = 3000,
 ) -> np.ndarray:
-    """RGB image (height, width, 3) uint8 of the hand at each of ``grasps`` ((T_frame_palm (4, 4),
-    DOFs (n_dofs,)) pairs; one hand per grasp, coloured in turn), ``meshes`` ((vertices (V, 3), faces
+    """RGB image (height, width, 3) uint8 of the hand at each of ``grasps`` (one hand per grasp,
+    coloured in turn): a (T_frame_palm (4, 4), DOFs (n_dofs,)) pair for a pre-grasp, or a closed
+    grasp's result (a `GraspResult` or `DynamicResult`), drawn at its own joint angles (its DOFs do
+    not give them where a Barrett finger's clutch broke away), ``meshes`` ((vertices (V, 3), faces
     (F, 3), rgba) in the same frame) and ``points`` (n, 3) (at most ``max_points`` drawn, as small
     spheres). The camera looks at the centre of the meshes and points from ``view_direction`` (3,)
     (from the centre towards the camera) or else ``azimuth``, ``elevation`` (degrees, MuJoCo's free
     camera), at a distance that frames them."""
     import mujoco
 
+    placed = [_pose_and_joints(hand, g) for g in grasps]
     spec = mujoco.MjSpec()
     spec.visual.global_.offwidth, spec.visual.global_.offheight = width, height
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
@@ -62,17 +65,17 @@ def render_scene(
         for x in p:
             spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[size, 0, 0], pos=x.tolist(),
                                     rgba=[0.2, 0.2, 0.25, 1.0], contype=0, conaffinity=0)
-    for i, (T, _) in enumerate(grasps):
+    for i in range(len(placed)):
         spec.attach(hand.spec(), prefix=f"hand{i}/", frame=spec.worldbody.add_frame())
     for g in spec.geoms:
         g.contype = g.conaffinity = 0
     model = spec.compile()
     data = mujoco.MjData(model)
-    for i, (T, dofs) in enumerate(grasps):
+    for i, (T, joints) in enumerate(placed):
         body = model.body(f"hand{i}/{PALM_BODY}")
         pos, quat = pose_to_mocap(check_pose(T, "grasp pose"))
         data.mocap_pos[body.mocapid[0]], data.mocap_quat[body.mocapid[0]] = pos, quat
-        for name, q in zip(hand.joint_names, hand.joint_angles(np.asarray(dofs, float))):
+        for name, q in zip(hand.joint_names, joints):
             data.qpos[model.joint(f"hand{i}/{name}").qposadr[0]] = q
         colour = HAND_COLOURS[i % len(HAND_COLOURS)]
         for g in range(model.ngeom):
@@ -80,7 +83,7 @@ def render_scene(
                 model.geom_rgba[g] = colour
                 model.geom_matid[g] = -1
     mujoco.mj_kinematics(model, data)
-    pts = np.concatenate(extent + [np.asarray(T, float)[None, :3, 3] for T, _ in grasps])
+    pts = np.concatenate(extent + [np.asarray(T, float)[None, :3, 3] for T, _ in placed])
     centre = pts.mean(axis=0) if len(pts) else np.zeros(3)
     radius = float(np.linalg.norm(pts - centre, axis=1).max()) if len(pts) else 0.1
 
@@ -110,6 +113,13 @@ def render_scene(
     return rgb[::-1].copy()
 
 
+def _pose_and_joints(hand: Hand, grasp) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(grasp, "joint_angles") and hasattr(grasp, "T_object_palm"):
+        return np.asarray(grasp.T_object_palm, float), np.asarray(grasp.joint_angles, float)
+    T, dofs = grasp
+    return np.asarray(T, float), hand.joint_angles(hand.check_dofs(dofs))
+
+
 def plan_picture(plan, sensor, *, path: str | Path | None = None, top: int = 3, hand: Hand | None = None) -> np.ndarray:
     """The ``top`` best grasps of ``plan`` on the scan's points, with the first aligned neighbour's
     mesh overlaid (translucent), sensor frame; written to ``path`` (PNG) when given."""
@@ -125,16 +135,20 @@ def plan_picture(plan, sensor, *, path: str | Path | None = None, top: int = 3, 
         T = np.asarray(m.T_sensor_model)
         v = np.asarray(m.payload.mesh.vertices) @ T[:3, :3].T + T[:3, 3]
         meshes.append((v, np.asarray(m.payload.mesh.faces), (0.6, 0.6, 0.65, 0.35)))
-    # Seen from 70 degrees beside the sensor's first camera: the hands approach from the seen side
-    # and would hide the object from the sensor's own viewpoint.
-    u = np.asarray(sensor.T_frame_camera)[0, :3, 3] - np.asarray(sensor.center)
-    u /= np.linalg.norm(u)
-    side = np.cross(u, [0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0])
-    side /= np.linalg.norm(side)
-    rgb = render_scene(h, grasps, meshes=meshes, points=sensor.points,
-                       view_direction=np.cos(np.radians(70)) * u + np.sin(np.radians(70)) * side)
+    rgb = render_scene(h, grasps, meshes=meshes, points=sensor.points, view_direction=beside_sensor(sensor))
     if path is not None:
         import cv2
 
         cv2.imwrite(str(path), rgb[..., ::-1])
     return rgb
+
+
+def beside_sensor(sensor) -> np.ndarray:
+    """A unit view direction (3,) (from the scan's centre towards the viewer) 70 degrees beside the
+    sensor's first camera: the hands approach from the seen side and would hide the object from
+    the sensor's own viewpoint."""
+    u = np.asarray(sensor.T_frame_camera)[0, :3, 3] - np.asarray(sensor.center)
+    u /= np.linalg.norm(u)
+    side = np.cross(u, [0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    return np.cos(np.radians(70)) * u + np.sin(np.radians(70)) * side

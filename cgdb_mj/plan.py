@@ -466,6 +466,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--k", type=int, default=3, help="nearest neighbours")
     ap.add_argument("--exclude", nargs="*", default=[], help="model names left out of matching (e.g. the scanned object itself)")
     ap.add_argument("--top", type=int, default=3, help="grasps drawn in plan.png")
+    ap.add_argument("--html", action="store_true",
+                    help="also write plan.html, an interactive 3D page of the scan, the aligned neighbours and the "
+                         "ranked candidates (cgdb_mj.view3d)")
     ap.add_argument("--clearance", type=float, default=CLEARANCE, metavar="METRES",
                     help="back a pre-grasp inside the scan out along its approach by up to this much (0: as transferred)")
     ap.add_argument("--verify", type=int, default=VERIFY, metavar="N",
@@ -482,6 +485,8 @@ def main(argv: list[str] | None = None) -> int:
         from cgdb_mj.hands import load as load_hand
 
         hand = load_hand(args.hand)
+        if args.out.exists() and not args.out.is_dir():
+            raise CgdbInputError(f"--out {args.out} is a file: give the folder for plan.json and plan.png")
         db = Database(args.db)
         if not Path(args.poses).is_file():
             raise CgdbInputError(f"no poses file at {args.poses}")
@@ -498,13 +503,17 @@ def main(argv: list[str] | None = None) -> int:
     from cgdb_mj.pictures import plan_picture
 
     plan_picture(plan, sensor, path=args.out / "plan.png", top=args.top, hand=hand)
+    if args.html:
+        from cgdb_mj.view3d import plan_view
+
+        plan_view(plan, sensor, hand=hand).save(args.out / "plan.html")
     best = plan.candidates[0] if plan.candidates else None
     if best is None:
         print(f"warning: {no_candidate_reason(plan)}", file=sys.stderr)
     print(f"{len(plan.candidates)} candidates from {', '.join(plan.neighbours.names)} in {plan.seconds['total']:.2f} s"
           + (f"; best from {best.neighbour} x{best.scale} (closed on {best.votes:g} other neighbours, mean ε {best.mean_epsilon:.3f}"
              + ("" if best.dynamic_votes is None else f", held dynamically on {best.dynamic_votes:g} models") + ")"
-             if best else "") + f"; wrote {args.out / 'plan.json'} and plan.png")
+             if best else "") + f"; wrote {args.out / 'plan.json'}, plan.png" + (", plan.html" if args.html else ""))
     return 0
 
 

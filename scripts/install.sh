@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs what cgdb_mj needs on a fresh machine (Python, pip and gcc are assumed):
 #   - Mesa's EGL and OSMesa for MuJoCo's offscreen renderer (Debian/Ubuntu packages, when root);
+#   - with the test extras, Chromium for the browser tests of the 3D pages (Debian's package, when root);
 #   - a virtual environment .venv with the package and its pinned dependencies (+ extras given as $1).
 # Idempotent: a second run with the same pyproject.toml does nothing.
 set -euo pipefail
@@ -15,6 +16,17 @@ if ! ldconfig -p 2>/dev/null | grep -q libOSMesa || ! ldconfig -p 2>/dev/null | 
       libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglx-mesa0 libosmesa6 >/dev/null
   else
     echo "warning: Mesa EGL/OSMesa not found and cannot apt-get them; rendering will be unavailable" >&2
+  fi
+fi
+
+# The tests open the 3D pages (cgdb_mj.view3d) in a real browser: Debian's headless Chromium.
+if [[ ",$extras," == *",test,"* ]] && ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing Chromium for the browser tests (apt-get)"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+  else
+    echo "warning: Chromium not found and cannot apt-get it; the browser tests will be skipped" >&2
   fi
 fi
 

@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     obj = db.object_model(args.grasped, 1.0)
     g = db.grasps(args.grasped, 1.0)
     r = static_grasp(hand, obj, g["T_object_palm"][0], g["pregrasp_dofs"][0])
-    grasp_rgb = render_scene(hand, [(r.T_object_palm, r.dofs)],
+    grasp_rgb = render_scene(hand, [r],
                              meshes=[(obj.mesh.vertices, obj.mesh.faces, (0.75, 0.75, 0.8, 1.0))],
                              width=480, height=480, azimuth=120.0, elevation=-30.0)
 

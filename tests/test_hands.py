@@ -344,3 +344,25 @@ def test_pictures_leave_out_a_hand_files_marker_sites(panda):
     rgb = render_scene(panda, [(np.eye(4), np.zeros(2))], width=200, height=150).astype(int)
     green = rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]) > 60
     assert green.mean() < 0.001, green.mean()
+
+
+def test_pictures_draw_a_closed_grasp_where_the_closing_left_the_fingers():
+    """A Barrett finger whose clutch broke away stops its proximal link and curls its distal one:
+    its DOF no longer gives its joint angles, so a picture of a closed grasp draws the result's own
+    (the mug's best stored grasp breaks f1's clutch away)."""
+    from cgdb_mj import BarrettHand
+    from cgdb_mj.database import Database
+    from cgdb_mj.demo import DEFAULT_DATABASE
+    from cgdb_mj.grasping import static_grasp
+    from cgdb_mj.pictures import _pose_and_joints
+
+    db = Database(DEFAULT_DATABASE)
+    hand = BarrettHand()
+    g = db.grasps("025_mug", 1.0)
+    r = static_grasp(hand, db.object_model("025_mug", 1.0), g["T_object_palm"][0], g["pregrasp_dofs"][0])
+    assert np.abs(hand.joint_angles(r.dofs) - r.joint_angles).max() > 0.3
+    T, q = _pose_and_joints(hand, r)
+    np.testing.assert_array_equal(q, r.joint_angles)
+    np.testing.assert_array_equal(T, r.T_object_palm)
+    T, q = _pose_and_joints(hand, (r.T_object_palm, r.pregrasp_dofs))
+    np.testing.assert_allclose(q, hand.joint_angles(r.pregrasp_dofs))

@@ -17,6 +17,8 @@ def _check_neighbours_and_alignment(ns: dict) -> None:
     assert ns["name"] not in ns["plan"].neighbours.names
     assert ns["own_error_deg"] < 20 and ns["own_error_mm"] < 20 and ns["own"].fitness > 0.8
     assert any(ns["top_closed"])
+    page = ns["plan_page"]  # the 3D page: the plan's ranked candidates, the best first
+    assert page.meta["items"][0]["label"] == f"rank 1 of {len(ns['plan'].candidates)} (best)" and len(page.html) < 5e6
 
 
 def _check_explore_database(ns: dict) -> None:
@@ -41,6 +43,8 @@ def _check_explore_database(ns: dict) -> None:
     hand_orange = (rgb[..., 0] > 150) & (rgb[..., 1] < 130) & (rgb[..., 2] < 80)
     assert 0.05 < hand_orange.mean() < 0.6  # the hand fills part of the picture
     assert np.ptp(rgb.reshape(-1, 3), axis=0).min() > 100
+    page = ns["grasps_page"]  # the 3D page: one item per stored grasp of the mug
+    assert len(page.meta["items"]) == len(ns["db"].grasps("025_mug", 1.0)["epsilon"]) and len(page.html) < 5e6
 
 
 def _check_sweep_records(ns: dict) -> None:

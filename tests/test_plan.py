@@ -232,7 +232,12 @@ def test_cli_writes_plan_json_and_png(db, tmp_path):
     assert (out / "plan.png").stat().st_size > 10_000
     assert plan["dynamic_check"]["models"][0] == SCAN and len(plan["dynamic_check"]["held"]) == len(plan["verified"])
     assert main(["--depth", str(tmp_path / "d0.npy"), str(tmp_path / "d1.npy"), "--intrinsics", f"{fx},{fx},{cx},{SENSOR.K[1, 2]}",
-                 "--poses", str(tmp_path / "poses.npy"), "--out", str(out), "--exclude", "025_mug", "--no-verify-scan"]) == 0
+                 "--poses", str(tmp_path / "poses.npy"), "--out", str(out), "--exclude", "025_mug", "--no-verify-scan",
+                 "--html"]) == 0
+    page = (out / "plan.html").read_text()
+    assert "rank 1 of" in page and "(best)" in page and "scan points" in page
     assert SCAN not in json.loads((out / "plan.json").read_text())["dynamic_check"]["models"]
     assert main(["--depth", str(tmp_path / "missing.npy"), "--intrinsics", "1,1,1,1", "--poses", str(tmp_path / "poses.npy"),
                  "--out", str(out)]) == 2
+    assert main(["--depth", str(tmp_path / "d0.npy"), "--intrinsics", "1,1,1,1", "--poses", str(tmp_path / "poses.npy"),
+                 "--out", str(tmp_path / "poses.npy")]) == 2
