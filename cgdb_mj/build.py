@@ -1,7 +1,8 @@
 """Build a database store from a model collection, in parallel and resumably.
 
     python -m cgdb_mj.build --source psb:PATH[:split] | ycb[:graspable] | folder:PATH | primitives[:N[:SEED]]
-                            --out STORE.zarr [--workers N | --scheduler ADDRESS] [--limit N]
+                            [--source ...] --out STORE.zarr [--workers N | --scheduler ADDRESS] [--limit N]
+    python -m cgdb_mj.build --add SOURCE --out STORE.zarr       (models added to a finished store: cgdb_mj.grow)
 
 Workers (a local process pool, or a Dask distributed cluster with ``--scheduler``) compute one
 model each; this process is the one writer. Each finished model is first written to
@@ -633,12 +634,17 @@ def main(argv: Iterable[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m cgdb_mj.build", description=__doc__.splitlines()[0],
                                  formatter_class=HelpFormatter)
-    ap.add_argument("--source", required=True,
+    ap.add_argument("--source", action="append", default=None,
                     help="psb:PATH[:train|test] (the Princeton Shape Benchmark's layout) | ycb[:graspable] (the YCB "
                          f"objects; graspable: without the {len(YCB_LEFT_OUT)} the Barrett hand cannot grasp) | "
                          "folder:PATH[:metric] | primitives[:N[:SEED]] (N models of each of the "
                          f"{len(PRIMITIVE_CLASSES)} classes, so primitives:3 is {3 * len(PRIMITIVE_CLASSES)} models; "
-                         "N 4, SEED 0 when left out)")
+                         "N 4, SEED 0 when left out); give it again for one store of several sources (a name that "
+                         "an earlier source has takes its source's prefix, folder-NAME)")
+    ap.add_argument("--add", action="append", default=None, metavar="SOURCE",
+                    help="instead of --source: add the models of SOURCE to the finished store --out (objects, "
+                         "views encoded with its codebook, every hand's grasps and dynamics it holds), resumably; "
+                         "the models already there are not rewritten (cgdb_mj.grow)")
     ap.add_argument("--out", required=True, help="the store directory (STORE.zarr)")
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: every core)")
     ap.add_argument("--scheduler", default=None, help="a Dask distributed scheduler address, instead of local processes")
@@ -666,13 +672,24 @@ def main(argv: Iterable[str] | None = None) -> int:
     args = ap.parse_args(raw)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        coll = parse_source(args.source)
+        if bool(args.source) == bool(args.add):
+            raise CgdbInputError("give --source (a new store, or resuming one) or --add (models added to a store), "
+                                 "one of the two")
+        from cgdb_mj.grow import add_models, combine
+
+        coll = combine([parse_source(text) for text in args.source or args.add])
         if (args.limit is not None and args.limit < 1) or (args.workers is not None and args.workers < 1):
             raise CgdbInputError(f"--limit {args.limit} / --workers {args.workers}: give at least 1")
         if not (args.model_timeout >= 0 and np.isfinite(args.model_timeout)):
             raise CgdbInputError(f"--model-timeout {args.model_timeout}: give seconds > 0, or 0 for no limit")
         if args.limit is not None:
             coll = Collection(coll.name, coll.models[: args.limit], coll.missing)
+        if args.add:
+            summary = add_models(args.out, coll, workers=args.workers, scheduler=args.scheduler,
+                                 progress=not args.quiet, model_timeout=args.model_timeout or None,
+                                 command=["python -m cgdb_mj.build", *raw])
+            print(json.dumps(summary))
+            return 0
         words, method = default_codebook(len(coll.models))
         config = BuildConfig(max_faces=args.max_faces, codebook_method=args.codebook_method or method,
                              n_words=words if args.words is None else args.words,

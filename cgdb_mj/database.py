@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -550,8 +551,15 @@ class Database:
 
     def summary(self) -> str:
         """The store's path, model count, scales and build steps, as one JSON line."""
-        return json.dumps({"path": str(self.path), "models": len(self), "scales": self.scales, "hands": self.hands,
+        return json.dumps({"path": str(self.path), "models": len(self), "sources": self.source_names,
+                           "models_by_kind": dict(Counter(self.sources)), "scales": self.scales, "hands": self.hands,
                            "steps": self.steps})
+
+    @property
+    def source_names(self) -> list[str]:
+        """The sources the store was built and grown from (``build --source``, ``--add``), in the
+        order they came; each model's kind of source (ycb, psb, folder, primitives) is ``sources``."""
+        return list(self.root.attrs.get("sources") or str(self.root.attrs.get("collection", "")).split(" + "))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -568,13 +576,14 @@ def main(argv: list[str] | None = None) -> int:
                                              "holds and which commands built it (info), or write an interactive 3D page "
                                              "of a model's grasps (show).",
                                  formatter_class=HelpFormatter)
-    ap.add_argument("command", choices=("verify", "upgrade", "info", "show"),
+    ap.add_argument("command", choices=("verify", "upgrade", "info", "show", "remove"),
                     help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
                          "of an older format in the current one; info: models, scales, steps and each step's "
                          "provenance (command and library versions); show: a self-contained HTML page of MODEL "
-                         "with its stored grasps (cgdb_mj.view3d)")
+                         "with its stored grasps (cgdb_mj.view3d); remove: the store without the models named "
+                         "(cgdb_mj.grow)")
     ap.add_argument("store", help="the store directory (STORE.zarr)")
-    ap.add_argument("model", nargs="?", help="show: the model's name")
+    ap.add_argument("model", nargs="*", help="show: the model's name; remove: the models' names")
     ap.add_argument("--scale", type=float, default=1.0, help="show: the stored scale")
     ap.add_argument("--hand", default=DEFAULT_HAND, help="show: whose stored grasps (cgdb_mj.hands.names())")
     ap.add_argument("--grasps", type=int, default=None, metavar="N", help="show: at most the N best grasps (default all)")
@@ -588,8 +597,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "show":
             return _show(args)
-        if args.model is not None:
-            raise CgdbInputError(f"{args.command} takes a store only, not a model ({args.model!r})")
+        if args.command == "remove":
+            from cgdb_mj.grow import remove_models
+
+            print(json.dumps(remove_models(args.store, args.model)))
+            return 0
+        if args.model:
+            raise CgdbInputError(f"{args.command} takes a store only, not models ({' '.join(args.model)})")
         if args.command == "upgrade":
             result = upgrade_store(args.store)
         else:
@@ -607,11 +621,11 @@ def _show(args) -> int:
 
     from cgdb_mj.view3d import check_out_path, stored_view
 
-    if args.model is None or args.out is None:
-        raise CgdbInputError("show needs a MODEL and --out PAGE.html")
+    if len(args.model) != 1 or args.out is None:
+        raise CgdbInputError("show needs one MODEL and --out PAGE.html")
     out = check_out_path(args.out)
     t = time.perf_counter()
-    page = stored_view(Database(args.store), args.model, args.scale, args.hand, dynamic=args.dynamic,
+    page = stored_view(Database(args.store), args.model[0], args.scale, args.hand, dynamic=args.dynamic,
                        grasp=args.grasp, max_grasps=args.grasps)
     page.save(out)
     print(f"wrote {out} ({len(page.html) / 1e6:.1f} MB, {time.perf_counter() - t:.1f} s): {page.title}")

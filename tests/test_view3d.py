@@ -223,7 +223,7 @@ def test_show_refuses_bad_input_before_any_work(tmp_path, capsys):
         assert main(["show", store, "025_mug", "--out", str(out)]) == 2
         assert message in capsys.readouterr().err
     assert main(["show", store, "025_mug"]) == 2
-    assert "needs a MODEL and --out" in capsys.readouterr().err
+    assert "needs one MODEL and --out" in capsys.readouterr().err
     with pytest.raises(CgdbInputError, match="top"):
         view3d.plan_view(None, None, top=0)
 

@@ -1,0 +1,334 @@
+"""Growing a store: a lab's own models added to a finished store, and models taken out again.
+
+`add_models` builds the new models alone, with the store's own configuration, in a side store in
+the store's work folder (``STORE.build/add/``): their objects, views and every hand's grasps (and
+dynamics) that the store holds. That build is the ordinary one (`cgdb_mj.build.build`): parallel,
+resumable, one bad model recorded and skipped. Their views are then encoded with the store's
+codebook (bags, CapSets; the matching index is built from them on open) and every array of the
+store grows by the new rows: the rows already there are not rewritten, so every chunk that held
+old rows only keeps its bytes and checksum (the last, partly filled chunk of an array is written
+again, its old rows unchanged). The append is resumable too: its start is recorded in the store's
+attrs with every array's length, and a run that finds that record cuts the arrays back first.
+
+`remove_models` writes the store again without some models, aside, then puts it in place.
+
+Names stay unique: a new model whose name the store (or an earlier source of the same build)
+already has takes its source's prefix (``folder-mug``); one that still collides is an error, and
+so is a model whose mesh the store already holds under another name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, provenance, work_dir
+from cgdb_mj.collections import Collection, ModelSpec
+from cgdb_mj.database import Database
+from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.integrity import (
+    ARRAY_CONFIG,
+    DYNAMIC_ARRAYS,
+    DYNAMIC_PROTOCOLS,
+    GRASP_ARRAYS,
+    hand_group,
+    hand_step,
+    walk,
+    write_array,
+)
+
+# Arrays every model shares, equal in a store and in its side store.
+_SHARED = ("views/directions", "scales/factors")
+# Written from the store's codebook for the new models, not taken from the side store.
+_ENCODED = ("bags/", "caps/", "codebook/")
+
+
+def unique_names(specs: Sequence[ModelSpec], taken: Sequence[str], what: str) -> tuple[ModelSpec, ...]:
+    """``specs`` with every name that ``taken`` (or an earlier spec) already has prefixed by its
+    source (``folder-mug``); CgdbInputError naming the models whose names still collide."""
+    seen = set(taken)
+    out, clash = [], []
+    for spec in specs:
+        name = spec.name
+        if name in seen:
+            name = f"{spec.source}-{spec.name}"
+            if name in seen:
+                clash.append(spec.name)
+                continue
+            spec = replace(spec, name=name)
+        seen.add(name)
+        out.append(spec)
+    if clash:
+        raise CgdbInputError(f"{len(clash)} model names of {what} collide with models already there and cannot be "
+                             f"told apart by their source's prefix: {', '.join(clash[:5])}"
+                             + ("..." if len(clash) > 5 else "") + "; rename them")
+    return tuple(out)
+
+
+def combine(collections: Sequence[Collection]) -> Collection:
+    """One collection of several sources, in order; later names that collide take their source's
+    prefix (`unique_names`)."""
+    if not collections:
+        raise CgdbInputError("give at least one source")
+    models: tuple[ModelSpec, ...] = ()
+    for c in collections:
+        models += unique_names(c.models, [m.name for m in models], f"source {c.name!r}")
+    return Collection(" + ".join(c.name for c in collections), models,
+                      tuple(m for c in collections for m in c.missing))
+
+
+def add_models(store: str | Path, collection: Collection, *, workers: int | None = None, scheduler: str | None = None,
+               progress: bool = True, model_timeout: float | None = DEFAULT_MODEL_TIMEOUT,
+               command: Sequence[str] | None = None) -> dict:
+    """Add the models of ``collection`` to the finished store ``store`` (module docstring): the
+    steps the store has, for the new models only. Returns a summary (models added, rejected,
+    seconds per stage)."""
+    from cgdb_mj.views import viewpoints
+
+    path = Path(store)
+    if not (path / "zarr.json").is_file():
+        Database(path)  # says what is missing
+    root = zarr.open_group(str(path), mode="r+")
+    _roll_back(root)
+    db = Database(path)
+    steps = db.steps
+    for step in ("objects", "views", "codebook"):
+        if not steps.get(step, {}).get("complete"):
+            raise CgdbInputError(f"{path} has no finished {step} step: finish its build before adding models")
+    directions = db.root["views/directions"][:]
+    if directions.shape != viewpoints().shape or not np.allclose(directions, viewpoints()):
+        raise CgdbInputError(f"{path} has another view geometry than this version's 60 viewpoints: rebuild it")
+    specs = unique_names(collection.models, db.names, f"source {collection.name!r}")
+    if not specs:
+        raise CgdbInputError(f"source {collection.name!r} has no models to add")
+    coll = Collection(collection.name, specs, collection.missing)
+    key = hashlib.sha1(json.dumps([(s.name, s.source, s.labels, s.metric, s.path, s.params) for s in specs]).encode())
+    side = work_dir(path) / "add" / f"{key.hexdigest()[:16]}.zarr"
+    side.parent.mkdir(parents=True, exist_ok=True)
+    run = {"workers": workers, "scheduler": scheduler, "progress": progress, "model_timeout": model_timeout,
+           "command": command}
+    seconds = {}
+    t = time.perf_counter()
+    build(coll, side, db.config, steps=("objects",), **run)
+    seconds["objects"] = time.perf_counter() - t
+    _check_not_held(db, Database(side))
+    t = time.perf_counter()
+    build(coll, side, db.config, steps=("objects", "views"), **run)
+    seconds["views"] = time.perf_counter() - t
+    for hand in db.hands:
+        t = time.perf_counter()
+        wanted = ("grasps", "dynamics") if db.has(hand_step("dynamics", hand)) else ("grasps",)
+        build(coll, side, db.config, steps=wanted, hand=hand, **run)
+        seconds[f"grasps+dynamics:{hand}" if len(wanted) == 2 else f"grasps:{hand}"] = time.perf_counter() - t
+    t = time.perf_counter()
+    new = Database(side)
+    summary = _append(root, db, new, coll.name, provenance(command, run["model_timeout"]))
+    seconds["append"] = time.perf_counter() - t
+    shutil.rmtree(side)
+    shutil.rmtree(work_dir(side), ignore_errors=True)
+    return {**summary, "seconds": seconds}
+
+
+def _check_not_held(db: Database, new: Database) -> None:
+    held = {h: n for n, h in zip(db.names, db.root["models/mesh_hash"][:])}
+    again = [(n, held[h]) for n, h in zip(new.names, new.root["models/mesh_hash"][:]) if h in held]
+    if again:
+        raise CgdbInputError(f"{db.path} already holds the mesh of {len(again)} new models under another name: "
+                             + ", ".join(f"{n} (as {o})" for n, o in again[:5]) + "; leave them out")
+
+
+def _lengths(root: zarr.Group) -> dict[str, int]:
+    return {name: int(a.shape[0]) for name, a in walk(root) if isinstance(a, zarr.Array) and a.ndim}
+
+
+def _roll_back(root: zarr.Group) -> None:
+    """Cut every array back to the lengths recorded when an append began, if one did not finish."""
+    pending = root.attrs.get("adding")
+    if not pending:
+        return
+    for name, n in pending["lengths"].items():
+        a = root[name]
+        if a.shape[0] != n:
+            a.resize((n,) + a.shape[1:])
+    attrs = dict(root.attrs)
+    attrs.pop("adding")
+    root.attrs.put(attrs)
+
+
+def _offsets_base(name: str, lengths: dict[str, int]) -> int | None:
+    """What the CSR offsets array ``name`` counts, before the append: the length of its values
+    array (the parts, for the parts' model offsets); None when ``name`` is no offsets array."""
+    group, _, leaf = name.rpartition("/")
+    if name == "parts/model_offsets":
+        return lengths["parts/vertex_offsets"] - 1
+    values = {"vertex_offsets": "vertices", "face_offsets": "faces", "feature_offsets": "features",
+              "face_feature_offsets": "face_features", "offsets": "epsilon"}.get(leaf)
+    return None if values is None else lengths[f"{group}/{values}"]
+
+
+def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by: dict) -> dict:
+    from cgdb_mj.descriptors import caps, cardinality, pack_bags
+
+    lengths = _lengths(root)
+    side = zarr.open_group(str(new.path), mode="r")
+    side_arrays = {name: a for name, a in walk(side) if isinstance(a, zarr.Array)}
+    for name in lengths:
+        if name.startswith(_ENCODED) or name in _SHARED:
+            continue
+        if name not in side_arrays:
+            raise CgdbInputError(f"the new models' side store {new.path} has no {name}: run the --add again")
+    for name in _SHARED:
+        if not np.array_equal(root[name][:], side_arrays[name][:]):
+            raise CgdbInputError(f"the new models' {name} differ from the store's: they were built with another "
+                                 "configuration")
+    for hand in db.hands:
+        g = hand_group("dynamics", hand)
+        if g in root and json.dumps(dict(root[g].attrs), sort_keys=True) != json.dumps(dict(side[g].attrs), sort_keys=True):
+            raise CgdbInputError(f"the new models' dynamics of {hand} ran with another configuration than the store's")
+    codebook = db.codebook()
+    packed = np.stack([pack_bags(codebook.bags(*new.view_features(i))) for i in range(len(new))])
+    directions = root["views/directions"][:]
+    rows = {"bags/packed": packed, "bags/sizes": cardinality(packed).astype(np.int32)}
+    for i, omega in enumerate(root["caps"].attrs["omegas"]):
+        capsets = caps(packed, directions, omega)
+        rows[f"caps/{i}/packed"], rows[f"caps/{i}/sizes"] = capsets, cardinality(capsets).astype(np.int32)
+    for name in lengths:
+        if name in _SHARED or name.startswith("codebook/") or name in rows:
+            continue
+        data = side_arrays[name][:]
+        base = _offsets_base(name, lengths)
+        rows[name] = data[1:] + base if base is not None else data
+
+    root.attrs["adding"] = {"source": source, "lengths": lengths}  # from here on, a kill is rolled back
+    for name, data in rows.items():
+        a = root[name].with_config(ARRAY_CONFIG)  # every chunk written, as write_array does
+        n = a.shape[0]
+        a.resize((n + len(data),) + a.shape[1:])
+        if len(data):
+            a[n:] = data.astype(object) if a.dtype.kind == "T" else data
+    attrs = dict(root.attrs)
+    attrs.pop("adding")
+    n_old, n_new = len(db), len(new)
+    attrs["steps"] = _grown_steps(root, attrs["steps"], db, failed={**attrs["steps"]["views"].get("failed", {}),
+                                                                  **new.steps["views"].get("failed", {})},
+                                  missing=new.steps["objects"].get("missing_from_source", 0))
+    attrs["sources"] = db.source_names + [source]
+    attrs["collection"] = " + ".join(attrs["sources"])
+    names = "\n".join(str(x) for x in root["models/name"][:]).encode()
+    attrs["models_sha1"] = hashlib.sha1(names).hexdigest()
+    attrs["specs_sha1"] = hashlib.sha1((attrs.get("specs_sha1", "") + new.root.attrs["specs_sha1"]).encode()).hexdigest()
+    attrs["additions"] = list(attrs.get("additions", [])) + [{"source": source, "models": n_new, **wrote_by}]
+    root.attrs.put(attrs)
+    return {"store": str(db.path), "source": source, "models_before": n_old, "models_added": n_new,
+            "rejected": int(new.root["rejected/name"].shape[0]), "models": n_old + n_new}
+
+
+def _grown_steps(root: zarr.Group, steps: dict, db: Database, *, failed: dict, missing: int) -> dict:
+    """The steps' summaries recomputed over the grown (or shrunk) store: ``failed`` the models
+    whose views failed, ``missing`` more models listed by a source but absent on disk."""
+    out = json.loads(json.dumps(steps))
+    n = int(root["models/name"].shape[0])
+    out["objects"].update(models=n, rejected=int(root["rejected/name"].shape[0]),
+                          missing_from_source=out["objects"].get("missing_from_source", 0) + missing)
+    views = root["views/features"].shape[0] / max(1, root["views/directions"].shape[0] * n)
+    out["views"].update(models=n, failed=failed, features_per_view=views)
+    minimum = db.config.planner.min_wanted
+    for hand in db.hands:
+        counts = np.diff(root[f"{hand_group('grasps', hand)}/offsets"][:])
+        out[hand_step("grasps", hand)].update(model_scales=len(counts), grasps=int(counts.sum()),
+                                              share_with_5=float(np.mean(counts >= minimum)))
+        step = hand_step("dynamics", hand)
+        if step in out:
+            g = root[hand_group("dynamics", hand)]
+            summary = {"grasps": int(counts.sum()),
+                       "published_masses": sum(str(x) == "ycb_published" for x in g["mass_source"][:])}
+            for p in DYNAMIC_PROTOCOLS:
+                held, dirs = g[f"{p}_held"][:], g[f"{p}_directions"][:]
+                summary[p] = {"held": float(held.mean()) if len(held) else 0.0,
+                              "all_6_directions": float(np.mean(dirs == 6)) if len(dirs) else 0.0}
+            out[step].update(summary)
+    return out
+
+
+def remove_models(store: str | Path, names: Sequence[str]) -> dict:
+    """The store ``store`` written again without the models ``names`` (written aside as
+    ``STORE.build/removing.zarr``, then put in place of the store): every other model's data
+    unchanged, the steps' summaries recomputed."""
+    path = Path(store)
+    db = Database(path)
+    unknown = [n for n in names if n not in db.names]
+    if unknown:
+        raise CgdbInputError(f"{path} has no models {', '.join(map(repr, unknown[:5]))}")
+    if not names:
+        raise CgdbInputError("give the names of the models to remove")
+    drop = set(names)
+    keep = np.array([i for i, n in enumerate(db.names) if n not in drop], int)
+    if not len(keep):
+        raise CgdbInputError(f"removing {len(drop)} models would leave {path} empty")
+    root = zarr.open_group(str(path), mode="r")
+    aside = work_dir(path) / "removing.zarr"
+    shutil.rmtree(aside, ignore_errors=True)
+    out = zarr.open_group(str(aside), mode="w")
+    n, s = len(db), len(db.scales)
+    views = root["views/directions"].shape[0] if "views" in root else 0
+    face_views = root["views"].attrs.get("face_views", 0) if "views" in root else 0
+    rows = {"model": keep, "model-scale": (keep[:, None] * s + np.arange(s)).ravel(),
+            "model-view": (keep[:, None] * views + np.arange(views)).ravel(),
+            "model-face-view": (keep[:, None] * face_views + np.arange(face_views)).ravel()}
+    part_offsets = root["parts/model_offsets"][:]
+    rows["part"] = np.concatenate([np.arange(part_offsets[i], part_offsets[i + 1]) for i in keep])
+    arrays = {name: a for name, a in walk(root) if isinstance(a, zarr.Array)}
+    csr = {"mesh/vertices": ("mesh/vertex_offsets", "model"), "mesh/faces": ("mesh/face_offsets", "model"),
+           "parts/vertices": ("parts/vertex_offsets", "part"), "parts/faces": ("parts/face_offsets", "part"),
+           "views/features": ("views/feature_offsets", "model-view"),
+           "views/face_features": ("views/face_feature_offsets", "model-face-view")}
+    for hand in db.hands:
+        gg, dg = hand_group("grasps", hand), hand_group("dynamics", hand)
+        per_grasp = [f"{gg}/{k}" for k in GRASP_ARRAYS] + [f"{dg}/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS]
+        csr.update({name: (f"{gg}/offsets", "model-scale") for name in per_grasp if name in arrays})
+    offsets_of = {o: kind for o, kind in csr.values()}
+    offsets_of["parts/model_offsets"] = "model"
+    for name, a in arrays.items():
+        data = a[:]
+        if name in csr:
+            o, kind = csr[name]
+            off = arrays[o][:]
+            data = np.concatenate([data[off[r]:off[r + 1]] for r in rows[kind]]) if len(rows[kind]) else data[:0]
+        elif name in offsets_of:
+            kind = offsets_of[name]
+            off = data
+            counts = np.diff(off)[rows[kind if name != "parts/model_offsets" else "model"]]
+            data = np.concatenate([[0], np.cumsum(counts)]).astype(off.dtype)
+        elif name in _SHARED or name.startswith(("codebook/", "rejected/")) or a.ndim == 0:
+            pass
+        elif a.shape[0] == n:
+            data = data[keep]
+        elif a.shape[0] == n * s:
+            data = data[rows["model-scale"]]
+        else:
+            raise CgdbInputError(f"cannot tell which models' rows {name} {a.shape} holds: not removed")
+        group, _, leaf = name.rpartition("/")
+        g = out.require_group(group) if group else out
+        write_array(g, leaf, data.astype(object) if data.dtype.kind == "T" else data)
+    for name, member in walk(root):
+        if isinstance(member, zarr.Group):
+            out.require_group(name).attrs.update(dict(member.attrs))
+    attrs = dict(root.attrs)
+    attrs["models_sha1"] = hashlib.sha1("\n".join(db.names[i] for i in keep).encode()).hexdigest()
+    attrs["removed"] = list(attrs.get("removed", [])) + sorted(drop)
+    out.attrs.update(attrs)
+    failed = {k: v for k, v in attrs["steps"].get("views", {}).get("failed", {}).items() if k not in drop}
+    out.attrs["steps"] = _grown_steps(out, attrs["steps"], Database(aside), failed=failed, missing=0)
+    old = path.with_name(path.name + ".removed-old")
+    path.rename(old)
+    aside.rename(path)
+    shutil.rmtree(old)
+    return {"store": str(path), "removed": sorted(drop), "models": len(keep)}

@@ -1,0 +1,205 @@
+"""Growing a store (cgdb_mj.grow): models added to a finished store (after an interrupted append)
+are stored as a build of them alone would store them, the models already there keep their bytes,
+the grown store matches and verifies, and models come out again."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from cgdb_mj.build import build
+from cgdb_mj.build import main as build_main
+from cgdb_mj.collections import Collection, primitives
+from cgdb_mj.database import BuildConfig, Database
+from cgdb_mj.database import main as database_main
+from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.grow import add_models, combine, remove_models, unique_names
+from cgdb_mj.integrity import walk
+from cgdb_mj.planner import PlannerConfig
+
+CONFIG = BuildConfig(scales=(1.0, 1.25), n_words=48, codebook_method="kmeans",
+                     planner=PlannerConfig(max_candidates=20, max_grasps=3, min_wanted=1))
+MODELS = primitives(1, seed=2)  # box, cylinder, sphere, cone, torus, mug, l_shape
+OLD = Collection("primitives:old", MODELS.models[:3])
+NEW = Collection("primitives:new", MODELS.models[3:5])
+
+
+def arrays(path: Path) -> dict[str, np.ndarray]:
+    root = zarr.open_group(str(path), mode="r")
+    return {name: a[...] for name, a in walk(root) if isinstance(a, zarr.Array)}
+
+
+def make_store(collection: Collection, out: Path, steps=("objects", "views", "codebook", "grasps", "dynamics")) -> Path:
+    build(collection, out, CONFIG, steps=steps, workers=2, progress=False)
+    if "grasps" in steps:
+        build(collection, out, CONFIG, steps=("grasps", "dynamics"), hand="panda", workers=2, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    """(the store before, the same store grown by NEW, a build of NEW alone)."""
+    tmp = tmp_path_factory.mktemp("grow")
+    before = make_store(OLD, tmp / "before.zarr")
+    grown = tmp / "grown.zarr"
+    shutil.copytree(before, grown)
+    # Grown from what a kill in the middle of an append leaves: the start recorded, some arrays
+    # already longer. The append cuts them back and starts again (the tests below check the result).
+    root = zarr.open_group(str(grown), mode="r+")
+    lengths = {name: a.shape[0] for name, a in walk(root) if isinstance(a, zarr.Array) and a.ndim}
+    root.attrs["adding"] = {"source": NEW.name, "lengths": lengths}
+    for name in ("models/name", "grasps/epsilon", "mesh/vertex_offsets", "hands/panda/dynamics/paper_held"):
+        a = root[name]
+        a.resize((a.shape[0] + 7,) + a.shape[1:])
+    summary = add_models(grown, NEW, workers=2, progress=False)
+    assert "adding" not in zarr.open_group(str(grown), mode="r").attrs
+    alone = make_store(NEW, tmp / "alone.zarr", steps=("objects", "views", "grasps", "dynamics"))
+    return before, grown, alone, summary
+
+
+def test_added_models_are_stored_as_a_build_of_them_alone(stores):
+    before, grown, alone, summary = stores
+    assert summary["models_added"] == 2 and summary["models"] == 5
+    db, old, new = Database(grown), Database(before), Database(alone)
+    assert db.names == old.names + new.names and db.hands == old.hands == ("barrett", "panda")
+    for source, names in ((old, old.names), (new, new.names)):
+        for name in names:
+            np.testing.assert_array_equal(db.mesh(name).vertices, source.mesh(name).vertices)
+            a, b = db.object_model(name, 1.25), source.object_model(name, 1.25)
+            assert a.mass == b.mass and len(a.parts) == len(b.parts)
+            for (va, fa), (vb, fb) in zip(a.parts, b.parts):
+                np.testing.assert_array_equal(va, vb)
+                np.testing.assert_array_equal(fa, fb)
+            for i in (0, 1):
+                np.testing.assert_array_equal(db.view_features(name)[i], source.view_features(name)[i])
+            for hand in ("barrett", "panda"):
+                for scale in CONFIG.scales:
+                    ga, gb = db.grasps(name, scale, hand), source.grasps(name, scale, hand)
+                    for k in ("T_object_palm", "dofs", "epsilon"):
+                        np.testing.assert_array_equal(ga[k], gb[k], err_msg=f"{name} {hand} {k}")
+                    da, dd = db.dynamic_results(name, scale, hand), source.dynamic_results(name, scale, hand)
+                    np.testing.assert_array_equal(da["squeeze_held"], dd["squeeze_held"])
+    assert db.steps["objects"]["models"] == 5
+    assert db.steps["grasps:panda"]["grasps"] == db.grasp_counts("panda").sum() > 0
+    assert Database(grown).verify()["arrays"] > 0  # every chunk read back and checksummed
+
+
+def test_new_models_are_encoded_with_the_stores_codebook_and_matched(stores):
+    from cgdb_mj.descriptors import caps, pack_bags
+    from cgdb_mj.neighbours import nearest_models
+    from cgdb_mj.sensor import nearby_directions, simulated_scan
+
+    before, grown, _, _ = stores
+    db = Database(grown)
+    np.testing.assert_array_equal(db.codebook().words, Database(before).codebook().words)  # the codebook kept
+    for i in (3, 4):
+        np.testing.assert_array_equal(db.bags()[i], pack_bags(db.codebook().bags(*db.view_features(i))))
+    omega = db.cap_omegas[2]
+    np.testing.assert_array_equal(db.capsets(omega), caps(db.bags(), db.root["views/directions"][:], omega))
+    scan = simulated_scan(db.object_model(NEW.models[0].name, 1.0), nearby_directions(3, 0.4, seed=1), seed=1,
+                          params=db.config.views)
+    assert NEW.models[0].name in nearest_models(db, scan, k=3).names
+
+
+def test_the_models_already_there_keep_their_bytes(stores):
+    # Every chunk file that held old rows only is the same file after the append.
+    before, grown, _, _ = stores
+    root = zarr.open_group(str(before), mode="r")
+    compared = 0
+    for name, a in walk(root):
+        if not isinstance(a, zarr.Array) or not a.ndim:
+            continue
+        full = a.shape[0] // a.chunks[0]
+        for f in (before / name / "c").rglob("*"):
+            if f.is_file() and int(f.relative_to(before / name / "c").parts[0]) < full:
+                assert f.read_bytes() == (grown / name / "c" / f.relative_to(before / name / "c")).read_bytes(), name
+                compared += 1
+    assert compared > 50
+    old, new = arrays(before), arrays(grown)
+    for name, a in old.items():
+        if a.ndim and not name.endswith("offsets"):
+            np.testing.assert_array_equal(new[name][: len(a)], a, err_msg=name)
+
+
+def test_bad_additions_are_refused_and_leave_the_store_as_it_was(stores, tmp_path):
+    before, _, _, _ = stores
+    store = tmp_path / "s.zarr"
+    shutil.copytree(before, store)
+    content = arrays(store)
+    attrs = dict(zarr.open_group(str(store), mode="r").attrs)
+    # The same meshes again: their names collide, and prefixed they are still the store's meshes.
+    with pytest.raises(CgdbInputError, match="already holds the mesh of 3 new models under another name"):
+        add_models(store, OLD, workers=1, progress=False)
+    for name, a in arrays(store).items():
+        np.testing.assert_array_equal(a, content[name], err_msg=name)
+    assert dict(zarr.open_group(str(store), mode="r").attrs) == attrs
+    unfinished = make_store(NEW, tmp_path / "unfinished.zarr", steps=("objects",))
+    with pytest.raises(CgdbInputError, match="no finished views step"):
+        add_models(unfinished, OLD, workers=1, progress=False)
+    with pytest.raises(CgdbInputError, match="no cgdb_mj database"):
+        add_models(tmp_path / "nowhere.zarr", NEW)
+
+
+def test_names_take_their_sources_prefix_where_they_collide():
+    box = MODELS.models[0]
+    theirs = replace(box, source="folder", path="/x/box.stl")
+    assert [s.name for s in unique_names([theirs], [box.name], "x")] == [f"folder-{box.name}"]
+    with pytest.raises(CgdbInputError, match="cannot be told apart"):
+        unique_names([theirs], [box.name, f"folder-{box.name}"], "source folder:/x")
+    both = combine([OLD, Collection("folder:/x", (theirs,))])
+    assert both.names() == [m.name for m in OLD.models] + [f"folder-{box.name}"]
+    assert both.name == "primitives:old + folder:/x"
+
+
+def test_remove_gives_back_the_store_before_the_addition(stores, tmp_path, capsys):
+    before, grown, _, _ = stores
+    store = tmp_path / "r.zarr"
+    shutil.copytree(grown, store)
+    assert database_main(["remove", str(store), *[m.name for m in NEW.models]]) == 0
+    a, b = arrays(store), arrays(before)
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    db = Database(store)
+    assert db.verify() and db.steps["objects"]["models"] == 3 == len(db)
+    assert db.steps["grasps"] == Database(before).steps["grasps"]
+    # A model from the middle: every other model reads back as before, bags and grasps included.
+    shutil.copytree(grown, tmp_path / "m.zarr")
+    middle = OLD.models[1].name
+    remove_models(tmp_path / "m.zarr", [middle])
+    db, full = Database(tmp_path / "m.zarr"), Database(grown)
+    assert db.names == tuple(n for n in full.names if n != middle)
+    for i, name in enumerate(db.names):
+        j = full.index(name)
+        np.testing.assert_array_equal(db.bags()[i], full.bags()[j])
+        np.testing.assert_array_equal(db.view_features(i)[0], full.view_features(j)[0])
+        np.testing.assert_array_equal(db.object_model(i, 1.25).parts[0][0], full.object_model(j, 1.25).parts[0][0])
+        for hand in db.hands:
+            np.testing.assert_array_equal(db.grasps(i, 1.25, hand)["T_object_palm"], full.grasps(j, 1.25, hand)["T_object_palm"])
+            assert db.grasps(i, 1.25, hand)["reason"] == full.grasps(j, 1.25, hand)["reason"]
+            np.testing.assert_array_equal(db.dynamic_results(i, 1.25, hand)["paper_epsilon"],
+                                          full.dynamic_results(j, 1.25, hand)["paper_epsilon"])
+    assert db.verify()
+    capsys.readouterr()
+    assert database_main(["remove", str(store), "no_such_model"]) == 2
+    assert "has no models 'no_such_model'" in capsys.readouterr().err
+
+
+def test_info_lists_the_sources(stores, capsys):
+    _, grown, _, _ = stores
+    assert database_main(["info", str(grown)]) == 0
+    info = json.loads(capsys.readouterr().out)["info"]
+    assert info["sources"] == ["primitives:old", "primitives:new"] and info["models_by_kind"] == {"primitives": 5}
+
+
+def test_the_command_line_adds_and_refuses(tmp_path, capsys):
+    assert build_main(["--add", "primitives:1:2", "--source", "ycb", "--out", str(tmp_path / "x.zarr")]) == 2
+    assert "one of the two" in capsys.readouterr().err
+    assert build_main(["--add", "primitives:1:2", "--out", str(tmp_path / "none.zarr"), "--quiet"]) == 2
+    assert "no cgdb_mj database" in capsys.readouterr().err
