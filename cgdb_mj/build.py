@@ -444,8 +444,11 @@ def open_store(path: Path, collection: Collection, config: BuildConfig) -> zarr.
             raise CgdbInputError(f"{work} exists and is not a cgdb_mj build's work folder (no {WORK_MARKER} in it): "
                                  "move it, or choose another --out (it is left as it is)")
         shutil.rmtree(work)
-    root = zarr.open_group(str(path), mode="w")
-    root.attrs.update({"format": FORMAT, **meta, "specs_sha1": specs_sha1, "steps": {}})
+    try:
+        root = zarr.open_group(str(path), mode="w")
+        root.attrs.update({"format": FORMAT, **meta, "specs_sha1": specs_sha1, "steps": {}})
+    except OSError as exc:
+        raise CgdbInputError(f"cannot write --out {path}: {exc.strerror or exc}") from exc
     return root
 
 

@@ -112,12 +112,17 @@ class DynamicsConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise CgdbInputError(f"DynamicsConfig.{name} must be a positive finite number, got {v!r}")
-        if not (isinstance(self.check_every, int) and self.check_every >= 1):
+        if not (isinstance(self.check_every, int) and not isinstance(self.check_every, bool) and self.check_every >= 1):
             raise CgdbInputError(f"DynamicsConfig.check_every must be an integer >= 1, got {self.check_every!r}")
-        if not (math.isfinite(self.arm_time) and self.arm_time >= 0):
-            raise CgdbInputError(f"DynamicsConfig.arm_time must be >= 0, got {self.arm_time!r}")
-        if not (math.isfinite(self.disturbance_accel) and self.disturbance_accel >= 0):
-            raise CgdbInputError(f"DynamicsConfig.disturbance_accel must be >= 0, got {self.disturbance_accel!r}")
+        for name in ("arm_time", "disturbance_accel"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+                raise CgdbInputError(f"DynamicsConfig.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("disturbance_early_exit", "disturbance_all"):
+            if not isinstance(getattr(self, name), bool):
+                raise CgdbInputError(f"DynamicsConfig.{name} must be True or False, got {getattr(self, name)!r}")
+        if not isinstance(self.physics, PhysicsOptions):
+            raise CgdbInputError(f"DynamicsConfig.physics must be a PhysicsOptions, got {type(self.physics).__name__}")
 
 
 UNTIL_FAILURE = DynamicsConfig(disturbance_all=False)

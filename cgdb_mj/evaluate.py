@@ -110,6 +110,8 @@ class EvaluateConfig:
             raise CgdbInputError(f"--k {self.k!r}: give a positive number of neighbours")
         if type(self.top) is not int or self.top < 1:
             raise CgdbInputError(f"--top {self.top!r}: give a positive number of candidates")
+        if type(self.seed) is not int or self.seed < 0:
+            raise CgdbInputError(f"--seed {self.seed!r}: give a whole number >= 0")
         if not (isinstance(self.clearance, (int, float)) and 0 <= self.clearance <= 0.5):
             raise CgdbInputError(f"--clearance {self.clearance!r}: give a back-off in metres, 0 to 0.5")
         if self.sensor not in ("clean", "noisy"):
@@ -608,9 +610,17 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
             raise CgdbInputError(f"--limit {limit}: give a positive number of models")
         names = names[:: max(1, len(names) // limit)][:limit]
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CgdbInputError(f"--out {out} is a file: give a folder")
     if out.exists() and any(out.iterdir()) and not (out / MARKER).exists():
         raise CgdbInputError(f"{out} is a folder this command did not make: give a new or empty --out")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".cgdb_mj-can-write"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise CgdbInputError(f"cannot write --out {out}: {exc.strerror or exc}") from exc
     # The models are not part of the marker: a model's records depend only on the store, the
     # objects and the config, so a sweep of more models (a --limit run, then every model) in the
     # same folder reuses those already done.

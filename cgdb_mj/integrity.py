@@ -189,6 +189,40 @@ def _step_arrays(step: str, root: StoreGroup) -> list[str]:
     return []
 
 
+_STRINGS = {"models/name", "models/source", "models/labels", "models/mesh_hash", "models/repairs"}
+_INTEGERS = {"mesh/faces", "parts/faces", "views/features", "views/face_features", "bags/packed", "bags/sizes"}
+
+
+def expected_kind(name: str) -> str:
+    """The kind of values ("float", "integer", "bool" or "string") the layout gives array ``name``:
+    a store whose metadata declare another type is damaged, whatever its bytes (float64 bits read as
+    int64 would rank grasps on nonsense)."""
+    group, _, leaf = name.rpartition("/")
+    if name in _STRINGS or group == "rejected" or leaf in ("reason", "mass_source"):
+        return "string"
+    if name == "models/metric":
+        return "bool"
+    if name in _INTEGERS or leaf.endswith("offsets") or leaf in ("n_contacts", "candidates", "grasps_tried", "closures"):
+        return "integer"
+    if group.startswith("caps/"):
+        return "integer"
+    protocol, _, key = leaf.partition("_")
+    if protocol in DYNAMIC_PROTOCOLS and key in DYNAMIC_ARRAYS:
+        kind = np.dtype(DYNAMIC_ARRAYS[key]).kind
+        return {"b": "bool", "i": "integer", "O": "string"}.get(kind, "float")
+    return "float"
+
+
+def _kind_of(data_type: str) -> str:
+    s = str(data_type)
+    if s.startswith("float"):
+        return "float"
+    if s.startswith(("int", "uint")):
+        return "integer"
+    return {"bool": "bool", "string": "string", "str": "string", "StringDType()": "string",
+            "variable_length_utf8": "string"}.get(s, s)
+
+
 def complete_steps(root: StoreGroup) -> list[str]:
     """The finished steps: the fixed ones in order, then other hands' grasps and dynamics."""
     steps = root.attrs.get("steps", {})
@@ -213,8 +247,9 @@ class _Meta:
     chunks the store holds. A local store's ``zarr.json`` files are read directly (a tenth of the
     time of opening each array through zarr); any other store through zarr."""
 
-    def __init__(self, name: str, shape: tuple, chunks: tuple, codecs: list[str], count):
+    def __init__(self, name: str, shape: tuple, chunks: tuple, codecs: list[str], count, data_type: str = ""):
         self.name, self.shape, self.chunks, self.codecs, self._count = name, shape, chunks, codecs, count
+        self.data_type = data_type
         self.ndim = len(shape)
         self.size = math.prod(shape)
         self.nchunks = math.prod(math.ceil(s / c) for s, c in zip(shape, chunks)) if self.size else 0
@@ -234,28 +269,37 @@ class _Meta:
                 chunks = tuple(int(x) for x in doc["chunk_grid"]["configuration"]["chunk_shape"])
                 codecs = [c.get("name") for c in doc.get("codecs", [])]
                 encoding = doc.get("chunk_key_encoding", {})
+                data_type = doc["data_type"] if isinstance(doc["data_type"], str) else json.dumps(doc["data_type"])
             except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
                 raise damaged(path, f"array {name} is missing or its metadata unreadable", exc) from exc
             if encoding.get("name") == "default" and encoding.get("configuration", {}).get("separator", "/") == "/":
                 def count() -> int:
                     return sum(len(files) for _, _, files in os.walk(folder / "c"))
-                return cls(name, shape, chunks, codecs, count)
+                return cls(name, shape, chunks, codecs, count, data_type)
         arr = root[name]
         codecs = [c.get("name") for c in arr.metadata.to_dict().get("codecs", [])]
-        return cls(name, tuple(arr.shape), tuple(arr.chunks), codecs, lambda: arr.nchunks_initialized)
+        return cls(name, tuple(arr.shape), tuple(arr.chunks), codecs, lambda: arr.nchunks_initialized,
+                   str(arr.metadata.to_dict().get("data_type", arr.dtype)))
 
 
 class _Checker:
     def __init__(self, root: StoreGroup, path: Path):
         self.root, self.path = root, path
         self.arrays: dict[str, _Meta] = {}
+        self._seen_groups: set[str] = set()
 
     def fail(self, what: str) -> None:
         raise damaged(self.path, what)
 
     def open(self, name: str) -> _Meta:
-        """``name``'s metadata, checked: checksummed, every chunk present."""
+        """``name``'s metadata, checked: its groups' metadata readable, its values of the kind the
+        layout gives, checksummed, every chunk present."""
+        self._groups(name)
         meta = _Meta.read(self.root, self.path, name)
+        want = expected_kind(name)
+        if _kind_of(meta.data_type) != want:
+            self.fail(f"array {name} declares data type {meta.data_type!r} in its metadata, the layout wants {want} "
+                      "values")
         if "crc32c" not in meta.codecs:
             self.fail(f"array {name} has no checksums (codecs {meta.codecs}): a store of an older format; rewrite "
                       "it with `python -m cgdb_mj.database upgrade STORE`")
@@ -265,6 +309,25 @@ class _Checker:
                       "with zeros)")
         self.arrays[name] = meta
         return meta
+
+    def _groups(self, name: str) -> None:
+        """Every group above array ``name`` has readable group metadata (zarr would not read it
+        when the array is opened by its path, but a reader listing the group would fail)."""
+        parts = name.split("/")[:-1]
+        for i in range(1, len(parts) + 1):
+            group = "/".join(parts[:i])
+            if group in self._seen_groups:
+                continue
+            try:
+                if isinstance(self.root.store, zarr.storage.LocalStore):
+                    doc = json.loads((self.path / group / "zarr.json").read_text())
+                    if doc.get("node_type") != "group":
+                        raise ValueError(f"node_type {doc.get('node_type')!r}")
+                else:
+                    dict(self.root[group].attrs)
+            except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+                raise damaged(self.path, f"group {group} has unreadable metadata (its zarr.json)", exc) from exc
+            self._seen_groups.add(group)
 
     def shape(self, name: str, shape: tuple) -> None:
         """``name``'s shape must be ``shape`` (None: any length on that axis)."""

@@ -86,6 +86,7 @@ class ObjectModel:
         look-up included) and ``mass``.
         """
         t0 = time.perf_counter()
+        check_density(density, name)  # before coacd's minutes, not after
         repaired, repairs = repair_mesh(mesh, name)
         check_size(repaired, name)
         t1 = time.perf_counter()
@@ -250,13 +251,20 @@ def decompose(mesh: trimesh.Trimesh, name: str, params: CoacdParams = CoacdParam
     return tuple(parts)
 
 
+def check_density(density, name: str = "object") -> float:
+    """``density`` (kg/m³) as a float, or CgdbInputError: a positive finite number."""
+    if isinstance(density, bool) or not isinstance(density, (int, float, np.number)) or not np.isfinite(density) \
+            or density <= 0:
+        raise CgdbInputError(f"{name}: density must be a positive finite number of kg/m^3, got {density!r}")
+    return float(density)
+
+
 def mass_properties(
     parts: tuple[tuple[np.ndarray, np.ndarray], ...], density: float, name: str = "object"
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Mass (kg), centre of mass (3,) m and inertia (3, 3) kg m^2 about it, of the union of convex
     parts as uniform solids (overlaps between parts are counted twice; coacd parts barely overlap)."""
-    if not np.isfinite(density) or density <= 0:
-        raise CgdbInputError(f"{name}: density must be positive, got {density!r} kg/m^3")
+    check_density(density, name)
     masses, coms, inertias = [], [], []
     for v, f in parts:
         props = trimesh.triangles.mass_properties(v[f], density=density, skip_inertia=False)

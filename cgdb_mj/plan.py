@@ -485,8 +485,11 @@ def main(argv: list[str] | None = None) -> int:
         from cgdb_mj.hands import load as load_hand
 
         hand = load_hand(args.hand)
-        if args.out.exists() and not args.out.is_dir():
-            raise CgdbInputError(f"--out {args.out} is a file: give the folder for plan.json and plan.png")
+        if args.top < 1:
+            raise CgdbInputError(f"--top {args.top}: give how many grasps plan.png draws, at least 1")
+        from cgdb_mj.cli import own_out_dir
+
+        own_out_dir(args.out, "plan", make=False)  # before any work
         db = Database(args.db)
         if not Path(args.poses).is_file():
             raise CgdbInputError(f"no poses file at {args.poses}")
@@ -495,10 +498,10 @@ def main(argv: list[str] | None = None) -> int:
                                         params=db.config.views)
         plan = plan_from_scan(sensor, db, hand, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
                               verify=args.verify, verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
+        own_out_dir(args.out, "plan")
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "plan.json").write_text(json.dumps(plan.to_dict(), indent=1))
     from cgdb_mj.pictures import plan_picture
 

@@ -21,6 +21,7 @@ translations, and for normals in general position under the 24 rotations of the 
 
 from __future__ import annotations
 
+import math
 import operator
 from functools import lru_cache
 
@@ -60,8 +61,8 @@ def _check_cone(mu: float, edges: int) -> int:
     edges = operator.index(edges)
     if edges < 3:
         raise CgdbInputError(f"edges={edges}: a friction cone needs at least 3 edges (GraspIt uses 8)")
-    if mu < 0:
-        raise CgdbInputError(f"mu={mu}: the friction coefficient must be >= 0")
+    if not (isinstance(mu, (int, float, np.number)) and math.isfinite(mu) and mu >= 0):
+        raise CgdbInputError(f"mu={mu!r}: the friction coefficient must be a finite number >= 0")
     return edges
 
 
@@ -75,10 +76,10 @@ def _contact_basis(points, normals, center, max_radius: float) -> np.ndarray:
     if p.shape != n.shape:
         raise CgdbInputError(f"{len(p)} contact points but {len(n)} normals: give one normal per point")
     c = np.asarray(center, dtype=float)
-    if c.shape != (3,):
-        raise CgdbInputError(f"center has shape {c.shape}: give the centre of mass as 3 numbers")
-    if max_radius <= 0:
-        raise CgdbInputError(f"max_radius={max_radius}: it must be the object's (positive) max radius")
+    if c.shape != (3,) or not np.isfinite(c).all():
+        raise CgdbInputError(f"center {c.tolist()}: give the centre of mass as 3 finite numbers")
+    if not (math.isfinite(max_radius) and max_radius > 0):
+        raise CgdbInputError(f"max_radius={max_radius}: it must be the object's (positive, finite) max radius")
 
     length = np.sqrt(np.einsum("ij,ij->i", n, n))
     usable = np.isfinite(length) & (length > 0)

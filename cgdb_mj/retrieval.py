@@ -321,7 +321,9 @@ def run(psb_root: str, split: str, out: str, *, n_words: int | None = None, meth
                                  f"reported as {names[0]}: give solid angles further apart")
     if limit is not None:
         _check_count("limit (--limit)", limit)
-    out_dir = _own_out_dir(Path(out))  # made only once every setting is known to be sound
+    from cgdb_mj.cli import own_out_dir
+
+    out_dir = own_out_dir(Path(out), "retrieval")  # made only once every setting is known to be sound
     # Before the PSB is read, so that an unreachable or malformed --scheduler is the first error.
     submit, as_completed, close = executor(workers, scheduler)
     try:
@@ -421,7 +423,7 @@ def run(psb_root: str, split: str, out: str, *, n_words: int | None = None, meth
     return report
 
 
-OUT_MARKER = ".cgdb_mj-retrieval"
+OUT_MARKER = ".cgdb_mj-retrieval"  # what cli.own_out_dir marks this command's --out with
 """The file that marks a folder as written by ``python -m cgdb_mj.retrieval``: only such a folder
 (or an empty or new one) is written into, and only its own files are ever replaced or removed."""
 
@@ -431,21 +433,6 @@ def _check_count(what: str, value) -> None:
 
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise CgdbInputError(f"{what}={value!r}: give a whole number >= 1")
-
-
-def _own_out_dir(out_dir):
-    """``out_dir``, made and marked as this command's if it is new or empty; CgdbInputError for a
-    file or a non-empty folder without the marker (another command's, or a user's: never touched)."""
-    from cgdb_mj.errors import CgdbInputError
-
-    if out_dir.exists() and not out_dir.is_dir():
-        raise CgdbInputError(f"--out {out_dir} is a file: give a folder")
-    if out_dir.is_dir() and not (out_dir / OUT_MARKER).is_file() and any(out_dir.iterdir()):
-        raise CgdbInputError(f"--out {out_dir} is a folder that this command did not write (no {OUT_MARKER} in it): "
-                             "give a new or empty folder; nothing in it was changed")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / OUT_MARKER).write_text("written by python -m cgdb_mj.retrieval; delete the folder, not this file\n")
-    return out_dir
 
 
 def _ours(name: str) -> bool:

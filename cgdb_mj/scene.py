@@ -20,11 +20,13 @@ Barrett's clutch and velocity servos, a gripper's force-limited servos).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.hands.base import PALM_BODY, Hand, check_pose, pose_to_mocap
 from cgdb_mj.objects import ObjectModel
 
@@ -59,6 +61,38 @@ class PhysicsOptions:
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     eq_solref: tuple[float, float] = (0.004, 1.0)
     eq_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+
+    def __post_init__(self) -> None:
+        def number(name: str, v, least: float, strict: bool) -> None:
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or v < least or (strict and v == least):
+                raise CgdbInputError(f"PhysicsOptions.{name} must be a finite number {'>' if strict else '>='} {least:g}, "
+                                     f"got {v!r}")
+
+        number("mu", self.mu, 0.0, True)
+        number("timestep", self.timestep, 0.0, True)
+        number("impratio", self.impratio, 1.0, False)
+        for name in ("torsional", "rolling"):
+            number(name, getattr(self, name), 0.0, False)
+        for name in ("noslip_iterations", "iterations"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= (1 if name == "iterations" else 0)):
+                raise CgdbInputError(f"PhysicsOptions.{name} must be a whole number >= {1 if name == 'iterations' else 0}, "
+                                     f"got {v!r}")
+        for name, choices in (("integrator", ("euler", "implicit", "implicitfast", "rk4")), ("cone", ("pyramidal", "elliptic"))):
+            if getattr(self, name) not in choices:
+                raise CgdbInputError(f"PhysicsOptions.{name}={getattr(self, name)!r}: choose one of {choices}")
+        if not isinstance(self.multiccd, bool):
+            raise CgdbInputError(f"PhysicsOptions.multiccd must be True or False, got {self.multiccd!r}")
+        for name, n in (("solref", 2), ("solimp", 5), ("eq_solref", 2), ("eq_solimp", 5)):
+            v = getattr(self, name)
+            try:
+                a = np.asarray(v, float)
+            except (TypeError, ValueError):
+                a = np.zeros(0)
+            if a.shape != (n,) or not np.isfinite(a).all():
+                raise CgdbInputError(f"PhysicsOptions.{name} must be {n} finite numbers (MuJoCo's {name.removeprefix('eq_')}), "
+                                     f"got {v!r}")
 
 
 class GraspScene:

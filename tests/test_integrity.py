@@ -146,3 +146,33 @@ def test_the_verify_command_names_the_damage(store):
     path.write_bytes(bytes(data))
     bad = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "grasps/epsilon" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("array, data_type", [("grasps/epsilon", "int64"), ("scales/mass", "int64"),
+                                              ("hands/panda/grasps/dofs", "uint64"), ("models/metric", "float64"),
+                                              ("dynamics/squeeze_held", "int8")])
+def test_metadata_declaring_another_data_type_is_damage_not_data(store, array, data_type):
+    # The bytes and checksums unchanged, only the declared type: read as it, float64 grasp
+    # qualities become integers around 1e18 and the planner would rank on them.
+    meta = store / array / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["data_type"] = data_type
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(CgdbInputError, match=f"array {array} declares data type '{data_type}'"):
+        Database(store)
+
+
+def test_unreadable_group_metadata_is_damage(store):
+    (store / "grasps" / "zarr.json").write_text("{not json")
+    with pytest.raises(CgdbInputError, match="group grasps has unreadable metadata"):
+        Database(store)
+
+
+def test_every_array_of_the_default_database_has_the_kind_the_layout_gives():
+    from cgdb_mj.integrity import _kind_of, expected_kind, walk
+
+    root = zarr.open_group(str(DEFAULT_DATABASE), mode="r")
+    kinds = {name: (expected_kind(name), _kind_of(json.loads((DEFAULT_DATABASE / name / "zarr.json").read_text())["data_type"]))
+             for name, a in walk(root) if isinstance(a, zarr.Array)}
+    assert len(kinds) == 121 and all(want == got for want, got in kinds.values()), kinds
+    assert {want for want, _ in kinds.values()} == {"float", "integer", "bool", "string"}

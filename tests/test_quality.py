@@ -266,10 +266,6 @@ DEGENERATE = {
     "antipodal pair": _antipodal_pair(),
     "two contacts": _two_contacts(),
     "nan point": _spoiled("points"),
-    "nan centre": _spoiled("center"),
-    "nan radius": _spoiled("max_radius"),
-    "nan mu": _spoiled("mu"),
-    "infinite mu": _spoiled("mu", math.inf),
     "infinite point": _spoiled("points", math.inf),
 }
 
@@ -285,6 +281,11 @@ MALFORMED = {
     "negative mu": (np.zeros((3, 3)), np.ones((3, 3)), ORIGIN, 0.5, -0.1, 8),
     "zero radius": (np.zeros((3, 3)), np.ones((3, 3)), ORIGIN, 0.0, 0.5, 8),
     "two edges": (np.zeros((3, 3)), np.ones((3, 3)), ORIGIN, 0.5, 0.5, 2),
+    # Parameters of the measure, not contacts: refused rather than answered "no closure".
+    "nan centre": _spoiled("center") + (8,),
+    "nan radius": _spoiled("max_radius") + (8,),
+    "nan mu": _spoiled("mu") + (8,),
+    "infinite mu": _spoiled("mu", math.inf) + (8,),
 }
 
 

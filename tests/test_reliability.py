@@ -155,3 +155,83 @@ def test_coacd_parts_overlap_and_the_mass_counts_the_overlap_twice():
         assert 0 <= share < 0.2, (name, share)
         volume = sum(trimesh.convex.convex_hull(v).volume for v, _ in obj.parts)
         assert obj.mass == pytest.approx(volume * db.config.density, rel=1e-3)
+
+
+# --- The third round (issue 33): options validated, parameters refused, --out checked first -----
+
+@pytest.mark.parametrize("kw, message", [
+    ({"timestep": 0}, "timestep must be a finite number > 0"), ({"timestep": float("nan")}, "timestep"),
+    ({"timestep": -0.002}, "timestep"), ({"mu": "x"}, "mu must be"), ({"solref": (0.004,)}, "solref must be 2"),
+    ({"integrator": "verlet"}, "integrator='verlet'"), ({"iterations": 0}, "iterations must be"),
+])
+def test_physics_options_are_validated(kw, message):
+    from cgdb_mj.scene import PhysicsOptions
+
+    with pytest.raises(CgdbInputError, match=message):
+        PhysicsOptions(**kw)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"arm_time": "x"}, "arm_time must be"), ({"disturbance_accel": None}, "disturbance_accel must be"),
+    ({"check_every": True}, "check_every"), ({"disturbance_all": "yes"}, "disturbance_all must be True or False"),
+    ({"physics": None}, "physics must be a PhysicsOptions"),
+])
+def test_dynamics_config_is_validated(kw, message):
+    from cgdb_mj.dynamics import DynamicsConfig
+
+    with pytest.raises(CgdbInputError, match=message):
+        DynamicsConfig(**kw)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"mu": float("nan")}, "mu=nan"), ({"mu": float("inf")}, "mu=inf"), ({"max_radius": float("nan")}, "max_radius=nan"),
+    ({"center": [float("nan")] * 3}, "center"),
+])
+def test_the_quality_measures_refuse_bad_parameters_instead_of_answering_no_closure(kw, message):
+    from cgdb_mj.quality import epsilon, ferrari_canny
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(6, 3))
+    args = {"points": p, "normals": -p, "center": np.zeros(3), "max_radius": 2.0, "mu": 0.5, **kw}
+    for measure in (epsilon, ferrari_canny):
+        with pytest.raises(CgdbInputError, match=message):
+            measure(**args)
+
+
+def test_a_bad_density_is_refused_before_coacd_runs():
+    import time
+
+    from cgdb_mj.objects import ObjectModel
+
+    t = time.perf_counter()
+    with pytest.raises(CgdbInputError, match="density must be a positive finite number"):
+        ObjectModel.from_mesh(trimesh.creation.icosphere(4, 0.05), "ball", density="heavy", use_cache=False)
+    assert time.perf_counter() - t < 1.0  # coacd on a 5120-face sphere takes seconds
+
+
+def test_commands_check_their_out_and_numbers_before_any_work(tmp_path, capsys):
+    from cgdb_mj.build import main as build_main
+    from cgdb_mj.evaluate import main as evaluate_main
+    from cgdb_mj.plan import main as plan_main
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("mine")
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "plan.json").write_text("mine")
+    np.save(tmp_path / "d.npy", np.zeros((8, 8), np.float32))
+    np.save(tmp_path / "poses.npy", np.eye(4)[None])
+    plan = ["--depth", str(tmp_path / "d.npy"), "--intrinsics", "10,10,4,4", "--poses", str(tmp_path / "poses.npy")]
+    cases = [
+        (evaluate_main, ["--out", str(a_file), "--limit", "1"], "is a file"),
+        (evaluate_main, ["--seed", "-1", "--out", str(tmp_path / "e"), "--limit", "1"], "--seed -1"),
+        (plan_main, [*plan, "--out", str(a_file)], "is a file"),
+        (plan_main, [*plan, "--out", str(theirs)], "did not write"),
+        (plan_main, [*plan, "--top", "-1", "--out", str(tmp_path / "p")], "--top -1"),
+        (build_main, ["--source", "primitives:1", "--out", str(a_file), "--quiet"], "is not a cgdb_mj store"),
+    ]
+    for main, argv, message in cases:
+        assert main(argv) == 2, argv
+        assert message in capsys.readouterr().err, argv
+    assert a_file.read_text() == "mine" and (theirs / "plan.json").read_text() == "mine"
+    assert not (tmp_path / "e").exists() and not (tmp_path / "p").exists()
