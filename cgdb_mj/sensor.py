@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import operator
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -237,11 +238,29 @@ def normalize_sensor_views(
     K = check_intrinsics(K)
     if any(d.dtype.kind not in "fiu" for d in depths):
         raise CgdbInputError("normalize_sensor_views: depth images must be numeric (metres)")
+    _check_image_geometry(depths, K)
     clouds = [backproject(d, K, T) for d, T in zip(depths, Ts)]
     pts = np.concatenate(clouds)
     if len(pts) < MIN_POINTS:
         raise CgdbInputError(f"normalize_sensor_views: the depth images have {len(pts)} valid pixels, fewer than "
                              f"{MIN_POINTS}: is the object in view, and is the background 0?")
+    keep = _without_outliers(pts)
+    if not keep.all():
+        far = np.linalg.norm(pts[~keep] - np.median(pts, axis=0), axis=1)
+        span = f"{far.min():.3g} m" if len(far) == 1 else f"{far.min():.3g} to {far.max():.3g} m"
+        warnings.warn(f"normalize_sensor_views: {len(far)} of {len(pts)} points lie {span} from the rest of the object "
+                      "(background pixels not set to 0?); left out", stacklevel=2)
+        # As if the sensor had returned nothing there: the stray pixels set to 0 (backproject's
+        # points are the valid pixels in row-major order).
+        offsets = np.cumsum([0] + [len(c) for c in clouds])
+        for i, (a, b) in enumerate(zip(offsets[:-1], offsets[1:])):
+            d = np.array(depths[i], dtype=np.float64)
+            valid = np.isfinite(d) & (d > 0)
+            d[valid] = np.where(keep[a:b], d[valid], 0.0)
+            depths[i] = d
+            clouds[i] = clouds[i][keep[a:b]]
+        pts = pts[keep]
+    _check_object_size(pts)
     if center is None or radius is None:
         c_est, r_est = sensed_bounding_sphere(pts, Ts[:, :3, 3])
         center = c_est if center is None else center
@@ -271,6 +290,44 @@ def normalize_sensor_views(
         depth=depth, gray=depth_to_gray(depth, near, far), T_frame_camera=np.stack(out_T), K=Kv,
         center=center, radius=float(radius), near=near, far=far, points=pts,
     )
+
+
+# What a hand can grasp: an object seen larger or smaller than this is a unit error, not an object.
+LARGEST_OBJECT = 3.0  # m across
+SMALLEST_OBJECT = 0.005
+
+
+def _check_image_geometry(depths: list[np.ndarray], K: np.ndarray) -> None:
+    """One K fits images of one size, whose principal point lies inside them."""
+    sizes = sorted({d.shape for d in depths})
+    if len(sizes) > 1:
+        raise CgdbInputError(f"normalize_sensor_views: images of {len(sizes)} sizes ({', '.join(f'{w}x{h}' for h, w in sizes)}) "
+                             "share one K: give images of one camera, one size")
+    h, w = sizes[0]
+    cx, cy = K[0, 2], K[1, 2]
+    if not (0 <= cx <= w and 0 <= cy <= h):
+        raise CgdbInputError(f"normalize_sensor_views: the principal point ({cx:g}, {cy:g}) px lies outside the {w}x{h} "
+                             "images: K is for another image size (or its rows are swapped)")
+
+
+def _without_outliers(points: np.ndarray) -> np.ndarray:
+    """(n,) bool: the points that belong with the rest; a few far from them (a background pixel
+    left at 1000 m) are out. Far means over 10 times the median distance from the median point,
+    and 0.2 m beyond it; at most 1% of the points (more is a scene, not stray pixels)."""
+    d = np.linalg.norm(points - np.median(points, axis=0), axis=1)
+    far = d > 10 * np.median(d) + 0.2
+    return ~far if far.sum() <= 0.01 * len(points) else np.ones(len(points), bool)
+
+
+def _check_object_size(points: np.ndarray) -> None:
+    size = float(np.ptp(points, axis=0).max())
+    if size > LARGEST_OBJECT:
+        raise CgdbInputError(f"normalize_sensor_views: the object seen is {size:.3g} m across, no object a hand grasps: "
+                             "depth in millimetres (a .npy must hold metres; a 16-bit .png millimetres), or poses in "
+                             "millimetres?")
+    if size < SMALLEST_OBJECT:
+        raise CgdbInputError(f"normalize_sensor_views: the object seen is {size * 1000:.3g} mm across, too small to grasp: "
+                             "depth or poses in kilometres, or intrinsics in another unit?")
 
 
 SENSOR = ViewParams(width=320, height=240, fovy=math.radians(45.0))

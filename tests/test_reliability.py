@@ -235,3 +235,50 @@ def test_commands_check_their_out_and_numbers_before_any_work(tmp_path, capsys):
         assert message in capsys.readouterr().err, argv
     assert a_file.read_text() == "mine" and (theirs / "plan.json").read_text() == "mine"
     assert not (tmp_path / "e").exists() and not (tmp_path / "p").exists()
+
+
+@pytest.fixture(scope="module")
+def mug_views():
+    from cgdb_mj.database import Database
+    from cgdb_mj.demo import DEFAULT_DATABASE
+    from cgdb_mj.sensor import SENSOR
+    from cgdb_mj.views import DepthRenderer, look_at
+
+    obj = Database(DEFAULT_DATABASE).object_model("025_mug", 1.0)
+    poses = np.stack([look_at(obj.center_of_mass + 0.45 * np.asarray(d) / np.linalg.norm(d), obj.center_of_mass)
+                      for d in ([1.0, 0.2, 0.5], [0.9, 0.5, 0.6])])
+    with DepthRenderer(obj, params=SENSOR) as r:
+        return [r.render(T) for T in poses], SENSOR.K.copy(), poses
+
+
+def _scaled_scene(poses, factor):
+    out = poses.copy()
+    out[:, :3, 3] *= factor
+    return out
+
+
+@pytest.mark.parametrize("spoil, message", [
+    (lambda d, K, T: ([x * 1000 for x in d], K, T), "m across, no object a hand grasps: depth in millimetres"),
+    (lambda d, K, T: ([x * 0.01 for x in d], K, _scaled_scene(T, 0.01)), "mm across, too small to grasp"),
+    (lambda d, K, T: (d, K + np.array([[0, 0, 1000.0], [0, 0, 0], [0, 0, 0]]), T),
+     r"principal point \(1159.5, 119.5\) px lies outside the 320x240 images"),
+    (lambda d, K, T: ([d[0], d[1][:200]], K, T), "images of 2 sizes"),
+])
+def test_depth_input_in_the_wrong_units_or_geometry_is_named(mug_views, spoil, message):
+    from cgdb_mj.sensor import normalize_sensor_views
+
+    with pytest.raises(CgdbInputError, match=message):
+        normalize_sensor_views(*spoil(*mug_views))
+
+
+def test_a_stray_background_pixel_is_left_out_and_named(mug_views):
+    from cgdb_mj.sensor import normalize_sensor_views
+
+    depths, K, poses = mug_views
+    clean = normalize_sensor_views(depths, K, poses)
+    spoiled = [d.copy() for d in depths]
+    spoiled[0][0, 0] = 1000.0  # one background pixel not set to 0
+    with pytest.warns(UserWarning, match="1 of .* points lie 1.21e\\+03 m from the rest of the object"):
+        views = normalize_sensor_views(spoiled, K, poses)
+    assert views.radius == clean.radius and len(views.points) == len(clean.points)
+    np.testing.assert_array_equal(views.depth, clean.depth)
