@@ -191,8 +191,11 @@ def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by
                                  "configuration")
     for hand in db.hands:
         g = hand_group("dynamics", hand)
-        if g in root and json.dumps(dict(root[g].attrs), sort_keys=True) != json.dumps(dict(side[g].attrs), sort_keys=True):
-            raise CgdbInputError(f"the new models' dynamics of {hand} ran with another configuration than the store's")
+        if g in root:
+            differ = _differences(dict(root[g].attrs), dict(side[g].attrs))
+            if differ:
+                raise CgdbInputError(f"the new models' dynamics of {hand} ran with another configuration than the "
+                                     f"store's ({'; '.join(differ[:3])})")
     codebook = db.codebook()
     packed = np.stack([pack_bags(codebook.bags(*new.view_features(i))) for i in range(len(new))])
     directions = root["views/directions"][:]
@@ -229,6 +232,20 @@ def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by
     root.attrs.put(attrs)
     return {"store": str(db.path), "source": source, "models_before": n_old, "models_added": n_new,
             "rejected": int(new.root["rejected/name"].shape[0]), "models": n_old + n_new}
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """The settings two recorded configurations both have and give different values. A setting
+    only one of them records is not a difference: a store's dynamics recorded before a setting
+    existed (or before it moved to the hand, as the Barrett's motors did) ran as today's default
+    does, which the replay of the default database's sweep checks."""
+    out = []
+    for key in sorted(set(a) & set(b)):
+        if isinstance(a[key], dict) and isinstance(b[key], dict):
+            out += _differences(a[key], b[key], f"{prefix}{key}.")
+        elif a[key] != b[key]:
+            out.append(f"{prefix}{key}: {a[key]!r} in the store, {b[key]!r} now")
+    return out
 
 
 def _grown_steps(root: zarr.Group, steps: dict, db: Database, *, failed: dict, missing: int) -> dict:

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from cgdb_mj.errors import CgdbInputError
 
 FUZZ_EXAMPLES = {"meshes": 40, "static_grasp": 150, "grasp_steps": 60, "cli": 60, "retrieval": 40,
-                 "planner_config": 60}
+                 "planner_config": 60, "physics": 80, "quality": 60}
 
 odd_floats = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=64),
@@ -176,6 +176,42 @@ def test_planner_config_succeeds_or_refuses(key, value):
         pass
     except TypeError as exc:  # a comparison of a wrong type inside the dataclass: must not happen
         pytest.fail(f"PlannerConfig({key}={value!r}) raised TypeError: {exc}")
+
+
+@given(which=st.sampled_from(["PhysicsOptions", "DynamicsConfig"]),
+       key=st.sampled_from(["mu", "torsional", "rolling", "timestep", "integrator", "cone", "impratio", "noslip_iterations",
+                            "multiccd", "iterations", "solref", "solimp", "time_limit", "check_every", "arm_time",
+                            "stall_speed", "max_penetration", "disturbance_accel", "hold_angle", "disturbance_all"]),
+       value=anything)
+@fuzz(FUZZ_EXAMPLES["physics"])
+def test_physics_and_dynamics_options_succeed_or_refuse(which, key, value):
+    from dataclasses import fields
+
+    from cgdb_mj.dynamics import DynamicsConfig
+    from cgdb_mj.scene import PhysicsOptions
+
+    cls = PhysicsOptions if which == "PhysicsOptions" else DynamicsConfig
+    if key not in {f.name for f in fields(cls)}:
+        return
+    try:
+        made = cls(**{key: value})
+    except CgdbInputError:
+        return
+    except (TypeError, ValueError) as exc:  # an option that fails later, inside MuJoCo or a comparison
+        pytest.fail(f"{which}({key}={value!r}) raised {type(exc).__name__}: {exc}")
+    v = getattr(made, key)  # accepted: a value the simulation can use
+    assert not isinstance(v, float) or math.isfinite(v)
+
+
+@given(key=st.sampled_from(["mu", "max_radius", "center", "edges"]), value=anything)
+@fuzz(FUZZ_EXAMPLES["quality"])
+def test_quality_parameters_succeed_or_refuse(key, value):
+    from cgdb_mj.quality import ferrari_canny
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(6, 3))
+    args = {"points": p, "normals": -p, "center": np.zeros(3), "max_radius": 2.0, "mu": 0.5, "edges": 8, key: value}
+    succeeds_or_refuses(ferrari_canny, **args, seconds=10)
 
 
 cli_values = st.one_of(st.sampled_from(["0", "-1", "-5", "nan", "inf", "1e309", "", "abc", "3.5", "notanaddress",

@@ -203,3 +203,14 @@ def test_the_command_line_adds_and_refuses(tmp_path, capsys):
     assert "one of the two" in capsys.readouterr().err
     assert build_main(["--add", "primitives:1:2", "--out", str(tmp_path / "none.zarr"), "--quiet"]) == 2
     assert "no cgdb_mj database" in capsys.readouterr().err
+
+
+def test_dynamics_settings_differ_only_where_both_stores_record_them():
+    from cgdb_mj.grow import _differences
+
+    store = {"config": {"physics": {"mu": 0.5, "motor_kv": 2.0}, "time_limit": 3.0}, "mu": 0.5}
+    # A setting recorded before it moved to the hand, one added since: the same analysis.
+    assert _differences(store, {"config": {"physics": {"mu": 0.5}, "time_limit": 3.0, "disturbance_all": True},
+                                "mu": 0.5}) == []
+    assert _differences(store, {"config": {"physics": {"mu": 0.7}, "time_limit": 3.0}, "mu": 0.5}) == [
+        "config.physics.mu: 0.5 in the store, 0.7 now"]
