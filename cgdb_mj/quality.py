@@ -48,6 +48,11 @@ _FLAT_TOL = 1e-9
 _BOUNDARY_TOL = 1e-12
 
 
+# More edges than this change ε by less than 1e-4 (the cone's polygon is already round) and cost
+# memory in proportion: a billion-edge cone is a mistake, not a finer answer.
+MAX_EDGES = 256
+
+
 @lru_cache(maxsize=8)
 def _cone_coefficients(edges: int) -> np.ndarray:
     """(edges, 2) read-only [cos, sin] of the edge angles 2πj/edges."""
@@ -58,9 +63,12 @@ def _cone_coefficients(edges: int) -> np.ndarray:
 
 
 def _check_cone(mu: float, edges: int) -> int:
-    edges = operator.index(edges)
-    if edges < 3:
-        raise CgdbInputError(f"edges={edges}: a friction cone needs at least 3 edges (GraspIt uses 8)")
+    try:
+        edges = operator.index(edges)
+    except TypeError as exc:
+        raise CgdbInputError(f"edges={edges!r}: give a whole number of cone edges (GraspIt uses 8)") from exc
+    if not 3 <= edges <= MAX_EDGES:
+        raise CgdbInputError(f"edges={edges}: a friction cone of 3 to {MAX_EDGES} edges (GraspIt uses 8)")
     if not (isinstance(mu, (int, float, np.number)) and math.isfinite(mu) and mu >= 0):
         raise CgdbInputError(f"mu={mu!r}: the friction coefficient must be a finite number >= 0")
     return edges
@@ -71,15 +79,22 @@ def _contact_basis(points, normals, center, max_radius: float) -> np.ndarray:
 
     Every cone edge's wrench is a fixed combination of these three, since the wrench is linear in f.
     """
-    p = np.asarray(points, dtype=float).reshape(-1, 3)
-    n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    try:
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    except (TypeError, ValueError) as exc:
+        raise CgdbInputError(f"contact points and normals must be (n, 3) numbers ({exc})") from exc
     if p.shape != n.shape:
         raise CgdbInputError(f"{len(p)} contact points but {len(n)} normals: give one normal per point")
-    c = np.asarray(center, dtype=float)
+    try:
+        c = np.asarray(center, dtype=float)
+    except (TypeError, ValueError):
+        c = np.full(0, np.nan)
     if c.shape != (3,) or not np.isfinite(c).all():
-        raise CgdbInputError(f"center {c.tolist()}: give the centre of mass as 3 finite numbers")
-    if not (math.isfinite(max_radius) and max_radius > 0):
-        raise CgdbInputError(f"max_radius={max_radius}: it must be the object's (positive, finite) max radius")
+        raise CgdbInputError(f"center={center!r}: give the centre of mass as 3 finite numbers")
+    if not (isinstance(max_radius, (int, float, np.number)) and not isinstance(max_radius, bool)
+            and math.isfinite(max_radius) and max_radius > 0):
+        raise CgdbInputError(f"max_radius={max_radius!r}: it must be the object's (positive, finite) max radius")
 
     length = np.sqrt(np.einsum("ij,ij->i", n, n))
     usable = np.isfinite(length) & (length > 0)
