@@ -476,6 +476,13 @@ class Database:
             self._memo[key] = a
         return self._memo[key]
 
+    def require_hand(self, hand: str) -> None:
+        """CgdbInputError, saying how to add them, unless the store holds grasps of ``hand``."""
+        if hand not in self.hands:
+            held = f"grasps for {', '.join(self.hands)}" if self.hands else "no grasps"
+            raise CgdbInputError(f"{self.path} holds {held}, not for the hand {hand!r}: add them with "
+                                 f"`python -m cgdb_mj.build --hand {hand} --steps grasps,dynamics`")
+
     def _need_hand(self, step: str, hand: str) -> str:
         """The group of ``hand``'s ``step``, or CgdbInputError saying how to add it."""
         if not isinstance(hand, str):

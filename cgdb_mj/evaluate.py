@@ -585,10 +585,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     for step in ("views", "codebook"):
         if not db.has(step):
             raise CgdbInputError(f"{store} has no {step}: the sweep needs views, a codebook and grasps")
-    if config.hand not in db.hands:
-        held = f"grasps for {', '.join(db.hands)}" if db.hands else "no grasps"
-        raise CgdbInputError(f"{store} holds {held}, not for --hand {config.hand}: "
-                             f"add them with `python -m cgdb_mj.build --hand {config.hand} --steps grasps,dynamics`")
+    db.require_hand(config.hand)
     if objects is None:
         known = list(db.names)
         for n in models or ():

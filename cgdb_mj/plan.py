@@ -320,10 +320,7 @@ def plan_from_scan(
         from cgdb_mj.hands import load as load_hand
 
         hand = load_hand()
-    if hand.name not in db.hands:
-        held = f"grasps for {', '.join(db.hands)}" if db.hands else "no grasps"
-        raise CgdbInputError(f"{db.path} holds {held}, not for the hand {hand.name!r}: add them with "
-                             f"`python -m cgdb_mj.build --hand {hand.name} --steps grasps,dynamics`")
+    db.require_hand(hand.name)
     _check_count("k", k, "a positive number of neighbours", least=1)
     if not (isinstance(clearance, (int, float)) and np.isfinite(clearance) and clearance >= 0):
         raise CgdbInputError(f"clearance={clearance!r}: give a back-off in metres, >= 0")

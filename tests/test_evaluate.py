@@ -257,7 +257,7 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--hand", "robotiq"]) == 2
     assert "--hand 'robotiq': choose one of barrett, panda" in capsys.readouterr().err
     assert main(["--db", str(store), "--out", str(tmp_path / "b"), "--hand", "panda"]) == 2
-    assert "not for --hand panda: add them with `python -m cgdb_mj.build --hand panda" in capsys.readouterr().err
+    assert "not for the hand 'panda': add them with `python -m cgdb_mj.build --hand panda" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
     (tmp_path / "theirs").mkdir()
     (tmp_path / "theirs" / "notes.txt").write_text("mine")
