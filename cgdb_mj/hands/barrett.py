@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.hands.base import Controller, Hand, check_pose, pose_to_mocap  # noqa: F401 (re-exported)
+from cgdb_mj.hands.base import Controller, Hand, check_pose, dofs_within, pose_to_mocap  # noqa: F401 (re-exported)
 
 if TYPE_CHECKING:
     from cgdb_mj.scene import GraspScene, PhysicsOptions
@@ -79,20 +79,7 @@ def joint_angles(dofs: np.ndarray, proximal_dofs: np.ndarray | None = None) -> n
 
 def check_dofs(dofs: np.ndarray) -> np.ndarray:
     """DOFs (4,) as float64, or CgdbInputError naming the DOF outside its limits."""
-    try:
-        d = np.asarray(dofs, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise CgdbInputError(f"Barrett DOFs must be 4 finite values {DOF_NAMES}, got {type(dofs).__name__} "
-                             f"that is not numbers ({exc})") from exc
-    if d.shape != (4,) or not np.all(np.isfinite(d)):
-        raise CgdbInputError(f"Barrett DOFs must be 4 finite values {DOF_NAMES}, got {d!r}")
-    bad = (d < DOF_LOWER - 1e-9) | (d > DOF_UPPER + 1e-9)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise CgdbInputError(
-            f"Barrett DOF {DOF_NAMES[i]}={d[i]:.4f} rad is outside [{DOF_LOWER[i]:.4f}, {DOF_UPPER[i]:.4f}]"
-        )
-    return d
+    return dofs_within(dofs, "Barrett", DOF_NAMES, DOF_LOWER, DOF_UPPER)
 
 
 # Closing (static analysis): 6 deg steps (the fingertip moves 13 mm, less than a link is thick, so

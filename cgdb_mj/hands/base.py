@@ -62,6 +62,25 @@ def check_pose(T: np.ndarray, what: str = "T_object_palm") -> np.ndarray:
     return T
 
 
+def dofs_within(dofs: Any, hand: str, names: tuple[str, ...], lower: np.ndarray, upper: np.ndarray,
+                unit: str = "rad") -> np.ndarray:
+    """``dofs`` as float64 (len(names),), or CgdbInputError naming ``hand``'s DOF outside its
+    limits [``lower``, ``upper``] (``unit``)."""
+    n = len(names)
+    try:
+        d = np.asarray(dofs, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise CgdbInputError(f"{hand} DOFs must be {n} finite values {names}, got "
+                             f"{type(dofs).__name__} that is not numbers ({exc})") from exc
+    if d.shape != (n,) or not np.all(np.isfinite(d)):
+        raise CgdbInputError(f"{hand} DOFs must be {n} finite values {names}, got {d!r}")
+    bad = (d < lower - 1e-9) | (d > upper + 1e-9)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise CgdbInputError(f"{hand} DOF {names[i]}={d[i]:.4f} {unit} is outside [{lower[i]:.4f}, {upper[i]:.4f}]")
+    return d
+
+
 def pose_to_mocap(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Position (3,) and MuJoCo quaternion (w, x, y, z) of a 4x4 pose."""
     quat = np.empty(4)
@@ -152,20 +171,7 @@ class Hand(ABC):
 
     def check_dofs(self, dofs: Any) -> np.ndarray:
         """DOFs (n_dofs,) as float64, or CgdbInputError naming the DOF outside its limits."""
-        n = self.n_dofs
-        try:
-            d = np.asarray(dofs, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise CgdbInputError(f"{self.name} DOFs must be {n} finite values {self.dof_names}, got "
-                                 f"{type(dofs).__name__} that is not numbers ({exc})") from exc
-        if d.shape != (n,) or not np.all(np.isfinite(d)):
-            raise CgdbInputError(f"{self.name} DOFs must be {n} finite values {self.dof_names}, got {d!r}")
-        bad = (d < self.dof_lower - 1e-9) | (d > self.dof_upper + 1e-9)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise CgdbInputError(f"{self.name} DOF {self.dof_names[i]}={d[i]:.4f} {self.dof_unit} is outside "
-                                 f"[{self.dof_lower[i]:.4f}, {self.dof_upper[i]:.4f}]")
-        return d
+        return dofs_within(dofs, self.name, self.dof_names, self.dof_lower, self.dof_upper, self.dof_unit)
 
     @abstractmethod
     def close_fingers(self, scene: GraspScene, dofs: np.ndarray, step: float,
