@@ -34,16 +34,7 @@ from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, provenance, work_dir
 from cgdb_mj.collections import Collection, ModelSpec
 from cgdb_mj.database import Database
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.integrity import (
-    ARRAY_CONFIG,
-    DYNAMIC_ARRAYS,
-    DYNAMIC_PROTOCOLS,
-    GRASP_ARRAYS,
-    hand_group,
-    hand_step,
-    walk,
-    write_array,
-)
+from cgdb_mj.integrity import ARRAY_CONFIG, DYNAMIC_PROTOCOLS, csr_layout, hand_group, hand_step, walk, write_array
 
 # Arrays every model shares, equal in a store and in its side store.
 _SHARED = ("views/directions", "scales/factors")
@@ -121,7 +112,7 @@ def add_models(store: str | Path, collection: Collection, *, workers: int | None
     seconds["objects"] = time.perf_counter() - t
     _check_not_held(db, Database(side))
     t = time.perf_counter()
-    build(coll, side, db.config, steps=("objects", "views"), **run)
+    build(coll, side, db.config, steps=("views",), **run)
     seconds["views"] = time.perf_counter() - t
     for hand in db.hands:
         t = time.perf_counter()
@@ -163,15 +154,13 @@ def _roll_back(root: zarr.Group) -> None:
     root.attrs.put(attrs)
 
 
-def _offsets_base(name: str, lengths: dict[str, int]) -> int | None:
+def _offsets_base(name: str, lengths: dict[str, int], layout: dict) -> int | None:
     """What the CSR offsets array ``name`` counts, before the append: the length of its values
-    array (the parts, for the parts' model offsets); None when ``name`` is no offsets array."""
-    group, _, leaf = name.rpartition("/")
-    if name == "parts/model_offsets":
-        return lengths["parts/vertex_offsets"] - 1
-    values = {"vertex_offsets": "vertices", "face_offsets": "faces", "feature_offsets": "features",
-              "face_feature_offsets": "face_features", "offsets": "epsilon"}.get(leaf)
-    return None if values is None else lengths[f"{group}/{values}"]
+    (the parts, for the parts' model offsets); None when ``name`` is no offsets array."""
+    if name not in layout:
+        return None
+    values, _ = layout[name]
+    return lengths[values[0]] if values else lengths["parts/vertex_offsets"] - 1
 
 
 def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by: dict) -> dict:
@@ -203,11 +192,12 @@ def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by
     for i, omega in enumerate(root["caps"].attrs["omegas"]):
         capsets = caps(packed, directions, omega)
         rows[f"caps/{i}/packed"], rows[f"caps/{i}/sizes"] = capsets, cardinality(capsets).astype(np.int32)
+    layout = csr_layout(db.hands)
     for name in lengths:
         if name in _SHARED or name.startswith("codebook/") or name in rows:
             continue
         data = side_arrays[name][:]
-        base = _offsets_base(name, lengths)
+        base = _offsets_base(name, lengths, layout)
         rows[name] = data[1:] + base if base is not None else data
 
     root.attrs["adding"] = {"source": source, "lengths": lengths}  # from here on, a kill is rolled back
@@ -287,49 +277,36 @@ def remove_models(store: str | Path, names: Sequence[str]) -> dict:
     if not names:
         raise CgdbInputError("give the names of the models to remove")
     drop = set(names)
-    keep = np.array([i for i, n in enumerate(db.names) if n not in drop], int)
-    if not len(keep):
+    keep = np.array([name not in drop for name in db.names])
+    if not keep.any():
         raise CgdbInputError(f"removing {len(drop)} models would leave {path} empty")
     root = zarr.open_group(str(path), mode="r")
     aside = work_dir(path) / "removing.zarr"
     shutil.rmtree(aside, ignore_errors=True)
     out = zarr.open_group(str(aside), mode="w")
     n, s = len(db), len(db.scales)
-    views = root["views/directions"].shape[0] if "views" in root else 0
-    face_views = root["views"].attrs.get("face_views", 0) if "views" in root else 0
-    rows = {"model": keep, "model-scale": (keep[:, None] * s + np.arange(s)).ravel(),
-            "model-view": (keep[:, None] * views + np.arange(views)).ravel(),
-            "model-face-view": (keep[:, None] * face_views + np.arange(face_views)).ravel()}
-    part_offsets = root["parts/model_offsets"][:]
-    rows["part"] = np.concatenate([np.arange(part_offsets[i], part_offsets[i + 1]) for i in keep])
     arrays = {name: a for name, a in walk(root) if isinstance(a, zarr.Array)}
-    csr = {"mesh/vertices": ("mesh/vertex_offsets", "model"), "mesh/faces": ("mesh/face_offsets", "model"),
-           "parts/vertices": ("parts/vertex_offsets", "part"), "parts/faces": ("parts/face_offsets", "part"),
-           "views/features": ("views/feature_offsets", "model-view"),
-           "views/face_features": ("views/face_feature_offsets", "model-face-view")}
-    for hand in db.hands:
-        gg, dg = hand_group("grasps", hand), hand_group("dynamics", hand)
-        per_grasp = [f"{gg}/{k}" for k in GRASP_ARRAYS] + [f"{dg}/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS]
-        csr.update({name: (f"{gg}/offsets", "model-scale") for name in per_grasp if name in arrays})
-    offsets_of = {o: kind for o, kind in csr.values()}
-    offsets_of["parts/model_offsets"] = "model"
+    layout = {o: v for o, v in csr_layout(db.hands).items() if o in arrays}
+    offsets = {o: arrays[o][:] for o in layout}
+    views = arrays["views/directions"].shape[0] if "views/directions" in arrays else 0
+    face_views = root["views"].attrs.get("face_views", 0) if "views" in root else 0
+    # Which rows of each kind stay: those of the kept models.
+    kept = {"model": keep, "model-scale": np.repeat(keep, s), "model-view": np.repeat(keep, views),
+            "model-face-view": np.repeat(keep, face_views), "part": np.repeat(keep, np.diff(offsets["parts/model_offsets"]))}
+    indexed_by = {v: o for o, (values, _) in layout.items() for v in values}
     for name, a in arrays.items():
         data = a[:]
-        if name in csr:
-            o, kind = csr[name]
-            off = arrays[o][:]
-            data = np.concatenate([data[off[r]:off[r + 1]] for r in rows[kind]]) if len(rows[kind]) else data[:0]
-        elif name in offsets_of:
-            kind = offsets_of[name]
-            off = data
-            counts = np.diff(off)[rows[kind if name != "parts/model_offsets" else "model"]]
-            data = np.concatenate([[0], np.cumsum(counts)]).astype(off.dtype)
+        if name in layout:
+            data = np.concatenate([[0], np.cumsum(np.diff(data)[kept[layout[name][1]]])]).astype(data.dtype)
+        elif name in indexed_by:
+            o = indexed_by[name]
+            data = data[np.repeat(kept[layout[o][1]], np.diff(offsets[o]))]
         elif name in _SHARED or name.startswith(("codebook/", "rejected/")) or a.ndim == 0:
             pass
         elif a.shape[0] == n:
             data = data[keep]
         elif a.shape[0] == n * s:
-            data = data[rows["model-scale"]]
+            data = data[kept["model-scale"]]
         else:
             raise CgdbInputError(f"cannot tell which models' rows {name} {a.shape} holds: not removed")
         group, _, leaf = name.rpartition("/")
@@ -339,7 +316,7 @@ def remove_models(store: str | Path, names: Sequence[str]) -> dict:
         if isinstance(member, zarr.Group):
             out.require_group(name).attrs.update(dict(member.attrs))
     attrs = dict(root.attrs)
-    attrs["models_sha1"] = hashlib.sha1("\n".join(db.names[i] for i in keep).encode()).hexdigest()
+    attrs["models_sha1"] = hashlib.sha1("\n".join(n for n in db.names if n not in drop).encode()).hexdigest()
     attrs["removed"] = list(attrs.get("removed", [])) + sorted(drop)
     out.attrs.update(attrs)
     failed = {k: v for k, v in attrs["steps"].get("views", {}).get("failed", {}).items() if k not in drop}
@@ -348,4 +325,4 @@ def remove_models(store: str | Path, names: Sequence[str]) -> dict:
     path.rename(old)
     aside.rename(path)
     shutil.rmtree(old)
-    return {"store": str(path), "removed": sorted(drop), "models": len(keep)}
+    return {"store": str(path), "removed": sorted(drop), "models": int(keep.sum())}

@@ -27,6 +27,7 @@ import json
 import math
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -92,6 +93,23 @@ def hand_step(step: str, hand: str = DEFAULT_HAND) -> str:
 def hand_group(step: str, hand: str = DEFAULT_HAND) -> str:
     """The group (path in the store) of ``hand``'s ``step``: ``grasps`` or ``hands/H/grasps``."""
     return step if hand == DEFAULT_HAND else f"hands/{hand}/{step}"
+
+
+def csr_layout(hands: Sequence[str]) -> dict[str, tuple[tuple[str, ...], str]]:
+    """Every CSR offsets array of a store holding grasps of ``hands``: the values arrays it indexes
+    (none for the parts' model offsets, which index the parts) and what its rows are: "model",
+    "part", "model-view" (60 per model), "model-face-view" (6) or "model-scale". A hand's dynamics
+    arrays are indexed by its grasps' offsets (a store may lack them)."""
+    out = {"mesh/vertex_offsets": (("mesh/vertices",), "model"), "mesh/face_offsets": (("mesh/faces",), "model"),
+           "parts/model_offsets": ((), "model"),
+           "parts/vertex_offsets": (("parts/vertices",), "part"), "parts/face_offsets": (("parts/faces",), "part"),
+           "views/feature_offsets": (("views/features",), "model-view"),
+           "views/face_feature_offsets": (("views/face_features",), "model-face-view")}
+    for hand in hands:
+        gg, dg = hand_group("grasps", hand), hand_group("dynamics", hand)
+        out[f"{gg}/offsets"] = (tuple(f"{gg}/{k}" for k in GRASP_ARRAYS)
+                                + tuple(f"{dg}/{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS), "model-scale")
+    return out
 
 
 def damaged(path: Path | str, what: str, exc: BaseException | None = None) -> CgdbInputError:
@@ -202,9 +220,8 @@ def expected_kind(name: str) -> str:
         return "string"
     if name == "models/metric":
         return "bool"
-    if name in _INTEGERS or leaf.endswith("offsets") or leaf in ("n_contacts", "candidates", "grasps_tried", "closures"):
-        return "integer"
-    if group.startswith("caps/"):
+    if (name in _INTEGERS or group.startswith("caps/") or leaf.endswith("offsets")
+            or leaf in ("n_contacts", "candidates", "grasps_tried", "closures")):
         return "integer"
     protocol, _, key = leaf.partition("_")
     if protocol in DYNAMIC_PROTOCOLS and key in DYNAMIC_ARRAYS:

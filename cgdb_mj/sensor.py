@@ -244,9 +244,9 @@ def normalize_sensor_views(
     if len(pts) < MIN_POINTS:
         raise CgdbInputError(f"normalize_sensor_views: the depth images have {len(pts)} valid pixels, fewer than "
                              f"{MIN_POINTS}: is the object in view, and is the background 0?")
-    keep = _without_outliers(pts)
+    keep, distance = _without_outliers(pts)
     if not keep.all():
-        far = np.linalg.norm(pts[~keep] - np.median(pts, axis=0), axis=1)
+        far = distance[~keep]
         span = f"{far.min():.3g} m" if len(far) == 1 else f"{far.min():.3g} to {far.max():.3g} m"
         warnings.warn(f"normalize_sensor_views: {len(far)} of {len(pts)} points lie {span} from the rest of the object "
                       "(background pixels not set to 0?); left out", stacklevel=2)
@@ -310,13 +310,14 @@ def _check_image_geometry(depths: list[np.ndarray], K: np.ndarray) -> None:
                              "images: K is for another image size (or its rows are swapped)")
 
 
-def _without_outliers(points: np.ndarray) -> np.ndarray:
-    """(n,) bool: the points that belong with the rest; a few far from them (a background pixel
-    left at 1000 m) are out. Far means over 10 times the median distance from the median point,
-    and 0.2 m beyond it; at most 1% of the points (more is a scene, not stray pixels)."""
+def _without_outliers(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) bool, the points that belong with the rest, and (n,) each point's distance (m) from the
+    median point. A few far from the rest (a background pixel left at 1000 m) are out: over 10
+    times the median distance and 0.2 m beyond it, at most 1% of the points (more is a scene, not
+    stray pixels)."""
     d = np.linalg.norm(points - np.median(points, axis=0), axis=1)
     far = d > 10 * np.median(d) + 0.2
-    return ~far if far.sum() <= 0.01 * len(points) else np.ones(len(points), bool)
+    return (~far if far.sum() <= 0.01 * len(points) else np.ones(len(points), bool)), d
 
 
 def _check_object_size(points: np.ndarray) -> None:

@@ -27,6 +27,7 @@ import trimesh
 
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.hands.base import PALM_BODY, Hand, check_pose, pose_to_mocap
+from cgdb_mj.integrity import hand_step
 
 OBJECT_RGBA = (110, 140, 185, 255)
 GHOST_RGBA = (110, 140, 185, 70)
@@ -45,6 +46,8 @@ NEIGHBOUR_RGBAS = ((110, 140, 185, 110), (150, 110, 180, 110), (90, 160, 150, 11
 OBJECT_FACES = 6000
 HAND_GEOM_FACES = 800
 MAX_POINTS = 4000
+# Where a page of an object is seen from (from the object towards the viewer, object frame).
+OBLIQUE_VIEW = (1.0, -1.2, 0.9)
 
 
 @dataclass(frozen=True)
@@ -65,8 +68,11 @@ class Page:
 
     def save(self, path: str | Path) -> Path:
         """Write the page to ``path`` (a file; its folder must exist) and return the path."""
-        path = check_out_path(path)
-        path.write_text(self.html, encoding="utf-8")
+        path = _page_path(path)
+        try:
+            path.write_text(self.html, encoding="utf-8")
+        except OSError as exc:
+            raise CgdbInputError(f"cannot write {path}: {exc.strerror or exc}") from exc
         return path
 
     def _repr_html_(self) -> str:
@@ -74,15 +80,19 @@ class Page:
                 'style="width:100%;height:520px;border:1px solid #ddd" sandbox="allow-scripts"></iframe>')
 
 
-def check_out_path(path: str | Path) -> Path:
-    """``path`` as a Path when a page can be written there, or CgdbInputError saying why not
-    (checked before any work, so a long computation never ends in a failed write)."""
+def _page_path(path: str | Path) -> Path:
     path = Path(path)
     if path.is_dir():
         raise CgdbInputError(f"--out {path} is a folder: give the page's file name, e.g. {path / 'page.html'}")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise CgdbInputError(f"cannot write {path}: no folder {folder}")
+    if not path.parent.is_dir():
+        raise CgdbInputError(f"cannot write {path}: no folder {path.parent}")
+    return path
+
+
+def check_out_path(path: str | Path) -> Path:
+    """``path`` as a Path when a page can be written there, or CgdbInputError saying why not
+    (checked before any work, so a long computation never ends in a failed write)."""
+    path = _page_path(path)
     existed = path.exists()
     try:
         with open(path, "a", encoding="utf-8"):
@@ -101,17 +111,22 @@ def grasps_view(db, model: str | int, scale: float = 1.0, hand: str | Hand = "ba
     friction cones (``mu``, the grasps' own by default), each grasp's index, ε, volume and, where the
     store has them, its dynamic results. Object frame. ``db`` a `cgdb_mj.database.Database`;
     ``hand`` a shipped hand's name or a loaded `Hand` (then its ``name``'s grasps are read)."""
-    from cgdb_mj.grasping import DEFAULT_MU, static_grasp, static_scene
+    from cgdb_mj.grasping import DEFAULT_MU, _check_positive, static_grasp, static_scene
     from cgdb_mj.hands import load
+    from cgdb_mj.plan import _check_count
 
     h = hand if isinstance(hand, Hand) else load(hand)
     hand = h.name
     index = db.index(model)
     name = db.names[index]
     grasps = db.grasps(index, scale, hand)
-    dyn = db.dynamic_results(index, scale, hand) if db.has(_dynamics_step(hand)) else None
-    mu = DEFAULT_MU if mu is None else _check_mu(mu)
-    n = len(grasps["epsilon"]) if max_grasps is None else min(len(grasps["epsilon"]), _check_count(max_grasps, 'max_grasps'))
+    dyn = db.dynamic_results(index, scale, hand) if db.has(hand_step("dynamics", hand)) else None
+    mu = DEFAULT_MU if mu is None else mu
+    _check_positive(mu=mu)
+    n = len(grasps["epsilon"])
+    if max_grasps is not None:
+        _check_count("max_grasps", max_grasps, "a whole number of at least 1", least=1)
+        n = min(n, int(max_grasps))
     obj = db.object_model(index, scale)
     b = _Builder()
     size = cone_size(obj.max_radius)
@@ -134,7 +149,7 @@ def grasps_view(db, model: str | int, scale: float = 1.0, hand: str | Hand = "ba
         b.contacts(r.contact_points, r.contact_normals, mu, size, layer_contacts, layer_cones, item)
     if n == 0:
         b.item("no grasps", [grasps["reason"] or f"the store holds no {hand} grasps of {name} at scale {scale:g}"])
-    return b.page(f"{name} ×{scale:g}: {n} {hand} grasps", view=(1.0, -1.2, 0.9))
+    return b.page(f"{name} ×{scale:g}: {n} {hand} grasps", view=OBLIQUE_VIEW)
 
 
 def stored_view(db, model: str | int, scale: float = 1.0, hand: str = "barrett", *, dynamic: str | None = None,
@@ -148,14 +163,11 @@ def stored_view(db, model: str | int, scale: float = 1.0, hand: str = "barrett",
     from cgdb_mj.hands import load
     from cgdb_mj.masses import dynamic_object
 
+    if dynamic is None:
+        return grasps_view(db, model, scale, hand, max_grasps=max_grasps)
     index = db.index(model)
-    db.scale_index(scale)
     h = load(hand)
     grasps = db.grasps(index, scale, hand)
-    if max_grasps is not None:
-        _check_count(max_grasps, 'max_grasps')
-    if dynamic is None:
-        return grasps_view(db, index, scale, h, max_grasps=max_grasps)
     if dynamic not in PROTOCOLS:
         raise CgdbInputError(f"--dynamic {dynamic!r}: choose one of {PROTOCOLS}")
     n = len(grasps["epsilon"])
@@ -175,12 +187,13 @@ def plan_view(plan, sensor, *, hand: Hand | None = None, top: int = 10) -> Page:
     votes, one at a time or all together, the best in green. Sensor frame, seen from beside the
     sensor's first camera."""
     from cgdb_mj.pictures import beside_sensor
+    from cgdb_mj.plan import _check_count
 
+    _check_count("top", top, "a whole number of at least 1", least=1)
     if hand is None:
         from cgdb_mj.hands import load
 
         hand = load()
-    top = _check_count(top, 'top')
     b = _Builder()
     layer_points = b.layer("scan points")
     p = np.asarray(sensor.points, float)
@@ -246,7 +259,7 @@ def dynamic_view(hand: Hand, obj, result, *, physics=None, title: str | None = N
                     + " ".join("✓" if h else "·" if not np.isfinite(d) else "✗"
                                for h, d in zip(held, result.disturbance_displacement)) + ")")
     b.item(f"{obj.name}: {verdict}", info)
-    return b.page(f"{title or obj.name}: dynamic {result.protocol} grasp ({hand.name})", view=(1.0, -1.2, 0.9))
+    return b.page(f"{title or obj.name}: dynamic {result.protocol} grasp ({hand.name})", view=OBLIQUE_VIEW)
 
 
 def settled_object_pose(hand: Hand, obj, result, *, physics=None) -> np.ndarray:
@@ -303,15 +316,14 @@ class _Builder:
 
     def _add(self, key: tuple, make, layer: int, item: int | None, transform: np.ndarray | None) -> None:
         # A geometry is stored once and placed by its nodes: 15 hands are 15 sets of transforms.
+        node = f"L{layer}_{'n' if item is None else item}_{self._n}"
+        self._n += 1
         geom = self._geometry.get(key)
         if geom is None:
             geom = self._geometry[key] = f"g{len(self._geometry)}"
-            self.scene.add_geometry(make(), geom_name=geom, node_name=f"L{layer}_{'n' if item is None else item}_{self._n}",
-                                    transform=transform)
+            self.scene.add_geometry(make(), geom_name=geom, node_name=node, transform=transform)
         else:
-            self.scene.graph.update(frame_to=f"L{layer}_{'n' if item is None else item}_{self._n}",
-                                    matrix=np.eye(4) if transform is None else transform, geometry=geom)
-        self._n += 1
+            self.scene.graph.update(frame_to=node, matrix=np.eye(4) if transform is None else transform, geometry=geom)
 
     def mesh(self, mesh: trimesh.Trimesh, rgba, layer: int, item: int | None = None, *, key: str,
              transform: np.ndarray | None = None) -> None:
@@ -349,13 +361,13 @@ class _Builder:
         T[:3, 3] = origin
         self._add(("arrow", rgba), lambda: _coloured(_unit_arrow(), rgba), layer, None, T)
 
-    def page(self, title: str, *, view: Sequence[float] | None = None, show_all: bool = False) -> Page:
+    def page(self, title: str, *, view: Sequence[float]) -> Page:
         if not self.scene.geometry:
             raise CgdbInputError(f"nothing to show for {title!r}")
-        _frame_camera(self.scene, np.array([1.0, -1.2, 0.9] if view is None else view, float))
+        _frame_camera(self.scene, np.asarray(view, float))
         from trimesh.viewer.notebook import scene_to_html
 
-        meta = {"title": title, "layers": self.layers, "items": self.items, "all": bool(show_all), "point_px": 3}
+        meta = {"title": title, "layers": self.layers, "items": self.items, "point_px": 3}
         page = scene_to_html(self.scene)
         head = page.index("<head>") + len("<head>")
         body = page.rindex("</body>")
@@ -371,9 +383,9 @@ def hand_geoms(hand: Hand, T_frame_palm: np.ndarray, q: np.ndarray, *,
     touches, with ``collision`` or when it has no others), each in its geom frame, decimated, and
     each geom's pose (4, 4) in the frame of ``T_frame_palm`` with the joints at ``q``
     (``hand.joint_names`` order)."""
-    model, data, shown = _hand_display(hand)
+    model, data, qpos_adr, shown = _hand_display(hand)
     data.mocap_pos[0], data.mocap_quat[0] = pose_to_mocap(T_frame_palm)
-    data.qpos[[model.joint(n).qposadr[0] for n in hand.joint_names]] = q
+    data.qpos[qpos_adr] = q
     mujoco.mj_kinematics(model, data)
     out = []
     for g, mesh in shown["collision" if collision else "visual"]:
@@ -386,7 +398,7 @@ def hand_geoms(hand: Hand, T_frame_palm: np.ndarray, q: np.ndarray, *,
 
 def has_visual_geoms(hand: Hand) -> bool:
     """Whether the hand is drawn with visual meshes of its own, apart from its collision geoms."""
-    _, _, shown = _hand_display(hand)
+    shown = _hand_display(hand)[-1]
     return shown["visual"] is not shown["collision"]
 
 
@@ -407,7 +419,8 @@ def _hand_display(hand: Hand):
 
     collision = meshes(~visual)
     shown = {"collision": collision, "visual": meshes(visual) if visual.any() else collision}
-    cached = hand.__dict__["_display"] = (model, data, shown)
+    qpos_adr = np.array([model.joint(n).qposadr[0] for n in hand.joint_names])
+    cached = hand.__dict__["_display"] = (model, data, qpos_adr, shown)
     return cached
 
 
@@ -485,24 +498,6 @@ def _frame_camera(scene: trimesh.Scene, direction: np.ndarray) -> None:
     scene.camera_transform = R
 
 
-def _dynamics_step(hand: str) -> str:
-    from cgdb_mj.integrity import hand_step
-
-    return hand_step("dynamics", hand)
-
-
-def _check_count(n, name: str) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise CgdbInputError(f"{name}={n!r}: give a whole number of at least 1")
-    return int(n)
-
-
-def _check_mu(mu) -> float:
-    if isinstance(mu, bool) or not isinstance(mu, (int, float, np.floating)) or not math.isfinite(mu) or mu <= 0:
-        raise CgdbInputError(f"mu={mu!r}: the friction coefficient must be a positive finite number")
-    return float(mu)
-
-
 # First in <head>: every script error, rejected promise and console.error of the page (three.js
 # reports a failed WebGL context that way) lands on <html data-cgdb-errors>, which tests read.
 _ERRORS_JS = """<script>(function(){var d=document.documentElement;function note(m){
@@ -525,7 +520,7 @@ font:12px/1.3 sans-serif;padding:8px 10px;border:1px solid #bbb;border-radius:4p
 <div style="color:#777;margin-top:6px;font-size:11px">drag: turn &middot; right-drag: pan &middot; wheel: zoom</div></div>
 <script>(function(){
 var META=__META__;
-var st={item:0,all:META.all,on:META.layers.map(function(l){return l.on;})};
+var st={item:0,all:false,on:META.layers.map(function(l){return l.on;})};
 var h=location.hash.slice(1);
 if(h==='all'){st.all=true;}else{var m=/^item=(\\d+)$/.exec(h);if(m){st.item=Math.min(+m[1],Math.max(META.items.length-1,0));st.all=false;}}
 var nodes=[];
