@@ -199,14 +199,25 @@ def test_the_quality_measures_refuse_bad_parameters_instead_of_answering_no_clos
 
 
 def test_a_bad_density_is_refused_before_coacd_runs():
-    import time
-
+    from cgdb_mj.cache import cache_dir
     from cgdb_mj.objects import ObjectModel
 
-    t = time.perf_counter()
+    def cached() -> set:
+        return {p for p in cache_dir().rglob("*") if p.is_file()}
+
+    before = cached()
     with pytest.raises(CgdbInputError, match="density must be a positive finite number"):
-        ObjectModel.from_mesh(trimesh.creation.icosphere(4, 0.05), "ball", density="heavy", use_cache=False)
-    assert time.perf_counter() - t < 1.0  # coacd on a 5120-face sphere takes seconds
+        ObjectModel.from_mesh(trimesh.creation.icosphere(3, 0.0517), "ball", density="heavy")
+    assert cached() == before  # coacd never ran: it would have cached this new mesh's parts
+
+
+def test_a_grasps_page_refuses_a_friction_that_is_no_number():
+    from cgdb_mj.database import Database
+    from cgdb_mj.demo import DEFAULT_DATABASE
+    from cgdb_mj.view3d import grasps_view
+
+    with pytest.raises(CgdbInputError, match="mu='x'"):
+        grasps_view(Database(DEFAULT_DATABASE), "025_mug", mu="x")
 
 
 def test_commands_check_their_out_and_numbers_before_any_work(tmp_path, capsys):
