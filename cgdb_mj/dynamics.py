@@ -418,15 +418,7 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
     R, p = d.xmat[sc.object_body].reshape(3, 3), d.xpos[sc.object_body]
     points, normals, link = (points[touching] - p) @ R, normals[touching] @ R, link[touching]
     eps = float(epsilon(points, normals, obj.center_of_mass, obj.max_radius, mu)) if len(points) else NO_CLOSURE
-    if not reason:
-        if not settled:
-            reason = "not settled" if len(points) else "ejected"
-        elif not len(points):
-            reason = "no contacts"
-        elif max_pen > cfg.max_penetration:
-            reason = "penetration"
-        elif eps <= 0:
-            reason = "no closure"
+    reason = reason or verdict(settled, len(points), max_pen, eps, cfg.max_penetration)
     q = d.qpos[sc.qpos_adr].copy()
     lock_angles, disabled = ctl.hand_state()
     return DynamicResult(
@@ -438,6 +430,22 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
         settle_time=steps * m.opt.timestep, steps=steps, T_object_palm=T, start_self_penetration=self_pen,
         settled_state=state, lock_angles=lock_angles, actuator_disable=disabled,
     )
+
+
+def verdict(settled: bool, n_contacts: int, max_penetration: float, epsilon: float, bound: float) -> str:
+    """Why a simulated closing did not hold ("" if it held), checked in this order: the object never
+    came to rest ("not settled" while touched, else "ejected"), rests untouched ("no contacts"),
+    some checked step pressed a link deeper than ``bound`` m ("penetration"), or its final contacts
+    resist no wrench (``epsilon`` <= 0, "no closure")."""
+    if not settled:
+        return "not settled" if n_contacts else "ejected"
+    if not n_contacts:
+        return "no contacts"
+    if max_penetration > bound:
+        return "penetration"
+    if epsilon <= 0:
+        return "no closure"
+    return ""
 
 
 def _angle_between(q0: np.ndarray, q1: np.ndarray) -> float:

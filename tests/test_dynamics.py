@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from cgdb_mj import CgdbInputError, disturbance_test, dynamic_grasp, static_grasp
-from cgdb_mj.dynamics import DynamicsConfig, dynamic_scene
+from cgdb_mj.dynamics import DynamicsConfig, dynamic_scene, verdict
 from cgdb_mj.hands import barrett
 from cgdb_mj.masses import YCB_MASSES, dynamic_mass, with_mass
 from cgdb_mj.scene import PhysicsOptions
@@ -119,6 +119,39 @@ def test_no_step_exceeds_the_penetration_bound(hand, cylinder, sphere, box, prot
         if r.held:  # and under the disturbance (checked every 50 ms)
             x = disturbance_test(hand, obj, r, config=EVERY_STEP)
             assert np.all(x.disturbance_penetration <= 1e-3), (obj.name, x.disturbance_penetration)
+
+
+def test_a_closing_holds_only_at_rest_touched_within_the_bound_and_in_closure():
+    bound = 1.5e-3
+    assert verdict(True, 4, 2e-4, 0.2, bound) == ""
+    assert verdict(True, 4, 2e-4, 0.0, bound) == "no closure"  # resting in contact, resisting nothing
+    assert verdict(True, 4, 2e-4, -1.0, bound) == "no closure"
+    assert verdict(True, 4, 2e-3, 0.2, bound) == "penetration"
+    assert verdict(True, 0, 0.0, -1.0, bound) == "no contacts"
+    assert verdict(False, 3, 2e-4, 0.2, bound) == "not settled"
+    assert verdict(False, 0, 0.0, -1.0, bound) == "ejected"
+    assert verdict(False, 3, 2e-3, -1.0, bound) == "not settled"  # the first rule that fails names it
+
+
+def test_a_grasp_that_presses_deeper_than_the_bound_is_not_held(hand, cylinder):
+    # The wrap holds with contacts 0.2 mm deep; the same closing under a 0.01 mm bound fails on it.
+    ok = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4))
+    assert ok.held and 1e-5 < ok.max_penetration < 1e-3
+    tight = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4), config=DynamicsConfig(max_penetration=1e-5))
+    assert not tight.held and tight.reason == "penetration" and tight.max_penetration == ok.max_penetration
+    assert disturbance_test(hand, cylinder, tight).directions_held == 0
+
+
+def test_the_disturbance_is_an_acceleration_so_a_heavier_object_is_pushed_harder(hand, box):
+    # 2 g on the box: 0.1 kg is held in every direction, 3 kg (a 30x larger force, the same
+    # grip) slips in most. A force that ignored the mass would push both alike.
+    config = DynamicsConfig(disturbance_accel=20.0)
+    held = []
+    for mass in (0.1, 3.0):
+        heavy = with_mass(box, mass)
+        held.append(disturbance_test(hand, heavy, dynamic_grasp(hand, heavy, palm_above(0.051), np.zeros(4)),
+                                     config=config).directions_held)
+    assert held[0] == 6 and held[1] <= 2, held
 
 
 def test_pregrasp_in_collision_is_invalid_not_simulated(hand, box):

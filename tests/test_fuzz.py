@@ -52,7 +52,8 @@ def succeeds_or_refuses(fn, *args, seconds: float = 20.0, **kwargs):
         try:
             return fn(*args, **kwargs)
         except CgdbInputError as exc:
-            assert str(exc) and "\n" not in str(exc).strip()[:0]
+            message = str(exc).strip()
+            assert message and "\n" not in message, message
             return exc
 
 

@@ -73,7 +73,8 @@ def dofs_within(dofs: Any, hand: str, names: tuple[str, ...], lower: np.ndarray,
         raise CgdbInputError(f"{hand} DOFs must be {n} finite values {names}, got "
                              f"{type(dofs).__name__} that is not numbers ({exc})") from exc
     if d.shape != (n,) or not np.all(np.isfinite(d)):
-        raise CgdbInputError(f"{hand} DOFs must be {n} finite values {names}, got {d!r}")
+        shown = np.array2string(d.ravel()[:8], precision=4, max_line_width=10**6)  # one line, whatever its size
+        raise CgdbInputError(f"{hand} DOFs must be {n} finite values {names}, got shape {d.shape}: {shown}")
     bad = (d < lower - 1e-9) | (d > upper + 1e-9)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
