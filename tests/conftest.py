@@ -39,7 +39,14 @@ def palm_above(height: float, roll: float = 0.0) -> np.ndarray:
     return T
 
 
-PSB_ROOT = Path(os.environ.get("CGDB_MJ_PSB", Path(__file__).resolve().parents[2] / "shared" / "psb"))
+PSB_ROOT = Path(os.environ.get("CGDB_MJ_PSB") or Path(__file__).resolve().parents[2] / "shared" / "psb")
+# Where the PSB must be there (CI, beside ../shared/psb: CGDB_MJ_REQUIRE_PSB=1) its tests run and
+# fail without it; elsewhere they are skipped, and `pytest -rs` (the default options) says why.
+needs_psb = pytest.mark.skipif(
+    not (PSB_ROOT / "benchmark" / "classification" / "v1" / "base" / "train.cla").is_file()
+    and os.environ.get("CGDB_MJ_REQUIRE_PSB") != "1",
+    reason=f"Princeton Shape Benchmark not found at {PSB_ROOT} (set CGDB_MJ_PSB)",
+)
 
 
 def store_without_step(store, copy: Path, step: str) -> Path:

@@ -82,3 +82,22 @@ def test_alignment_refuses_a_scan_with_too_few_points_and_a_bad_view(db):
         align(replace(scan, points=scan.points[:10]), surface, 0)
     with pytest.raises(CgdbInputError, match="viewpoints"):
         align(scan, surface, 60)
+
+
+def test_an_alignment_below_the_fitness_bound_fails_and_says_so(db):
+    from dataclasses import replace
+
+    from cgdb_mj.align import AlignParams
+
+    obj, scan, _ = scan_in_random_frame(db, "025_mug", 0)
+    surface = ModelSurface.of(obj, db.root["views/directions"][:])
+    a = align(scan, surface, 0)
+    assert a.ok and a.reason == ""
+    # The same fit judged against a bound just above it: the same pose, failed, the bound named.
+    strict = align(scan, surface, 0, params=replace(AlignParams(), min_fitness=a.fitness + 0.01))
+    assert not strict.ok and np.array_equal(strict.T_sensor_model, a.T_sensor_model)
+    assert strict.reason.startswith(f"fitness {a.fitness:.2f} below")
+    assert align(scan, surface, 0, params=replace(AlignParams(), min_fitness=a.fitness - 0.01)).ok
+    # A model of another shape fits the mug's scan worse than the mug itself does.
+    other = ModelSurface.of(db.object_model("011_banana", 1.0), db.root["views/directions"][:])
+    assert align(scan, other, 0).fitness < a.fitness - 0.1

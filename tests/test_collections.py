@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
 import pickle
 from pathlib import Path
 
@@ -24,15 +23,7 @@ from cgdb_mj.collections import (
     ycb_family,
 )
 from cgdb_mj.errors import CgdbInputError
-
-PSB_ROOT = Path(
-    os.environ.get("CGDB_MJ_PSB") or Path(__file__).resolve().parents[2] / "shared" / "psb"
-)
-needs_psb = pytest.mark.skipif(
-    not (PSB_ROOT / "benchmark" / "classification" / "v1" / "base" / "train.cla").is_file(),
-    reason=f"Princeton Shape Benchmark not found at {PSB_ROOT} (set CGDB_MJ_PSB)",
-)
-
+from tests.conftest import PSB_ROOT, needs_psb
 
 # --------------------------------------------------------------------------------------------
 # PSB

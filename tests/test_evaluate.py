@@ -60,6 +60,11 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
         if r["status"] == "ok":
             assert r["model"] not in r["neighbours"]
             assert sorted(r["orders"]["cross_test"]) == list(range(len(r["candidates"])))
+            # The baselines are what they say: by the source model's own stored ε, best first, and
+            # a permutation that is neither ranking.
+            own = [c[3] for c in r["candidates"]]
+            assert [own[j] for j in r["orders"]["own_epsilon"]] == sorted(own, reverse=True)
+            assert sorted(r["orders"]["random"]) == list(range(len(own)))
             assert len(r["static"]) == len(r["candidates"])
             # The recorded cross-test and dynamic check give the recorded ranking and scores back.
             cands, table = record_cross_test(r)
@@ -78,6 +83,8 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
             assert again.tolist() == tried and order.tolist() == r["orders"]["cross_test"]
             assert np.array(r["scores"]).reshape(-1, 2).T.tolist() == [x.tolist() for x in cross_test_scores(cands, table)]
     assert any(r["verify"]["candidates"] for r in lines if r["status"] == "ok")
+    # Not all orders alike: on a dozen queries a baseline that copied the cross-test would show.
+    assert any(r["orders"]["own_epsilon"] != r["orders"]["cross_test"] for r in lines if r["status"] == "ok")
     for analysis, table in rep["success"].items():
         for order in ("cross_test", "own_epsilon", "random"):
             mean = table[order]["mean"]
@@ -102,6 +109,53 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
     assert load_sweep(tmp_path / "run") == (lines, config)
     with pytest.raises(CgdbInputError, match="not a sweep's folder"):
         load_sweep(tmp_path)
+
+
+def _record(model: str, view_set: int, static: list, orders: dict, dynamic: dict | None = None) -> dict:
+    """A hand-made record: what `report` reads of one query."""
+    n = len(static)
+    rec = {"model": model, "view_set": view_set, "status": "ok", "static": static, "orders": orders,
+           "seconds": {"query": 1.0}, "mj_collision_us": 10.0, "evaluated": sorted(dynamic or [])}
+    for a in ("dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze"):
+        rec[a] = [(dynamic or {})[j] for j in rec["evaluated"]]
+    for p in ("paper", "squeeze"):
+        rec[f"reason_{p}"] = [None] * len(rec["evaluated"])
+    assert all(sorted(o) == list(range(n)) for o in orders.values())
+    return rec
+
+
+def test_the_report_gives_the_share_grasped_within_the_first_n_on_records_of_known_shares():
+    # View set 0: model a first succeeds at the cross-test's 2nd, own ε's 3rd, random's 1st
+    # candidate; model b never (its oracle fails). View set 1: a at the cross-test's 1st (and
+    # no other), b at its 3rd. Within the first n, averaged over the two view sets.
+    recs = [
+        _record("a", 0, [True, False, False], {"cross_test": [1, 0, 2], "own_epsilon": [2, 1, 0], "random": [0, 2, 1]}),
+        _record("b", 0, [False, False, False], {"cross_test": [0, 1, 2], "own_epsilon": [0, 1, 2], "random": [2, 1, 0]}),
+        _record("a", 1, [False, True, False], {"cross_test": [1, 0, 2], "own_epsilon": [2, 0, 1], "random": [2, 1, 0]}),
+        _record("b", 1, [False, False, True], {"cross_test": [0, 1, 2], "own_epsilon": [2, 1, 0], "random": [0, 1, 2]}),
+        {"model": "c", "view_set": 0, "status": "error", "reason": "no neighbour fits"},
+    ]
+    rep = report(recs, EvaluateConfig(top=3, dynamic=False))
+    assert rep["models"] == 3 and rep["queries"] == 5 and rep["queries_failed"] == 1
+    assert rep["errors"] == [{"model": "c", "view_set": 0, "reason": "no neighbour fits"}]
+    s = rep["success"]["static"]
+    # cross-test: set 0 [0, .5, .5], set 1 [.5, .5, 1]; own ε: set 0 [0, 0, .5], set 1 [.5, .5, 1];
+    # random: set 0 [.5, .5, .5], set 1 [0, .5, 1].
+    assert s["cross_test"]["mean"] == pytest.approx([0.25, 0.5, 0.75])
+    assert s["cross_test"]["std"] == pytest.approx([0.25, 0.0, 0.25])
+    assert s["own_epsilon"]["mean"] == pytest.approx([0.25, 0.25, 0.75])
+    assert s["random"]["mean"] == pytest.approx([0.25, 0.5, 0.75])
+    assert s["oracle"]["mean"] == pytest.approx([0.75] * 3)
+    # A dynamic analysis reads its outcomes by candidate; one not simulated (after its order's
+    # first success) counts as a failure.
+    dyn = [_record("a", 0, [True, True], {"cross_test": [1, 0], "own_epsilon": [0, 1], "random": [1, 0]},
+                   dynamic={0: False, 1: True}),
+           _record("b", 0, [True, True], {"cross_test": [0, 1], "own_epsilon": [1, 0], "random": [0, 1]},
+                   dynamic={0: True, 1: None})]
+    d = report(dyn, EvaluateConfig(top=2))["success"]["dynamic_paper"]
+    assert d["cross_test"]["mean"] == pytest.approx([1.0, 1.0])
+    assert d["own_epsilon"]["mean"] == pytest.approx([0.0, 1.0])
+    assert d["random"]["mean"] == pytest.approx([1.0, 1.0]) and d["oracle"]["mean"] == pytest.approx([1.0, 1.0])
 
 
 def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging_every_candidate(store, tmp_path):

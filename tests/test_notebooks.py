@@ -56,6 +56,7 @@ def _check_sweep_records(ns: dict) -> None:
     assert ns["recorded_order_agrees"] == len(ns["ok"]) > 400
     static = ns["rep"]["success"]["static"]["cross_test"]["mean"]
     assert ns["static_by_rule"]["cross-test (the library)"].tolist() == pytest.approx([static[0], static[1], static[3]], abs=1e-3)
+    assert not ns["replay_differences"], f"025_mug run again differs from its records at (view set, field): {ns['replay_differences']}"
     assert ns["replay_agrees"]
 
 
