@@ -4,7 +4,12 @@ For each model, 6 queries, each the model's Cap_π centred on the viewpoint near
 one face of its oriented bounding box (`views.face_directions`). Matching uses that stored Cap
 (the paper's setting: the database's own clean views); alignment sees only the points of the cap's
 views, rendered from the database cameras (``--sensor noisy``: a simulated noisy scan from the
-same directions, its Cap from SIFT). The model itself (all its scales) is left out of matching.
+same directions, its Cap from SIFT; ``--sensor robot``: what a robot gets, 3 noisy depth images
+from nearby viewpoints about 25 degrees apart on a random side). Each scan is expressed in a
+seeded random sensor frame (``--frame object``: the object's own), and the candidates are mapped
+back to the object only to be judged. The model itself (all its scales) and its YCB family (the
+models sharing its number, e.g. the ten 065-* cups; ``--keep-family`` keeps them) are left out
+of matching.
 The sweep calls the planner a user calls, `plan.plan_from_scan`: k neighbours at their bracketing
 scales (the next-nearest standing in for one that does not fit, ``--reach``), aligned, their
 pre-grasps transferred and ranked by cross-testing.
@@ -15,12 +20,15 @@ judged on the model's full geometry: closed statically (`judge_static`) and simu
 `judge_dynamic`), each order up to its first success, since the candidates after it cannot change
 a figure; the oracle ("any candidate succeeds") goes on to the other candidates while none has.
 ``--judge-all`` judges every candidate, statically, and each order's top dynamically: the same
-figures, fuller records (what a study of other rankings needs). The report gives, for n = 1 … top, the share of models with a
+figures, fuller records (what a study of other rankings needs). ``--hull-baseline N`` judges the
+model-free baseline beside them: the grasp planner searching the scan's own convex hull (N
+candidates, no database), its grasps in ε order. The report gives, for n = 1 … top, the share of models with a
 success among the first n candidates, averaged over the 6 view sets, with the standard deviation
 between view sets.
 
     python -m cgdb_mj.evaluate [--db STORE] --out DIR [--workers N | --scheduler ADDRESS] [--limit N]
-                               [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy] [--seed S]
+                               [--models NAME ...] [--k 3] [--top 5] [--sensor clean|noisy|robot] [--views 3]
+                               [--seed S] [--frame random|object] [--keep-family] [--hull-baseline N]
                                [--clearance METRES] [--verify N] [--no-verify-scan] [--screen N]
                                [--reach N] [--judge-all]
 
@@ -67,8 +75,13 @@ RUNS = "runs.jsonl"
 # judging stopped at each order's first success), no dynamic check in the planner, and no scan
 # gate in that check, and a gate that tried only the first ``verify`` candidates (leaving those
 # that failed it in place), and no stand-in for a neighbour that did not fit.
-EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False, "screen": 5, "reach": 0}
+# And every query in the object's own frame, with the other models of its family in matching.
+EARLIER_DEFAULTS = {"judge_all": True, "verify": 0, "verify_scan": False, "screen": 5, "reach": 0,
+                    "frame": "object", "keep_family": True}
 ORDERS = ("cross_test", "own_epsilon", "random")
+SENSORS = ("clean", "noisy", "robot")
+FRAMES = ("random", "object")
+HULL = "scan_hull"  # the model-free baseline's order: grasps planned on the scan's own hull
 ANALYSES = ("static", "dynamic_paper", "dynamic_squeeze", "disturbance_paper", "disturbance_squeeze")
 VIEW_SETS = 6
 
@@ -76,8 +89,14 @@ VIEW_SETS = 6
 @dataclass(frozen=True)
 class EvaluateConfig:
     """The sweep's settings: ``k`` neighbours, the first ``top`` candidates of each order simulated
-    dynamically, ``sensor`` "clean" (the database's views) or "noisy" (simulated scans), ``seed``
-    for the random order and the noisy scans, ``dynamic`` False to skip the dynamic analyses,
+    dynamically, ``sensor`` "clean" (the database's views of the query's Cap_π), "noisy" (simulated
+    noisy scans from those viewpoints) or "robot" (``views`` noisy depth images from nearby
+    viewpoints about 25 degrees apart on a random side, `sensor.nearby_directions`), ``frame``
+    "random" (each scan expressed in a seeded random sensor frame, `sensor.random_frame`; the
+    candidates mapped back to the object only to be judged) or "object" (the object's own frame),
+    ``keep_family`` False to leave the query's whole YCB family (the models sharing its number,
+    e.g. the ten 065-* cups) out of matching, not only itself, ``seed``
+    for the random order and the scans, ``dynamic`` False to skip the dynamic analyses,
     ``clearance`` the planner's (`plan.clear_of_scan`, m; 0: pre-grasps as transferred),
     ``verify`` the planner's dynamic check of its best candidates (`ranking.verify_order`; 0: the
     paper's rank), ``verify_scan`` that check's gate on the scan's own hull (`plan.scan_hull`),
@@ -86,7 +105,10 @@ class EvaluateConfig:
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
     `judge_dynamic`; the figures are the same, the records fuller). ``hand``: the hand whose
-    stored grasps are planned with, cross-tested and judged (a `cgdb_mj.hands` name)."""
+    stored grasps are planned with, cross-tested and judged (a `cgdb_mj.hands` name).
+    ``hull_baseline``: the model-free baseline, the grasp planner of the build (`planner.plan_grasps`,
+    this many candidates; 0: none) searching the scan's own convex hull, its grasps in ε order
+    judged like the planner's (the order "scan_hull")."""
 
     k: int = 3
     top: int = 5
@@ -100,6 +122,10 @@ class EvaluateConfig:
     screen: int = 15
     reach: int = 3
     hand: str = "barrett"
+    views: int = 3
+    frame: str = "random"
+    keep_family: bool = False
+    hull_baseline: int = 0
 
     def __post_init__(self) -> None:
         from cgdb_mj.hands import names as hand_names
@@ -114,11 +140,18 @@ class EvaluateConfig:
             raise CgdbInputError(f"--seed {self.seed!r}: give a whole number >= 0")
         if not (isinstance(self.clearance, (int, float)) and 0 <= self.clearance <= 0.5):
             raise CgdbInputError(f"--clearance {self.clearance!r}: give a back-off in metres, 0 to 0.5")
-        if self.sensor not in ("clean", "noisy"):
-            raise CgdbInputError(f"--sensor {self.sensor!r}: use clean or noisy")
+        if self.sensor not in SENSORS:
+            raise CgdbInputError(f"--sensor {self.sensor!r}: use {', '.join(SENSORS)}")
+        if self.frame not in FRAMES:
+            raise CgdbInputError(f"--frame {self.frame!r}: use {' or '.join(FRAMES)}")
+        if type(self.views) is not int or not 1 <= self.views <= 12:
+            raise CgdbInputError(f"--views {self.views!r}: give 1 to 12 depth images per robot scan")
+        if not isinstance(self.keep_family, bool):
+            raise CgdbInputError(f"keep_family {self.keep_family!r}: give True or False")
         for flag, what in (("verify", "how many candidates the planner checks dynamically"),
                            ("screen", "how many candidates the scan's hull may test"),
-                           ("reach", "how many more models may stand in for neighbours")):
+                           ("reach", "how many more models may stand in for neighbours"),
+                           ("hull_baseline", "how many candidates the scan-hull baseline's planner tries")):
             value = getattr(self, flag)
             if type(value) is not int or value < 0:
                 raise CgdbInputError(f"--{flag} {value!r}: give {what}, >= 0")
@@ -145,19 +178,41 @@ def query_views(directions: np.ndarray, mesh) -> list[tuple[int, np.ndarray]]:
 
 
 def query_scan(db, obj, directions: np.ndarray, config: EvaluateConfig, seed: int, renderer=None):
-    """What a query sees: the database views from ``directions`` (k, 3) (clean, object frame), or
-    a noisy simulated scan from them. ``renderer``: a `DepthRenderer` of ``obj`` with the store's
-    view parameters to reuse (a model's 6 queries share one; made here when None)."""
-    from cgdb_mj.sensor import normalize_sensor_views, simulated_scan
+    """What a query sees, and the frame it is expressed in: (`SensorViews`, T_frame_object (4, 4)).
+    The database views from ``directions`` (k, 3) (clean), a noisy simulated scan from them
+    (noisy), or ``config.views`` noisy images from nearby directions on a random side (robot),
+    in the object frame moved by `sensor.random_frame` (frame "random") or left there (identity).
+    ``renderer``: a `DepthRenderer` of ``obj`` with the store's view parameters to reuse (a
+    model's 6 clean queries share one; made here when None)."""
+    from cgdb_mj.sensor import nearby_directions, normalize_sensor_views, random_frame, simulated_scan, transform_scan
     from cgdb_mj.views import DepthRenderer, view_poses
 
-    if config.sensor == "noisy":
-        return simulated_scan(obj, directions, seed=seed, params=db.config.views)
     params = db.config.views
-    poses = view_poses(obj.center_of_mass, obj.max_radius, params, directions)
-    with nullcontext(renderer) if renderer is not None else DepthRenderer(obj, params=params) as r:
-        depths = np.stack([r.render(T) for T in poses])
-    return normalize_sensor_views(depths, params.K, poses, params=params, center=obj.center_of_mass, radius=obj.max_radius)
+    if config.sensor == "robot":
+        scan = simulated_scan(obj, nearby_directions(config.views, seed=seed), seed=seed, params=params)
+    elif config.sensor == "noisy":
+        scan = simulated_scan(obj, directions, seed=seed, params=params)
+    else:
+        poses = view_poses(obj.center_of_mass, obj.max_radius, params, directions)
+        with nullcontext(renderer) if renderer is not None else DepthRenderer(obj, params=params) as r:
+            depths = np.stack([r.render(T) for T in poses])
+        scan = normalize_sensor_views(depths, params.K, poses, params=params, center=obj.center_of_mass,
+                                      radius=obj.max_radius)
+    if config.frame == "object":
+        return scan, np.eye(4)
+    T = random_frame(seed)
+    return transform_scan(scan, T), T
+
+
+def query_family(name: str, names) -> tuple[str, ...]:
+    """The models of ``names`` in the YCB family of ``name``: those sharing its number when it is a
+    YCB object with variants ("065-a_cups": the ten 065-* cups), else ``name`` itself if among
+    them. Near-duplicates that would stand in for the query in matching."""
+    import re
+
+    variant = re.match(r"(\d{3})-[a-z]+_", name)
+    prefix = f"{variant.group(1)}-" if variant else None
+    return tuple(n for n in names if n == name or (prefix is not None and n.startswith(prefix)))
 
 
 def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str | None = None) -> list[dict]:
@@ -183,7 +238,9 @@ def evaluate_model(store: str, name: str, config: EvaluateConfig, objects: str |
             return [{"model": name, "view_set": f, "status": "error", "reason": str(exc)} for f in range(VIEW_SETS)]
         heavy = with_mass(obj, dynamic_mass(name, 1.0, obj.mass)[0]) if config.dynamic else None
         capsets, i = None, None
-    exclude = name if name in db.names else ()
+    exclude = (name,) if name in db.names else ()
+    if not config.keep_family:
+        exclude = query_family(name, db.names)
     reference = round(collision_seconds(hand, calls=500) * 1e6, 3)  # this worker's speed, now
     records = []
     directions = db.root["views/directions"][:]  # read once for the model's 6 queries
@@ -206,45 +263,43 @@ def _query(db, hand, obj, heavy, config: EvaluateConfig, exclude, cap, scan_dire
            renderer, reference: float) -> dict:
     """One query's record (less its model, view set and centre): the scan from ``scan_directions``,
     the plan, its orders judged statically on ``obj`` and dynamically on ``heavy`` (its dynamic
-    mass)."""
-    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
-    from cgdb_mj.grasping import static_grasp
-    from cgdb_mj.plan import plan_from_scan, tested_rows
+    mass), and the scan-hull baseline when asked."""
+    from cgdb_mj.plan import plan_from_scan
     from cgdb_mj.ranking import own_epsilon_order, random_order
 
-    mu = db.config.planner.mu
     t0 = time.perf_counter()
-    scan = query_scan(db, obj, scan_directions, config, seed, renderer)
+    scan, T_frame = query_scan(db, obj, scan_directions, config, seed, renderer)
     t_scan = time.perf_counter() - t0
     plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
                           clearance=config.clearance, verify=config.verify,
                           verify_scan=config.verify_scan, screen=config.screen, reach=config.reach)
     cands = plan.transferred
-    ranked = dict(zip(plan.order.tolist(), plan.candidates))  # transfer index -> its scores
     orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
+    back = np.linalg.inv(T_frame)  # the judge works in the object's frame
+    judged = judge(hand, obj, heavy, [back @ c.T_sensor_palm for c in cands], [c.pregrasp_dofs for c in cands],
+                   orders, config, db.config.planner.mu)
+    seconds = judged.pop("seconds")
+    rec = {"status": "ok", "T_frame": np.round(T_frame, 9).tolist(), **plan_record(plan),
+           "orders": {k: [int(j) for j in v] for k, v in orders.items()}, **judged}
+    if config.hull_baseline:
+        rec[HULL] = hull_baseline(db, hand, obj, heavy, scan, back, config, seed)
+        seconds[HULL] = rec[HULL]["seconds"]
+    # The plan's own stages, and the judging: the scan, the candidates closed on the model, the
+    # evaluated ones simulated dynamically.
+    rec["seconds"] = {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4), **seconds,
+                      "query": round(time.perf_counter() - t0, 4)}
+    rec["mj_collision_us"] = reference
+    return rec
 
-    def close(j: int):
-        return static_grasp(hand, obj, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, mu=mu)
 
-    t = time.perf_counter()
-    static = judge_static(orders, config.top, len(cands), close, every=config.judge_all)
-    t_static = time.perf_counter() - t
-    evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
-    dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
-    t = time.perf_counter()
-    if config.dynamic:
-        def simulate(j: int, protocol: str):
-            # The squeeze protocol starts from the candidate's static closing: same geometry.
-            if protocol == "squeeze" and j not in static:
-                static[j] = close(j)
-            return dynamic_grasp(hand, heavy, cands[j].T_sensor_palm, cands[j].pregrasp_dofs, protocol=protocol,
-                                 mu=mu, disturb=True, closed=static[j] if protocol == "squeeze" else None,
-                                 # The records keep whether a grasp held in all 6 directions.
-                                 config=UNTIL_FAILURE)
+def plan_record(plan) -> dict:
+    """What a record keeps of a `plan.Plan`: its neighbours, scales, fits, candidates, the
+    cross-test and the dynamic check (enough to recompute the ranking or try another)."""
+    from cgdb_mj.plan import tested_rows
 
-        dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
+    cands = plan.transferred
+    ranked = dict(zip(plan.order.tolist(), plan.candidates))  # transfer index -> its scores
     return {
-        "status": "ok",
         "neighbours": list(plan.neighbours.names), "distances": [float(d) for d in plan.neighbours.distances],
         "scales": {n: list(s) for n, s in plan.scales.items()},
         "fitness": [[n, s, a.fitness] for (n, s), a in plan.alignments.items()],
@@ -263,18 +318,70 @@ def _query(db, hand, obj, heavy, config: EvaluateConfig, exclude, cap, scan_dire
                    "models": [] if plan.verify_table is None else
                    [[n, s] for n, s in zip(plan.verify_table.models, plan.verify_table.scales)],
                    "held": [] if plan.verify_table is None else tested_rows(plan.verify_table)},
-        "orders": {k: [int(j) for j in v] for k, v in orders.items()},
-        # null: not closed, its orders having closed before it (judge_all: none is null).
-        "static": [bool(static[j].form_closure) if j in static else None for j in range(len(cands))],
-        "static_epsilon": [float(static[j].epsilon) if j in static else None for j in range(len(cands))],
-        "evaluated": evaluated, **dynamic,
-        # The plan's own stages, and the judging: the scan, every candidate closed on the
-        # model, the evaluated ones simulated dynamically.
-        "seconds": {**{k: round(v, 4) for k, v in plan.seconds.items()}, "scan": round(t_scan, 4),
-                    "judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4),
-                    "query": round(time.perf_counter() - t0, 4)},
-        "mj_collision_us": reference,
     }
+
+
+def judge(hand, obj, heavy, poses: list[np.ndarray], dofs: list[np.ndarray], orders: dict[str, np.ndarray],
+          config: EvaluateConfig, mu: float) -> dict:
+    """The outcomes of candidates at palm ``poses`` (object frame, (4, 4) each) and pre-grasp
+    ``dofs`` ranked by ``orders`` (name -> candidate indices): closed statically on ``obj`` and
+    simulated dynamically on ``heavy`` (both protocols, with the disturbance test), as far as
+    the figures need (`judge_static`, `judge_dynamic`). The record's ``static``,
+    ``static_epsilon`` (null: not closed), ``evaluated`` and dynamic fields, and ``seconds``."""
+    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
+    from cgdb_mj.grasping import static_grasp
+
+    n = len(poses)
+
+    def close(j: int):
+        return static_grasp(hand, obj, poses[j], dofs[j], mu=mu)
+
+    t = time.perf_counter()
+    static = judge_static(orders, config.top, n, close, every=config.judge_all)
+    t_static = time.perf_counter() - t
+    evaluated = sorted({int(j) for o in orders.values() for j in o[: config.top]})
+    dynamic: dict[str, list] = {a: [] for a in ANALYSES[1:]}
+    t = time.perf_counter()
+    if config.dynamic:
+        def simulate(j: int, protocol: str):
+            # The squeeze protocol starts from the candidate's static closing: same geometry.
+            if protocol == "squeeze" and j not in static:
+                static[j] = close(j)
+            return dynamic_grasp(hand, heavy, poses[j], dofs[j], protocol=protocol, mu=mu, disturb=True,
+                                 closed=static[j] if protocol == "squeeze" else None,
+                                 # The records keep whether a grasp held in all 6 directions.
+                                 config=UNTIL_FAILURE)
+
+        dynamic.update(judge_dynamic(orders, config.top, evaluated, simulate, every=config.judge_all))
+    return {
+        # null: not closed, its orders having closed before it (judge_all: none is null).
+        "static": [bool(static[j].form_closure) if j in static else None for j in range(n)],
+        "static_epsilon": [float(static[j].epsilon) if j in static else None for j in range(n)],
+        "evaluated": evaluated, **dynamic,
+        "seconds": {"judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4)},
+    }
+
+
+def hull_baseline(db, hand, obj, heavy, scan, back: np.ndarray, config: EvaluateConfig, seed: int) -> dict:
+    """The model-free baseline a user would try instead of the database: the build's grasp planner
+    (`planner.plan_grasps`, ``config.hull_baseline`` candidates, seeded) searching the convex hull
+    of the scan's points (`plan.scan_hull`, sensor frame), its grasps best ε first, mapped to the
+    object by ``back`` (T_object_sensor) and judged like the planner's. Its record: the grasps'
+    ε on the hull, their outcomes (`judge`), ``reason`` (the planner's, "" when it found its
+    minimum) and ``seconds`` (planning only, as a plan's ``total``)."""
+    from dataclasses import replace
+
+    from cgdb_mj.plan import scan_hull
+    from cgdb_mj.planner import plan_grasps
+
+    t = time.perf_counter()
+    found = plan_grasps(hand, scan_hull(scan.points),
+                        replace(db.config.planner, max_candidates=config.hull_baseline, seed=seed % 2**31))
+    seconds = time.perf_counter() - t
+    judged = judge(hand, obj, heavy, [back @ T for T in found.T_object_palm], list(found.pregrasp_dofs),
+                   {HULL: np.arange(len(found))}, config, db.config.planner.mu)
+    judged.pop("seconds")
+    return {"epsilon": [float(e) for e in found.epsilon], "reason": found.reason, **judged, "seconds": round(seconds, 4)}
 
 
 PROTOCOLS = ("paper", "squeeze")
@@ -387,14 +494,25 @@ def _hand(name: str):
 
 def _outcomes(rec: dict, analysis: str, top: int) -> dict[str, list[bool]]:
     """Per order, the success of its first ``top`` candidates under ``analysis`` (a candidate not
-    simulated, null, comes after its order's first success, so it counts as a failure unseen)."""
+    simulated, null, comes after its order's first success, so it counts as a failure unseen);
+    with the scan-hull baseline's grasps, in their ε order, when the record has them."""
+    out = {o: _successes(rec, rec["orders"][o][:top], analysis) for o in ORDERS}
+    if HULL in rec:
+        out[HULL] = _successes(rec[HULL], range(min(top, len(rec[HULL]["static"]))), analysis)
+    return out
+
+
+def _padded(outcomes: list[bool], top: int) -> list[bool]:
+    """``outcomes`` of an order with fewer than ``top`` candidates, the missing ones failures."""
+    return outcomes + [False] * (top - len(outcomes))
+
+
+def _successes(judged: dict, candidates: Iterable[int], analysis: str) -> list[bool]:
+    """Whether each of ``candidates`` succeeded under ``analysis`` in a record's judged fields."""
     if analysis == "static":
-        ok = rec["static"]
-        lookup = lambda j: ok[j]  # noqa: E731
-    else:
-        values = dict(zip(rec["evaluated"], rec[analysis])) if rec[analysis] else {}
-        lookup = lambda j: values.get(j, False)  # noqa: E731
-    return {o: [bool(lookup(j)) for j in rec["orders"][o][:top]] for o in ORDERS}
+        return [bool(judged["static"][j]) for j in candidates]
+    values = dict(zip(judged["evaluated"], judged[analysis])) if judged[analysis] else {}
+    return [bool(values.get(j, False)) for j in candidates]
 
 
 def record_cross_test(rec: dict):
@@ -422,9 +540,10 @@ def report(records: list[dict], config: EvaluateConfig) -> dict:
     analyses = ANALYSES if config.dynamic else ("static",)
     out: dict = {"models": len(models), "queries": len(records), "queries_failed": len(errors), "errors": errors,
                  "never_evaluated": sorted({e["model"] for e in errors} - {r["model"] for r in ok}), "success": {}}
+    baseline = (HULL,) if ok and all(HULL in r for r in ok) else ()
     for analysis in analyses:
         table = {}
-        for order in ORDERS + ("oracle",):
+        for order in ORDERS + baseline + ("oracle",):
             per_set = []
             for f in range(VIEW_SETS):
                 recs = [r for r in ok if r["view_set"] == f]
@@ -434,7 +553,7 @@ def report(records: list[dict], config: EvaluateConfig) -> dict:
                     hit = [any(r["static"]) if analysis == "static" else any(r[analysis]) for r in recs]
                     per_set.append([float(np.mean(hit))] * top)
                     continue
-                hits = np.array([_outcomes(r, analysis, top)[order] + [False] * (top - len(r["orders"][order][:top])) for r in recs])
+                hits = np.array([_padded(_outcomes(r, analysis, top)[order], top) for r in recs])
                 per_set.append(list((np.cumsum(hits, axis=1) > 0).mean(axis=0)))
             a = np.array(per_set)
             table[order] = {"mean": a.mean(axis=0).tolist() if len(a) else [], "std": a.std(axis=0).tolist() if len(a) else []}
@@ -446,7 +565,12 @@ def report(records: list[dict], config: EvaluateConfig) -> dict:
                                       **{p: sum(x is not None for r in ok for x in r[f"dynamic_{p}"]) for p in PROTOCOLS}}
     secs = [r["seconds"]["query"] for r in ok]
     stages = sorted({k for r in ok for k in r["seconds"]} - {"query", "total"})
+    plans = [r["seconds"]["total"] for r in ok if "total" in r["seconds"]]
+    hulls = [r["seconds"][HULL] for r in ok if HULL in r["seconds"]]
     out["seconds_per_query"] = {"median": float(np.median(secs)) if secs else None, "total": float(np.sum(secs)),
+                                # Planning alone: the planner's, and the scan-hull baseline's.
+                                "plan_median": float(np.median(plans)) if plans else None,
+                                "scan_hull_median": float(np.median(hulls)) if hulls else None,
                                 "reference_mj_collision_us": _median_reference(ok),
                                 # Summed over the queries: where a sweep's worker time goes.
                                 "stages_total": {k: float(sum(r["seconds"].get(k, 0.0) for r in ok)) for k in stages}}
@@ -472,6 +596,8 @@ def plot(rep: dict, path: Path, top: int) -> None:
         ax.errorbar(n, cross["mean"], yerr=cross["std"], color=c, marker="o", capsize=3, label=f"{analysis} (cross-test)")
         ax.plot(n, table["own_epsilon"]["mean"], color=c, ls="--", lw=1)
         ax.plot(n, table["random"]["mean"], color=c, ls=":", lw=1)
+        if HULL in table:
+            ax.plot(n, table[HULL]["mean"], color=c, ls="-.", lw=1)
         ax.axhline(table["oracle"]["mean"][0], color=c, lw=0.5, alpha=0.6)
     if not any(t["cross_test"]["mean"] for t in rep["success"].values()):
         ax.text(0.5, 0.5, "no query was planned: see the records' reasons", ha="center", transform=ax.transAxes)
@@ -479,7 +605,8 @@ def plot(rep: dict, path: Path, top: int) -> None:
     ax.set_ylabel("share of models grasped")
     ax.set_xticks(n)
     ax.set_ylim(0, 1.02)
-    ax.set_title("cross-test (solid, ±1 std over view sets), own ε (dashed), random (dotted), oracle (thin)", fontsize=8)
+    ax.set_title("cross-test (solid, ±1 std over view sets), own ε (dashed), random (dotted), oracle (thin)"
+                 + (", scan's hull (dash-dot)" if any(HULL in t for t in rep["success"].values()) else ""), fontsize=8)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
@@ -707,8 +834,19 @@ def main(argv: list[str] | None = None) -> int:
                     "cross-tested and judged (cgdb_mj.hands.names())")
     ap.add_argument("--k", type=int, default=3, help="nearest neighbours")
     ap.add_argument("--top", type=int, default=5, help="candidates of each order simulated dynamically")
-    ap.add_argument("--sensor", default="clean", choices=("clean", "noisy"), help="the database's views, or noisy simulated scans")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the random order and the noisy scans")
+    ap.add_argument("--sensor", default="clean", choices=SENSORS,
+                    help="the database's views of a Cap_π (the paper's), noisy simulated scans from them, or a "
+                         "robot's: --views noisy images from nearby viewpoints on a random side")
+    ap.add_argument("--views", type=int, default=EvaluateConfig.views, help="depth images of a --sensor robot scan")
+    ap.add_argument("--frame", default=EvaluateConfig.frame, choices=FRAMES,
+                    help="each scan in a seeded random sensor frame, or in the object's own frame")
+    ap.add_argument("--keep-family", action="store_true",
+                    help="match against the query's YCB family too (the other 065-* cups of a cup); by default only "
+                         "the query itself and its family are left out")
+    ap.add_argument("--hull-baseline", type=int, default=0, metavar="N",
+                    help="also judge the model-free baseline: the grasp planner with N candidates on the scan's own "
+                         "convex hull, no database (0: none)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random order, the scans and their frames")
     ap.add_argument("--no-dynamic", action="store_true", help="judge statically only (the planner's own dynamic check is --verify)")
     ap.add_argument("--judge-all", action="store_true",
                     help="close every candidate statically and simulate every candidate of each order's top "
@@ -734,7 +872,8 @@ def main(argv: list[str] | None = None) -> int:
         config = EvaluateConfig(k=args.k, top=args.top, sensor=args.sensor, seed=args.seed, dynamic=not args.no_dynamic,
                                 clearance=args.clearance, judge_all=args.judge_all, verify=args.verify,
                                 verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach,
-                                hand=args.hand)
+                                hand=args.hand, views=args.views, frame=args.frame, keep_family=args.keep_family,
+                                hull_baseline=args.hull_baseline)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
                   objects=args.objects, retry_failed=args.retry_failed)
     except CgdbInputError as exc:
@@ -744,11 +883,13 @@ def main(argv: list[str] | None = None) -> int:
         if not table["cross_test"]["mean"]:
             continue
         print(f"{analysis:20s} cross-test " + " ".join(f"{x:.3f}" for x in table["cross_test"]["mean"])
-              + f"  | own-ε {table['own_epsilon']['mean'][-1]:.3f} random {table['random']['mean'][-1]:.3f} oracle {table['oracle']['mean'][0]:.3f}")
+              + f"  | own-ε {table['own_epsilon']['mean'][-1]:.3f} random {table['random']['mean'][-1]:.3f} oracle {table['oracle']['mean'][0]:.3f}"
+              + (f" scan's hull {table[HULL]['mean'][-1]:.3f}" if HULL in table else ""))
     t = rep["seconds_per_query"]
     if t["median"] is not None:
-        print(f"{t['median']:.1f} s per query (median), {t['total'] / 3600:.2f} h in all; same-run reference: one "
-              f"mj_collision {t['reference_mj_collision_us']:.1f} µs")
+        hull = f", the scan's hull {t['scan_hull_median']:.2f} s" if t["scan_hull_median"] is not None else ""
+        print(f"{t['median']:.1f} s per query (median; planning {t['plan_median']:.2f} s{hull}), {t['total'] / 3600:.2f} h "
+              f"in all; same-run reference: one mj_collision {t['reference_mj_collision_us']:.1f} µs")
     if "dynamic_simulations" in rep:
         d = rep["dynamic_simulations"]
         print(f"dynamic simulations: {d['paper']} (paper's protocol) and {d['squeeze']} (squeeze) of the "

@@ -387,6 +387,19 @@ def transform_scan(sensor: SensorViews, T_new_frame: np.ndarray) -> SensorViews:
     )
 
 
+def random_frame(seed: int, spread: float = 0.5) -> np.ndarray:
+    """A seeded random rigid transform (4, 4): a uniformly random rotation and a translation of
+    standard deviation ``spread`` m per axis. Where a scan expressed in the object's own frame
+    would tell the planner which way the object stands (`transform_scan` moves it out)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng((seed, 1))  # not the stream a scan's noise or directions draw from the same seed
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    T[:3, 3] = rng.normal(scale=spread, size=3)
+    return T
+
+
 def load_depth(path: str | Path) -> np.ndarray:
     """A depth image (H, W) float32 metres from ``path``: ``.npy`` in metres (float) or a 16-bit
     ``.png`` in millimetres (the common depth-camera format). 0 (and non-finite) is no return: the

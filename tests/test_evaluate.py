@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.evaluate import EvaluateConfig, load_sweep, main, plot, record_cross_test, report, run
+from cgdb_mj.evaluate import (EvaluateConfig, judge, load_sweep, main, plot, query_family, query_scan, record_cross_test,
+                              report, run)
 from cgdb_mj.plan import SCAN
 from cgdb_mj.ranking import TestModel, cross_test_order, cross_test_scores, verify_order
 from tests.conftest import store_without_step
@@ -156,6 +157,77 @@ def test_the_report_gives_the_share_grasped_within_the_first_n_on_records_of_kno
     assert d["cross_test"]["mean"] == pytest.approx([1.0, 1.0])
     assert d["own_epsilon"]["mean"] == pytest.approx([0.0, 1.0])
     assert d["random"]["mean"] == pytest.approx([1.0, 1.0]) and d["oracle"]["mean"] == pytest.approx([1.0, 1.0])
+    assert "scan_hull" not in d
+    # The scan-hull baseline's grasps, in their own ε order: a's first holds, b's second (of two).
+    dyn[0]["scan_hull"] = {"static": [True, False, True], "evaluated": [0, 1], "dynamic_paper": [True, False]}
+    dyn[1]["scan_hull"] = {"static": [False, True], "evaluated": [0, 1], "dynamic_paper": [False, True]}
+    for r in dyn:
+        r["scan_hull"].update({k: r["scan_hull"]["dynamic_paper"] for k in
+                               ("dynamic_squeeze", "disturbance_paper", "disturbance_squeeze")})
+    both = report(dyn, EvaluateConfig(top=2))["success"]
+    assert both["dynamic_paper"]["scan_hull"]["mean"] == pytest.approx([0.5, 1.0])
+    assert both["static"]["scan_hull"]["mean"] == pytest.approx([0.5, 1.0])
+    assert both["dynamic_paper"]["cross_test"] == d["cross_test"]  # the planner's figures as they were
+
+
+def test_a_query_leaves_out_its_whole_ycb_family_and_only_it():
+    names = ["025_mug", "065-a_cups", "065-b_cups", "065-j_cups", "072-a_toy_airplane", "box_000", "m1065"]
+    assert query_family("065-b_cups", names) == ("065-a_cups", "065-b_cups", "065-j_cups")
+    assert query_family("065-z_cups", names) == ("065-a_cups", "065-b_cups", "065-j_cups")  # an object from elsewhere
+    assert query_family("025_mug", names) == ("025_mug",) and query_family("box_000", names) == ("box_000",)
+    assert query_family("m1065", names) == ("m1065",) and query_family("026_sponge", names) == ()
+
+
+def test_a_robot_scan_is_a_few_nearby_images_in_a_random_frame_and_its_grasps_are_judged_back_in_the_object(store):
+    from cgdb_mj.database import Database
+    from cgdb_mj.grasping import static_grasp
+    from cgdb_mj.hands import load
+    from cgdb_mj.sensor import random_frame, transform_scan
+
+    db = Database(store)
+    obj = db.object_model("box_000", 1.0)
+    directions = db.root["views/directions"][:]
+    robot = EvaluateConfig(sensor="robot", views=3)
+    scan, T = query_scan(db, obj, directions[:12], robot, seed=7)
+    assert scan.depth.shape[0] == 3 and np.array_equal(T, random_frame(7))
+    # The same images in the object's frame, moved by T: the frame is the only difference.
+    own, eye = query_scan(db, obj, directions[:12], EvaluateConfig(sensor="robot", views=3, frame="object"), seed=7)
+    assert np.array_equal(eye, np.eye(4)) and np.allclose(transform_scan(own, T).points, scan.points)
+    assert not np.allclose(own.points, scan.points, atol=0.05)
+    # Three viewpoints about 25 degrees apart: the cameras' directions from the centre.
+    eyes = own.T_frame_camera[:, :3, 3] - own.center
+    eyes /= np.linalg.norm(eyes, axis=1, keepdims=True)
+    assert 5 < np.degrees(np.arccos(np.clip(eyes[1:] @ eyes[0], -1, 1))).mean() < 60
+    assert query_scan(db, obj, directions[:12], EvaluateConfig(), seed=7)[0].depth.shape[0] == 12
+    # Stored grasps seen in that frame are judged in the object's: the stored closings come back.
+    hand = load("barrett")
+    g = db.grasps("box_000", 1.0)
+    poses = [T @ P for P in g["T_object_palm"][:3]]
+    back = np.linalg.inv(T)
+    judged = judge(hand, obj, None, [back @ P for P in poses], list(g["pregrasp_dofs"][:3]),
+                   {"cross_test": np.arange(3)}, EvaluateConfig(top=3, dynamic=False, judge_all=True), 0.5)
+    again = [static_grasp(hand, obj, P, d, mu=0.5).epsilon for P, d in zip(g["T_object_palm"][:3], g["pregrasp_dofs"][:3])]
+    assert judged["static_epsilon"] == pytest.approx(again, abs=1e-6) and all(judged["static"])
+
+
+def test_a_robot_sweep_with_the_scan_hull_baseline_records_and_reports_both(store, tmp_path):
+    out = tmp_path / "robot"
+    assert main(["--db", str(store), "--out", str(out), "--models", MODELS[0], "--k", "2", "--top", "2", "--workers", "1",
+                 "--no-dynamic", "--verify", "0", "--sensor", "robot", "--hull-baseline", "60"]) == 0
+    lines = [json.loads(x) for x in (out / "records.jsonl").read_text().splitlines()]
+    ok = [r for r in lines if r["status"] == "ok"]
+    assert len(lines) == 6 and ok
+    for r in ok:
+        hull = r["scan_hull"]
+        assert hull["epsilon"] == sorted(hull["epsilon"], reverse=True) and len(hull["static"]) == len(hull["epsilon"]) <= 15
+        assert r["seconds"]["scan_hull"] == hull["seconds"] > 0
+        T = np.array(r["T_frame"])
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) and not np.allclose(T, np.eye(4))
+    rep = json.loads((out / "evaluate.json").read_text())
+    assert set(rep["success"]["static"]) == {"cross_test", "own_epsilon", "random", "scan_hull", "oracle"}
+    assert rep["seconds_per_query"]["scan_hull_median"] > 0 and rep["configuration"]["config"]["sensor"] == "robot"
+    # A random frame judged back in the object's: the candidates close as often as in the object's frame.
+    assert rep["success"]["static"]["oracle"]["mean"][0] > 0.5
 
 
 def test_judging_each_order_up_to_its_first_success_gives_the_figures_of_judging_every_candidate(store, tmp_path):
