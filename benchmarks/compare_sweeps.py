@@ -1,9 +1,11 @@
 """Two evaluate sweeps of the same models, compared query by query (e.g. one store with two
 codebooks): per analysis the success within the first n cross-tested candidates of each, their
 difference with a 95% interval from a seeded bootstrap over models (the 6 queries of a model stay
-together), and how often the nearest neighbour shares the query's most specific class label. Run:
+together), and how often the nearest neighbour shares the query's most specific class label.
+``--order-a`` / ``--order-b`` compare another order of a sweep (own_epsilon, random, scan_hull),
+e.g. a sweep's planner against its own scan-hull baseline (DIR_A and DIR_B the same folder). Run:
 
-    python benchmarks/compare_sweeps.py DIR_A DIR_B [--n 1 2 4] [--out FILE]
+    python benchmarks/compare_sweeps.py DIR_A DIR_B [--n 1 2 4] [--order-a ORDER] [--order-b ORDER] [--out FILE]
 """
 
 from __future__ import annotations
@@ -20,11 +22,11 @@ from cgdb_mj.evaluate import ANALYSES, MARKER, _outcomes, load_sweep
 BOOTSTRAP = 2000
 
 
-def _successes(records: list[dict], analysis: str, n: int) -> dict[tuple[str, int], bool]:
-    """Per (model, view set): a success among the first ``n`` cross-tested candidates. A failed
+def _successes(records: list[dict], analysis: str, n: int, order: str = "cross_test") -> dict[tuple[str, int], bool]:
+    """Per (model, view set): a success among the first ``n`` candidates of ``order``. A failed
     query counts as a miss here (the report leaves it out), so that both sweeps count the same
     queries."""
-    return {(r["model"], r["view_set"]): r["status"] == "ok" and any(_outcomes(r, analysis, n)["cross_test"])
+    return {(r["model"], r["view_set"]): r["status"] == "ok" and any(_outcomes(r, analysis, n)[order])
             for r in records}
 
 
@@ -36,9 +38,10 @@ def _same_class(records: list[dict], labels: dict[str, str]) -> float:
     return float(np.mean(hits)) if hits else float("nan")
 
 
-def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
-    """The comparison of sweep folders ``a`` and ``b`` on the queries both hold, at each n of
-    ``ns`` (dynamic analyses only up to the sweeps' ``top``: beyond it nothing was simulated)."""
+def compare(a: Path, b: Path, ns: list[int], seed: int = 0, order_a: str = "cross_test", order_b: str = "cross_test") -> dict:
+    """The comparison of sweep folders ``a`` and ``b`` (their orders ``order_a``, ``order_b``) on the
+    queries both hold, at each n of ``ns`` (dynamic analyses only up to the sweeps' ``top``:
+    beyond it nothing was simulated)."""
     ra, ca = load_sweep(a)
     rb, cb = load_sweep(b)
     if min(ns) < 1:
@@ -52,7 +55,7 @@ def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
     per = np.bincount(of_model, minlength=len(models)).astype(float)
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, len(models), size=(BOOTSTRAP, len(models)))
-    out: dict = {"a": str(a), "b": str(b), "models": len(models), "queries": len(keys), "n": ns, "success": {},
+    out: dict = {"a": str(a), "b": str(b), "order_a": order_a, "order_b": order_b, "models": len(models), "queries": len(keys), "n": ns, "success": {},
                  "queries_only_in_a": len(ra) - len(keys), "queries_only_in_b": len(rb) - len(keys)}
     analyses = [x for x in ANALYSES if (ca.dynamic and cb.dynamic) or x == "static"]
     for analysis in analyses:
@@ -60,7 +63,7 @@ def compare(a: Path, b: Path, ns: list[int], seed: int = 0) -> dict:
         for n in ns:
             if analysis != "static" and n > min(ca.top, cb.top):
                 continue
-            sa, sb = _successes(ra, analysis, n), _successes(rb, analysis, n)
+            sa, sb = _successes(ra, analysis, n, order_a), _successes(rb, analysis, n, order_b)
             # Per model: its share of successful queries, so the bootstrap resamples whole models.
             pa = np.bincount(of_model, [sa[k] for k in keys], len(models)) / per
             pb = np.bincount(of_model, [sb[k] for k in keys], len(models)) / per
@@ -89,9 +92,11 @@ def main() -> None:
     ap.add_argument("a", type=Path)
     ap.add_argument("b", type=Path)
     ap.add_argument("--n", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--order-a", default="cross_test")
+    ap.add_argument("--order-b", default="cross_test")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    res = compare(args.a, args.b, args.n)
+    res = compare(args.a, args.b, args.n, order_a=args.order_a, order_b=args.order_b)
     print(f"{res['models']} models, {res['queries']} queries in both (only in a: {res['queries_only_in_a']}, "
           f"only in b: {res['queries_only_in_b']}); a = {args.a}, b = {args.b}")
     for analysis, rows in res["success"].items():
