@@ -164,6 +164,13 @@ class EvaluateConfig:
         if not isinstance(self.judge_all, bool):
             raise CgdbInputError(f"judge_all {self.judge_all!r}: give True or False")
 
+    def plan_options(self):
+        """The planner's options of this sweep (`plan.PlanOptions`): matching at the query's Cap_π."""
+        from cgdb_mj.plan import PlanOptions
+
+        return PlanOptions(k=self.k, reach=self.reach, clearance=self.clearance, verify=self.verify,
+                           verify_scan=self.verify_scan, screen=self.screen, omega=float(np.pi))
+
 
 def query_views(directions: np.ndarray, mesh) -> list[tuple[int, np.ndarray]]:
     """The 6 query caps of an object seen from the store's viewpoints ``directions`` (n, 3):
@@ -270,9 +277,7 @@ def _query(db, hand, obj, heavy, config: EvaluateConfig, exclude, cap, scan_dire
     t0 = time.perf_counter()
     scan, T_frame = query_scan(db, obj, scan_directions, config, seed, renderer)
     t_scan = time.perf_counter() - t0
-    plan = plan_from_scan(scan, db, hand, k=config.k, exclude=exclude, omega=np.pi, cap=cap,
-                          clearance=config.clearance, verify=config.verify,
-                          verify_scan=config.verify_scan, screen=config.screen, reach=config.reach)
+    plan = plan_from_scan(scan, db, hand, config.plan_options(), exclude=exclude, cap=cap)
     cands = plan.transferred
     orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
     back = np.linalg.inv(T_frame)  # the judge works in the object's frame

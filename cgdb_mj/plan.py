@@ -1,22 +1,23 @@
 """The planner a user calls: a partial scan in, ranked Barrett pre-grasps in the sensor frame out.
 
 `plan_from_scan` runs the paper's pipeline (§II-III) on a scan (`sensor.SensorViews`, any sensor:
-metric depth + intrinsics + camera poses) against a store:
+metric depth + intrinsics + camera poses) against a store, each step a function of its own and
+the settings in one `PlanOptions`:
 
-1. the sensed Cap and its k nearest models with their best views (`neighbours.nearest_models`;
+1. `find_neighbours`: the sensed Cap and its k nearest models with their best views (`neighbours.nearest_models`;
    ``reach`` more in the match, as stand-ins for those that do not fit, step 3);
-2. each neighbour's size relative to the scan from the same silhouette measure on both
+2. `fit_neighbours`, with step 3: each neighbour's size relative to the scan from the same silhouette measure on both
    (`align.estimate_scale`), and the two stored scales bracketing it (`align.bracketing_scales`);
 3. each neighbour-scale aligned to the scan (`align.align`); one that fails is skipped with its
    reason, and a neighbour that fits at neither scale is replaced by the next-nearest model, up
    to ``reach`` (3) more tried (not in the paper, see docs/planning.md);
-4. every stored pre-grasp of an aligned neighbour-scale moved into the sensor frame (transfer:
+4. `transfer`: every stored pre-grasp of an aligned neighbour-scale moved into the sensor frame (
    ``T_sensor_palm = T_sensor_model @ T_object_palm``), at most 3 × 2 × 15 = 90 candidates; one
    whose hand lies inside the scan's convex hull backed out along its approach until clear
    (`clear_of_scan`, up to ``clearance``, 5 cm; not in the paper, see docs/planning.md);
-5. each candidate cross-tested on the other neighbours' models (`ranking.cross_test`, static
+5. `rank_by_cross_test`: each candidate cross-tested on the other neighbours' models (`ranking.cross_test`, static
    closure by default) and ranked (`ranking.cross_test_order`);
-6. the first ``verify`` (5) candidates simulated dynamically on the other neighbours' models, in
+6. `dynamic_check`: the first ``verify`` (5) candidates simulated dynamically on the other neighbours' models, in
    rank order, the first that holds on all of them moved to the front (`ranking.verify_order`;
    not in the paper, see docs/evaluate.md; ``verify=0`` keeps the paper's rank), each tested
    first on the scan's own convex hull (`scan_hull`, ``verify_scan``): one that does not hold the
@@ -45,7 +46,7 @@ import sys
 import time
 import weakref
 from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -99,7 +100,8 @@ class Plan:
     the stand-ins for those that did not fit; ``models`` holds those that did); ``relative_size``
     {neighbour: the scan's size over the neighbour's scale 1.0}; ``scales`` {neighbour: bracketing
     scales}; ``alignments`` {(neighbour, scale): Alignment}; ``models`` the aligned test models;
-    ``skipped`` [(neighbour, scale, reason)]; ``seconds`` per stage."""
+    ``skipped`` [(neighbour, scale, reason)]; ``seconds`` per stage; ``options`` the `PlanOptions`
+    it ran with."""
 
     candidates: tuple[PlannedGrasp, ...]
     transferred: tuple[Candidate, ...]
@@ -114,6 +116,7 @@ class Plan:
     seconds: dict[str, float]
     verified: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     verify_table: CrossTest | None = None
+    options: PlanOptions | None = None
 
     def to_dict(self) -> dict:
         """The plan as plain JSON values (sensor frame, metres, radians)."""
@@ -137,6 +140,7 @@ class Plan:
                 "models": list(self.verify_table.models), "scales": list(self.verify_table.scales),
                 "held": tested_rows(self.verify_table)},
             "seconds": self.seconds,
+            "options": None if self.options is None else asdict(self.options),
         }
 
 
@@ -266,86 +270,160 @@ def clear_of_scan(hand, scan: ObjectModel, candidates: list[Candidate], max_back
     return out
 
 
+@dataclass(frozen=True)
+class PlanOptions:
+    """The planner's settings, validated once and kept in every `Plan`.
+
+    ``k`` neighbours, and up to ``reach`` more models tried in place of those that fit the scan
+    at none of their bracketing scales (or have no grasps; 0: the ``k`` nearest only, as the
+    paper). ``omega`` and ``prior`` go to `neighbours.nearest_models`; ``align_params`` to
+    `align.align`. ``clearance`` (m): a transferred pre-grasp whose hand penetrates the scan is
+    moved back along its approach by up to this much until clear (`clear_of_scan`; 0 keeps the
+    pre-grasps as transferred). ``verify``: how many of the best-ranked candidates may be
+    checked dynamically on the other neighbours, the first that holds on all of them ranked
+    first (`dynamic_check`; 0: the paper's rank). ``verify_scan``: each checked candidate is
+    first simulated on the scan's convex hull, a gate; up to ``screen`` candidates are tried
+    on it. The paper's planner is ``PlanOptions(reach=0, clearance=0, verify=0)``."""
+
+    k: int = 3
+    reach: int = REACH
+    clearance: float = CLEARANCE
+    verify: int = VERIFY
+    verify_scan: bool = True
+    screen: int = SCREEN
+    omega: float | None = None
+    prior: float = 0.0
+    align_params: AlignParams = AlignParams()
+
+    def __post_init__(self) -> None:
+        _check_count("k", self.k, "a positive number of neighbours", least=1)
+        if not (isinstance(self.clearance, (int, float)) and np.isfinite(self.clearance) and self.clearance >= 0):
+            raise CgdbInputError(f"clearance={self.clearance!r}: give a back-off in metres, >= 0")
+        _check_count("verify", self.verify, "how many candidates to check dynamically, >= 0")
+        _check_count("screen", self.screen, "how many candidates the scan's hull may test, >= 0")
+        _check_count("reach", self.reach, "how many more models may stand in for neighbours that do not fit, >= 0")
+        if not isinstance(self.verify_scan, bool):
+            raise CgdbInputError(f"verify_scan={self.verify_scan!r}: give True or False")
+        if not isinstance(self.align_params, AlignParams):
+            raise CgdbInputError(f"align_params={self.align_params!r}: give an align.AlignParams")
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """What `fit_neighbours` gives: ``relative_size`` and ``scales`` per neighbour, every
+    ``alignments`` tried, the aligned test ``models``, the ``skipped`` (neighbour, scale, reason),
+    the transferred ``candidates``, how many of the matched models were ``tried``, and the
+    ``seconds`` of its two stages ("scale", "align")."""
+
+    relative_size: dict[str, float]
+    scales: dict[str, tuple[float, ...]]
+    alignments: dict[tuple[str, float], Alignment]
+    models: list[TestModel]
+    skipped: list[tuple[str, float, str]]
+    candidates: list[Candidate]
+    tried: int
+    seconds: dict[str, float]
+
+
 def plan_from_scan(
     sensor: SensorViews,
     db: Database,
     hand=None,
-    k: int = 3,
-    exclude: str | tuple[str, ...] = (),
+    options: PlanOptions | None = None,
     *,
-    simulate: Simulate | None = None,
-    align_params: AlignParams = AlignParams(),
-    omega: float | None = None,
-    prior: float = 0.0,
+    exclude: str | tuple[str, ...] = (),
     cap: np.ndarray | None = None,
-    clearance: float = CLEARANCE,
-    verify: int = VERIFY,
+    simulate: Simulate | None = None,
     verify_simulate: Simulate | None = None,
-    verify_scan: bool = True,
-    screen: int = SCREEN,
-    reach: int = REACH,
+    **settings,
 ) -> Plan:
-    """Ranked pre-grasps for the object ``sensor`` saw, from the ``k`` nearest models of ``db``.
+    """Ranked pre-grasps for the object ``sensor`` saw, from the nearest models of ``db``: the
+    module's six steps, each its own function.
 
     ``sensor``: the scan normalised to the store's view geometry
     (``sensor.normalize_sensor_views(..., params=db.config.views)``). ``hand``: the hand whose
-    stored grasps are transferred and cross-tested (`cgdb_mj.hands`; the Barrett when None). ``exclude``: model names left out of matching
-    (leave-one-out experiments). ``simulate``: the cross-test hook (`ranking.static_simulate`
-    of ``hand`` by default). ``omega``, ``prior`` and ``cap`` (a sensed Cap already known, e.g. a
-    stored database Cap in the paper's experiment) go to `neighbours.nearest_models`.
-    ``clearance`` (m): a transferred pre-grasp whose hand penetrates the scan is moved back along
-    its approach by up to this much until clear (`clear_of_scan`; 0 keeps the pre-grasps as
-    transferred). ``verify``: how many of the best-ranked candidates may be checked dynamically
-    on the other neighbours, the first that holds on all of them ranked first
-    (`ranking.verify_order` with ``verify_simulate``, `ranking.dynamic_simulate` of ``hand`` by
-    default, on the models at their dynamic masses; 0: the paper's rank). ``verify_scan``: each
-    checked candidate is first simulated on the scan's convex hull (`scan_hull`, sensor frame, at
-    the median of the neighbours' dynamic masses, the object's own being unknown), one more vote
-    and a gate: one that does not hold it is not simulated on the neighbours and does not count
-    towards ``verify``; up to ``screen`` candidates are tried on it, and those that drop it rank
-    last (unless all do: then the hull is suspect and the order stands). Both simulations use the store's μ.
-    ``reach``: a neighbour that fits the scan at none of its bracketing scales (or has no grasps)
-    is replaced by the next-nearest model, up to ``reach`` more models tried, so that ``k`` models
-    fit when that many near ones do (0: the ``k`` nearest only, as the paper); ``plan.neighbours``
-    lists every model tried.
+    stored grasps are transferred and cross-tested (`cgdb_mj.hands`; the Barrett when None).
+    ``options``: a `PlanOptions` (the shipped planner when None); ``settings`` override its
+    fields (``plan_from_scan(sensor, db, k=3, verify=0)``). ``exclude``: model names left out of
+    matching (leave-one-out experiments); ``cap``: a sensed Cap already known (e.g. a stored
+    database Cap in the paper's experiment). ``simulate``: the cross-test hook
+    (`ranking.static_simulate` of ``hand`` by default); ``verify_simulate``: the dynamic check's
+    (`ranking.dynamic_simulate` of ``hand``). Both use the store's μ.
     """
-    seconds: dict[str, float] = {}
+    options = PlanOptions(**settings) if options is None else replace(options, **settings)
+    hand = _planning_hand(db, hand)
     t = time.perf_counter()
+    nb = find_neighbours(sensor, db, options, exclude, cap)
+    t_neighbours = time.perf_counter() - t
+    fitted = fit_neighbours(sensor, db, hand, nb, options)
+    hull = functools.cache(lambda: scan_hull(sensor.points))  # built once, if a step needs it (0.1 s)
+    t = time.perf_counter()
+    candidates = fitted.candidates
+    if options.clearance > 0 and candidates:
+        candidates = clear_of_scan(hand, hull(), candidates, options.clearance)
+    t_clearance = time.perf_counter() - t
+    t = time.perf_counter()
+    table, order, votes, mean_eps = rank_by_cross_test(hand, candidates, fitted.models, simulate, db.config.planner.mu)
+    t_cross = time.perf_counter() - t
+    t = time.perf_counter()
+    order, verified, verify_table, dyn_votes = dynamic_check(hand, db, candidates, order, fitted.models, hull, options,
+                                                             verify_simulate)
+    seconds = {"neighbours": t_neighbours, **fitted.seconds, "clearance": t_clearance, "cross_test": t_cross,
+               "verify": time.perf_counter() - t}
+    seconds["total"] = sum(seconds.values())
+    ranked = tuple(
+        PlannedGrasp(candidates[i].T_sensor_palm, candidates[i].pregrasp_dofs, candidates[i].neighbour, candidates[i].scale,
+                     candidates[i].grasp, candidates[i].own_epsilon, float(votes[i]), float(mean_eps[i]),
+                     candidates[i].backoff, float(dyn_votes[i]) if i in dyn_votes else None)
+        for i in order
+    )
+    return Plan(ranked, tuple(candidates), order, table, nb.nearest(fitted.tried), fitted.relative_size, fitted.scales,
+                fitted.alignments, tuple(fitted.models), tuple(fitted.skipped), seconds, verified, verify_table, options)
+
+
+def _planning_hand(db: Database, hand):
+    """``hand`` (the Barrett when None), once the store is known to have what planning needs."""
     for step in ("views", "codebook"):
         if not db.has(step):
             raise CgdbInputError(f"{db.path} has no {step}: planning needs views, a codebook and grasps "
                                  f"(`python -m cgdb_mj.build --steps {step}`)")
-    excluded = {exclude} if isinstance(exclude, str) else set(exclude)
     if hand is None:
         from cgdb_mj.hands import load as load_hand
 
         hand = load_hand()
     db.require_hand(hand.name)
-    _check_count("k", k, "a positive number of neighbours", least=1)
-    if not (isinstance(clearance, (int, float)) and np.isfinite(clearance) and clearance >= 0):
-        raise CgdbInputError(f"clearance={clearance!r}: give a back-off in metres, >= 0")
-    _check_count("verify", verify, "how many candidates to check dynamically, >= 0")
-    _check_count("screen", screen, "how many candidates the scan's hull may test, >= 0")
-    _check_count("reach", reach, "how many more models may stand in for neighbours that do not fit, >= 0")
-    available = len(db) - len(excluded & set(db.names))
-    if k > available:
-        raise CgdbInputError(f"k={k} neighbours asked of a store of {len(db)} models with {len(excluded)} left out")
-    nb = nearest_models(db, sensor, min(k + reach, available), omega=omega, prior=prior, exclude=tuple(sorted(excluded)),
-                        cap=cap)
-    seconds["neighbours"] = time.perf_counter() - t
+    return hand
 
+
+def find_neighbours(sensor: SensorViews, db: Database, options: PlanOptions, exclude: str | tuple[str, ...] = (),
+                    cap: np.ndarray | None = None) -> Neighbours:
+    """Step 1: the scan's ``k + reach`` nearest models (`neighbours.nearest_models`), ``exclude``
+    left out, the stand-ins after the ``k``."""
+    excluded = {exclude} if isinstance(exclude, str) else set(exclude)
+    available = len(db) - len(excluded & set(db.names))
+    if options.k > available:
+        raise CgdbInputError(f"k={options.k} neighbours asked of a store of {len(db)} models with {len(excluded)} left out")
+    return nearest_models(db, sensor, min(options.k + options.reach, available), omega=options.omega,
+                          prior=options.prior, exclude=tuple(sorted(excluded)), cap=cap)
+
+
+def fit_neighbours(sensor: SensorViews, db: Database, hand, nb: Neighbours, options: PlanOptions) -> Fitted:
+    """Steps 2-4: each matched model in turn, until ``k`` fit: its size relative to the scan and
+    the bracketing stored scales, each scale aligned to the scan, and the stored pre-grasps of
+    each that fits transferred (`transfer`). A model that fits at neither scale, cannot be
+    aligned or has no grasps is skipped with its reason, and the next-nearest stands in."""
     cache = _cache(db)
-    seconds["scale"] = seconds["align"] = 0.0
-    relative, scales = {}, {}
-    alignments, models, skipped, candidates = {}, [], [], []
+    seconds = {"scale": 0.0, "align": 0.0}
+    relative, scales, alignments = {}, {}, {}
+    models, skipped, candidates = [], [], []
     fitted, tried = set(), 0
     for name, view in zip(nb.names, nb.views):
-        if len(fitted) == k:
+        if len(fitted) == options.k:
             break
         tried += 1
         t = time.perf_counter()
         try:
-            surface = cache.surface(name, align_params)
+            surface = cache.surface(name, options.align_params)
             relative[name] = estimate_scale(sensor, surface, int(view))
         except CgdbInputError as exc:
             # A degenerate store model (too few surface points to see) is skipped like one that
@@ -359,8 +437,7 @@ def plan_from_scan(
 
         t = time.perf_counter()
         for s in scales[name]:
-            a = align(sensor, surface.scaled(s), int(view), params=align_params)
-            alignments[(name, s)] = a
+            a = alignments[(name, s)] = align(sensor, surface.scaled(s), int(view), params=options.align_params)
             if not a.ok:
                 skipped.append((name, s, a.reason))
                 continue
@@ -370,58 +447,62 @@ def plan_from_scan(
                 continue
             models.append(TestModel(name, s, a.T_sensor_model, cache.object_model(name, s)))
             fitted.add(name)
-            for i, (T, dofs, eps) in enumerate(zip(g["T_object_palm"], g["pregrasp_dofs"], g["epsilon"])):
-                candidates.append(Candidate(a.T_sensor_model @ T, np.asarray(dofs, float), name, s, i, float(eps)))
+            candidates += transfer(a.T_sensor_model, g, name, s)
         seconds["align"] += time.perf_counter() - t
-    nb = nb.nearest(tried)
+    return Fitted(relative, scales, alignments, models, skipped, candidates, tried, seconds)
 
-    t = time.perf_counter()
-    # Built once, when the clearing or the dynamic check first needs it (0.1 s for 30,000 points).
-    hull = functools.cache(lambda: scan_hull(sensor.points))
-    if clearance > 0 and candidates:
-        candidates = clear_of_scan(hand, hull(), candidates, clearance)
-    seconds["clearance"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    mu = db.config.planner.mu
+def transfer(T_sensor_model: np.ndarray, grasps: dict, name: str, scale: float) -> list[Candidate]:
+    """Step 4: a model's stored pre-grasps (``Database.grasps``: object frame) in the sensor
+    frame of its alignment, ``T_sensor_palm = T_sensor_model @ T_object_palm``, the DOFs as
+    stored; each remembers its source (``name``, ``scale``, row) and stored ε."""
+    return [Candidate(T_sensor_model @ T, np.asarray(dofs, float), name, scale, i, float(eps))
+            for i, (T, dofs, eps) in enumerate(zip(grasps["T_object_palm"], grasps["pregrasp_dofs"], grasps["epsilon"]))]
+
+
+def rank_by_cross_test(hand, candidates: list[Candidate], models: list[TestModel], simulate: Simulate | None,
+                       mu: float) -> tuple[CrossTest, np.ndarray, np.ndarray, np.ndarray]:
+    """Step 5: every candidate closed on the other neighbours' aligned models (``simulate``;
+    static closure of ``hand`` with friction ``mu`` when None), and ranked: (the table, the order
+    best first, votes, mean ε) (`ranking.cross_test_order`, `ranking.cross_test_scores`)."""
     if simulate is None:
         from cgdb_mj.ranking import static_simulate
 
         simulate = static_simulate(hand, mu=mu)
     table = cross_test(candidates, models, simulate)
-    order = cross_test_order(candidates, table)
-    votes, mean_eps = cross_test_scores(candidates, table)
-    seconds["cross_test"] = time.perf_counter() - t
+    return (table, cross_test_order(candidates, table), *cross_test_scores(candidates, table))
 
-    t = time.perf_counter()
-    verified, verify_table, dyn_votes = np.zeros(0, int), None, {}
-    gated = verify_scan and bool(candidates)
+
+def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.ndarray, models: list[TestModel],
+                  hull, options: PlanOptions, verify_simulate: Simulate | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, CrossTest | None, dict[int, float]]:
+    """Step 6: up to ``options.verify`` of the best-ranked candidates simulated dynamically on the
+    other neighbours' models at their dynamic masses (`ranking.verify_order`), the first that
+    holds on all of them moved to the front; with ``verify_scan``, each first on the scan's hull
+    (``hull()``, at the median of the neighbours' masses, the object's own being unknown), a gate
+    that up to ``screen`` candidates may try, those that drop it ranked last (unless all do:
+    then the hull is suspect and the order stands). (order, the candidates checked in the order
+    checked, their table, their dynamic votes by candidate); the order unchanged when
+    ``verify`` is 0 or there is nothing to check on."""
+    gated = options.verify_scan and bool(candidates)
     # One neighbour left (the others did not fit) has no other to test on, but the scan still is.
-    if verify > 0 and (len(models) > 1 or gated):
-        if verify_simulate is None:
-            from cgdb_mj.ranking import dynamic_simulate
+    if options.verify == 0 or not (len(models) > 1 or gated):
+        return order, np.zeros(0, int), None, {}
+    if verify_simulate is None:
+        from cgdb_mj.ranking import dynamic_simulate
 
-            verify_simulate = dynamic_simulate(hand, mu=mu)
-        heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
-        gate = None
-        if gated:
-            from cgdb_mj.masses import with_mass
+        verify_simulate = dynamic_simulate(hand, mu=db.config.planner.mu)
+    cache = _cache(db)
+    heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
+    gate = None
+    if gated:
+        from cgdb_mj.masses import with_mass
 
-            # The object's mass is unknown: its neighbours' (at their scales) stand for it.
-            mass = float(np.median([m.payload.mass for m in heavy]))
-            gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull(), mass))
-        order, verified, verify_table = verify_order(candidates, order, heavy, verify_simulate, verify, gate, screen)
-        dyn_votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], verify_table)[0]))
-    seconds["verify"] = time.perf_counter() - t
-    ranked = tuple(
-        PlannedGrasp(candidates[i].T_sensor_palm, candidates[i].pregrasp_dofs, candidates[i].neighbour, candidates[i].scale,
-                     candidates[i].grasp, candidates[i].own_epsilon, float(votes[i]), float(mean_eps[i]),
-                     candidates[i].backoff, float(dyn_votes[i]) if i in dyn_votes else None)
-        for i in order
-    )
-    seconds["total"] = sum(seconds.values())
-    return Plan(ranked, tuple(candidates), order, table, nb, relative, scales, alignments, tuple(models),
-                tuple(skipped), seconds, verified, verify_table)
+        mass = float(np.median([m.payload.mass for m in heavy]))
+        gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull(), mass))
+    order, verified, table = verify_order(candidates, order, heavy, verify_simulate, options.verify, gate, options.screen)
+    votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], table)[0]))
+    return order, verified, table, votes
 
 
 def _check_count(name: str, value, what: str, least: int = 0) -> None:
@@ -484,6 +565,8 @@ def main(argv: list[str] | None = None) -> int:
         hand = load_hand(args.hand)
         if args.top < 1:
             raise CgdbInputError(f"--top {args.top}: give how many grasps plan.png draws, at least 1")
+        options = PlanOptions(k=args.k, clearance=args.clearance, verify=args.verify, verify_scan=not args.no_verify_scan,
+                              screen=args.screen, reach=args.reach)
         from cgdb_mj.cli import own_out_dir
 
         own_out_dir(args.out, "plan", make=False)  # before any work
@@ -493,8 +576,7 @@ def main(argv: list[str] | None = None) -> int:
         depths = [load_depth(p) for p in args.depth]
         sensor = normalize_sensor_views(depths, _intrinsics(args.intrinsics), np.load(args.poses, allow_pickle=False),
                                         params=db.config.views)
-        plan = plan_from_scan(sensor, db, hand, k=args.k, exclude=tuple(args.exclude), clearance=args.clearance,
-                              verify=args.verify, verify_scan=not args.no_verify_scan, screen=args.screen, reach=args.reach)
+        plan = plan_from_scan(sensor, db, hand, options, exclude=tuple(args.exclude))
         own_out_dir(args.out, "plan")
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -11,7 +11,8 @@ import pytest
 from cgdb_mj import CgdbInputError
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
-from cgdb_mj.plan import SCAN, main, no_candidate_reason, plan_from_scan, scan_hull
+from cgdb_mj.plan import (SCAN, PlanOptions, dynamic_check, find_neighbours, main, no_candidate_reason, plan_from_scan,
+                          scan_hull, transfer)
 from cgdb_mj.ranking import cross_test_order, in_model_frame
 from cgdb_mj.sensor import nearby_directions, normalize_sensor_views, simulated_scan
 from tests.conftest import store_without_step
@@ -102,6 +103,37 @@ def test_transfer_is_exact_up_to_the_back_off_along_the_approach(db, plan):
         np.testing.assert_allclose(in_model_frame(c, model), expected, atol=1e-9)
         np.testing.assert_allclose(c.pregrasp_dofs, stored["pregrasp_dofs"][c.grasp])
         assert c.own_epsilon == pytest.approx(float(stored["epsilon"][c.grasp]))
+
+
+def test_transfer_moves_each_stored_pregrasp_by_the_alignment_and_keeps_its_source(db):
+    from scipy.spatial.transform import Rotation
+
+    g = db.grasps("025_mug", 1.25)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix(), [0.4, -0.2, 0.9]
+    cands = transfer(T, g, "025_mug", 1.25)
+    assert len(cands) == len(g["epsilon"]) > 0
+    for i, c in enumerate(cands):
+        np.testing.assert_allclose(c.T_sensor_palm, T @ g["T_object_palm"][i], atol=1e-12)
+        assert (c.neighbour, c.scale, c.grasp, c.own_epsilon, c.backoff) == ("025_mug", 1.25, i, float(g["epsilon"][i]), 0.0)
+        np.testing.assert_array_equal(c.pregrasp_dofs, g["pregrasp_dofs"][i])
+
+
+def test_the_options_are_checked_once_and_kept_in_the_plan(db, scan, plan):
+    assert plan.options == PlanOptions() and plan.to_dict()["options"]["verify"] == 5
+    for bad, match in (({"k": 0}, "k=0"), ({"verify": -1}, "verify=-1"), ({"clearance": float("nan")}, "clearance"),
+                       ({"verify_scan": "yes"}, "verify_scan"), ({"align_params": {}}, "align_params")):
+        with pytest.raises(CgdbInputError, match=match):
+            PlanOptions(**bad)
+    # The stand-ins come after the k nearest, the excluded model never among them.
+    nb = find_neighbours(scan, db, PlanOptions(k=3, reach=2), exclude="006_mustard_bottle")
+    assert len(nb.names) == 5 and "006_mustard_bottle" not in nb.names
+    assert find_neighbours(scan, db, PlanOptions(k=3, reach=0), exclude="006_mustard_bottle").names == nb.names[:3]
+    # No check asked: the cross-test's order stands and nothing is simulated.
+    order = np.arange(4)[::-1]
+    got, verified, table, votes = dynamic_check(None, db, plan.transferred[:4], order, list(plan.models), None,
+                                                PlanOptions(verify=0))
+    assert got is order and len(verified) == 0 and table is None and votes == {}
 
 
 def test_a_pregrasp_inside_or_touching_the_scan_is_backed_out_just_clear_of_it(db, hand):
