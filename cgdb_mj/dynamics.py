@@ -262,7 +262,7 @@ def dynamic_grasp(
             raise CgdbInputError("dynamic_grasp: closed is the static closing of another pre-grasp or μ")
         q0 = closed.joint_angles
         broken = hand.broken_clutches(q0)
-    result = _simulate(sc, obj, T, d0, q0, broken, protocol, mu, config)
+    result = _simulate(sc, obj, T, q0, broken, protocol, mu, config)
     if disturb and result.held:
         result = disturbance_test(hand, obj, result, config=config)
     return result
@@ -350,33 +350,61 @@ def _restore(sc: _DynamicScene, result: DynamicResult) -> None:
     sc.controller.restore(result.lock_angles, result.actuator_disable)
 
 
-def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, mu, config) -> DynamicResult:
+def _simulate(sc: _DynamicScene, obj: ObjectModel, T, q0, broken, protocol, mu, config) -> DynamicResult:
+    """One closing, start to verdict: the scene at the pre-grasp (`_start`), the motors run until the
+    object settles or a limit is hit (`_close_and_settle`), the final contacts and their ε
+    (`_final_contacts`), the verdict (`verdict`)."""
+    m, d, ctl = sc.model, sc.data, sc.controller
+    x0, quat0, self_pen = _start(sc, T, q0, broken, config)
+    steps, max_pen, settled, reason = _close_and_settle(sc, x0, config)
+    state = np.empty(sc.nstate)
+    mujoco.mj_getState(m, d, state, _STATE)
+    points, normals, link = _final_contacts(sc)
+    eps = float(epsilon(points, normals, obj.center_of_mass, obj.max_radius, mu)) if len(points) else NO_CLOSURE
+    reason = reason or verdict(settled, len(points), max_pen, eps, config.max_penetration)
+    q = d.qpos[sc.qpos_adr].copy()
+    lock_angles, disabled = ctl.hand_state()
+    return DynamicResult(
+        protocol=protocol, valid=True, held=not reason, reason=reason, mu=float(mu),
+        dofs=ctl.final_dofs(q), joint_angles=q, breakaway=ctl.breakaway.copy(),
+        contact_points=points, contact_normals=normals, contact_links=link, epsilon=eps,
+        displacement=math.dist(d.xipos[sc.object_body], x0),
+        rotation=_angle_between(quat0, d.xquat[sc.object_body]), max_penetration=max_pen,
+        settle_time=steps * m.opt.timestep, steps=steps, T_object_palm=T, start_self_penetration=self_pen,
+        settled_state=state, lock_angles=lock_angles, actuator_disable=disabled,
+    )
+
+
+def _start(sc: _DynamicScene, T, q0, broken, cfg) -> tuple[tuple, np.ndarray, float]:
+    """The scene reset to the pre-grasp: palm at ``T``, the hand at joint angles ``q0``, the
+    object at rest at its origin, the motors started. (the object's centre of mass, its
+    orientation, the deepest hand-hand contact at the start, m)."""
     m, d = sc.model, sc.data
-    cfg = config
-    ctl = sc.controller
     mujoco.mj_resetData(m, d)
     sc.set_palm_pose(T)
     sc.set_joint_angles(q0)
     d.qpos[sc.obj_qpos: sc.obj_qpos + 7] = [0, 0, 0, 1, 0, 0, 0]
-    ctl.start(q0, broken, cfg)
+    sc.controller.start(q0, broken, cfg)
     mujoco.mj_forward(m, d)
-    x0 = tuple(d.xipos[sc.object_body])
-    n = d.ncon
     self_pen = 0.0
+    n = d.ncon
     if n:
         g = d.contact.geom[:n]
         hand_pairs = ~sc.is_object_geom[g[:, 0]] & ~sc.is_object_geom[g[:, 1]]
         if hand_pairs.any():
             self_pen = max(0.0, -float(d.contact.dist[:n][hand_pairs].min()))
-    quat0 = d.xquat[sc.object_body].copy()
+    return tuple(d.xipos[sc.object_body]), d.xquat[sc.object_body].copy(), self_pen
 
+
+def _close_and_settle(sc: _DynamicScene, x0: tuple, cfg) -> tuple[int, float, bool, str]:
+    """The motors run, checked every ``cfg.check_every`` steps, until hand and object have been
+    still for ``cfg.settle_time`` or ``cfg.time_limit`` is reached; the object leaving the hand
+    (past ``cfg.eject_distance`` from ``x0``) ends it early. (steps run, the deepest hand-object
+    contact seen, m, settled, "ejected" or "")."""
+    m, d, ctl = sc.model, sc.data, sc.controller
     dt = m.opt.timestep * cfg.check_every
     max_steps = math.ceil(cfg.time_limit / m.opt.timestep)
-    settled_for = 0.0
-    max_pen = 0.0
-    steps = 0
-    reason = ""
-    settled = False
+    settled_for, max_pen, steps = 0.0, 0.0, 0
     is_obj = sc.is_object_geom
     body, dof = sc.object_body, sc.obj_dof
     hand_dof = sc.hand_dof_adr
@@ -395,8 +423,7 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
                 pressing = g[mixed & (dist < 0)]
         dx = math.dist(d.xipos[body], x0)
         if not math.isfinite(dx) or dx > cfg.eject_distance:
-            reason = "ejected"
-            break
+            return steps, max_pen, False, "ejected"
         if ctl.update(steps * m.opt.timestep, dt, pressing):
             settled_for = 0.0
             continue
@@ -407,29 +434,18 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, d0, q0, broken, protocol, 
                 and math.hypot(*ov[:3]) < cfg.settle_speed and math.hypot(*ov[3:]) < cfg.settle_angular_speed)
         settled_for = settled_for + dt if calm else 0.0
         if settled_for >= cfg.settle_time:
-            settled = True
-            break
+            return steps, max_pen, True, ""
+    return steps, max_pen, False, ""
 
-    # Final contacts (within the touch band) in the object's own (moved) frame.
-    state = np.empty(sc.nstate)
-    mujoco.mj_getState(m, d, state, _STATE)
+
+def _final_contacts(sc: _DynamicScene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hand-object contacts within the touch band, in the object's own (moved) frame:
+    points (n, 3), normals (n, 3), the hand link of each (n,)."""
+    d = sc.data
     link, dist, points, normals = sc.touching_contacts()
     touching = dist < TOUCH_DISTANCE
     R, p = d.xmat[sc.object_body].reshape(3, 3), d.xpos[sc.object_body]
-    points, normals, link = (points[touching] - p) @ R, normals[touching] @ R, link[touching]
-    eps = float(epsilon(points, normals, obj.center_of_mass, obj.max_radius, mu)) if len(points) else NO_CLOSURE
-    reason = reason or verdict(settled, len(points), max_pen, eps, cfg.max_penetration)
-    q = d.qpos[sc.qpos_adr].copy()
-    lock_angles, disabled = ctl.hand_state()
-    return DynamicResult(
-        protocol=protocol, valid=True, held=not reason, reason=reason, mu=float(mu),
-        dofs=ctl.final_dofs(q), joint_angles=q, breakaway=ctl.breakaway.copy(),
-        contact_points=points, contact_normals=normals, contact_links=link, epsilon=eps,
-        displacement=math.dist(d.xipos[sc.object_body], x0),
-        rotation=_angle_between(quat0, d.xquat[sc.object_body]), max_penetration=max_pen,
-        settle_time=steps * m.opt.timestep, steps=steps, T_object_palm=T, start_self_penetration=self_pen,
-        settled_state=state, lock_angles=lock_angles, actuator_disable=disabled,
-    )
+    return (points[touching] - p) @ R, normals[touching] @ R, link[touching]
 
 
 def verdict(settled: bool, n_contacts: int, max_penetration: float, epsilon: float, bound: float) -> str:
