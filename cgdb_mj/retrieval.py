@@ -24,12 +24,12 @@ table's 0.516, as its NN is 0.025 under) but 0.399 averaged over classes
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cgdb_mj.descriptors import PAPER_OMEGAS
+from cgdb_mj.descriptors import PAPER_OMEGAS, pack_bags
 
 if TYPE_CHECKING:
     from cgdb_mj.codebook import Codebook
@@ -262,80 +262,143 @@ def codebook_choice(n_models: int, n_words: int | None, method: str | None) -> t
     return (words if n_words is None else n_words), (method or default_method)
 
 
-def run(psb_root: str, split: str, out: str, *, n_words: int | None = None, method: str | None = None,
-        descriptor: str = "rootsift", codebook_path: str | None = None, workers: int = 2,
-        scheduler: str | None = None, limit: int | None = None, seed: int = 0,
-        codebook_features: int | None = None, prior: float = DEFAULT_PRIOR,
-        omegas: tuple[float, ...] = PAPER_OMEGAS) -> dict:
-    """The paper's Fig. 2 on a PSB split: CapSet_Ω at the ``omegas`` (nominal solid angles in sr,
-    made distinguishable by ``descriptors.distinguishable_omegas``; the paper's five by default),
-    each with eq. (3)'s Jaccard distance and with the Jaccard ``prior``, and the baselines 3D
-    Zernike and D2, leave-one-out. Writes ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s
-    curves and the baselines'), every descriptor's distance matrix (``out/distances/NAME.npy``,
-    rows and columns in the report's ``model_names`` order) and the codebook,
-    ``out/codebook.npz``; returns the JSON's content. A killed run resumes: the models' features,
-    their baselines and the codebook come back from the on-disk cache (the codebook's "seconds"
-    are then the read's), and each Ω's statistics from ``out/retrieval.partial.jsonl``, written
-    as they come (removed once the report is written). The models' views, features and baselines
-    are computed by ``workers`` local processes, or by the Dask distributed cluster at
-    ``scheduler`` (``parallel.executor``)."""
+@dataclass(frozen=True)
+class RetrievalOptions:
+    """The benchmark's settings, validated once and kept in its report. ``n_words`` and
+    ``method`` (affinity_propagation or kmeans) of the codebook (None: the build's rule for the
+    split's size, `codebook_choice`), clustering ``codebook_features`` (None: all) SIFT
+    ``descriptor`` s (rootsift or sift), or the codebook at ``codebook_path``; ``limit``: the
+    split's first models only; ``seed`` of the codebook's subsample and the ranking's ties;
+    ``prior``: the Jaccard prior of the second CapSet distance (0: eq. (3) only); ``omegas``:
+    the nominal solid angles of the CapSets (sr; the paper's five)."""
+
+    n_words: int | None = None
+    method: str | None = None
+    descriptor: str = "rootsift"
+    codebook_path: str | None = None
+    limit: int | None = None
+    seed: int = 0
+    codebook_features: int | None = None
+    prior: float = DEFAULT_PRIOR
+    omegas: tuple[float, ...] = PAPER_OMEGAS
+
+    def __post_init__(self) -> None:
+        from cgdb_mj.descriptors import check_prior
+        from cgdb_mj.errors import CgdbInputError
+
+        for what, value in (("n_words (--words)", self.n_words), ("limit (--limit)", self.limit),
+                            ("codebook_features (--codebook-features)", self.codebook_features)):
+            if value is not None:
+                _check_count(what, value)
+        if self.method not in (None, "affinity_propagation", "kmeans") or self.descriptor not in ("rootsift", "sift"):
+            raise CgdbInputError(f"method={self.method!r} / descriptor={self.descriptor!r}: use affinity_propagation "
+                                 "or kmeans, rootsift or sift")
+        object.__setattr__(self, "prior", check_prior(self.prior))
+        object.__setattr__(self, "omegas", tuple(self.omegas))
+
+    @property
+    def priors(self) -> tuple[float, ...]:
+        """The CapSet distances' priors: eq. (3)'s 0, and ``prior`` when it is not 0."""
+        return (0.0, self.prior) if self.prior else (0.0,)
+
+
+def run(psb_root: str, split: str, out: str, options: RetrievalOptions | None = None, *, workers: int = 2,
+        scheduler: str | None = None, **settings) -> dict:
+    """The paper's Fig. 2 on a PSB split: CapSet_Ω at the ``options.omegas`` (made
+    distinguishable by ``descriptors.distinguishable_omegas``), each with eq. (3)'s Jaccard
+    distance and with the Jaccard prior, and the baselines 3D Zernike and D2, leave-one-out.
+    ``options``: a `RetrievalOptions` (the defaults when None), ``settings`` override its fields.
+    Writes ``out/retrieval.json``, ``out/retrieval.png`` (eq. (3)'s curves and the baselines'),
+    every descriptor's distance matrix (``out/distances/NAME.npy``, rows and columns in the
+    report's ``model_names`` order) and the codebook, ``out/codebook.npz``; returns the JSON's
+    content. A killed run resumes: the models' features, their baselines and the codebook come
+    back from the on-disk cache (the codebook's "seconds" are then the read's), and each Ω's
+    statistics from ``out/retrieval.partial.jsonl``, written as they come (removed once the
+    report is written). The models' views, features and baselines are computed by ``workers``
+    local processes, or by the Dask distributed cluster at ``scheduler`` (``parallel.executor``)."""
     import json
     import time
     from pathlib import Path
 
-    from tqdm import tqdm
-
-    from cgdb_mj.cache import content_key
-    from cgdb_mj.codebook import build_codebook
-    from cgdb_mj.collections import Collection, psb
-    from cgdb_mj.descriptors import caps, distinguishable_omegas, pack_bags
-    from cgdb_mj.errors import CgdbInputError
+    from cgdb_mj.cli import own_out_dir
     from cgdb_mj.features import SiftParams
-    from cgdb_mj.parallel import executor
-    from cgdb_mj.views import ViewParams, viewpoints
-    from cgdb_mj.zernike import zernike_distances
-
-    from cgdb_mj.descriptors import check_prior
+    from cgdb_mj.views import ViewParams
 
     t0 = time.perf_counter()
-    directions = viewpoints()
+    options = RetrievalOptions(**settings) if options is None else replace(options, **settings)
     # Checked before the views are made: a bad setting should not cost the whole run.
-    omega_values = distinguishable_omegas(directions, tuple(omegas))
-    prior = check_prior(prior)
-    if n_words is not None:
-        _check_count("n_words (--words)", n_words)
-    if codebook_features is not None:
-        _check_count("codebook_features (--codebook-features)", codebook_features)
-    if method not in (None, "affinity_propagation", "kmeans") or descriptor not in ("rootsift", "sift"):
-        raise CgdbInputError(f"method={method!r} / descriptor={descriptor!r}: use affinity_propagation or kmeans, "
-                             "rootsift or sift")
+    omegas = capset_omegas(options)
     if not scheduler:
         _check_count("workers (--workers)", workers)
-    priors = (0.0, prior) if prior else (0.0,)
-    names_by_omega = [_capset_names(omega, priors) for omega in omega_values]
-    named: dict[str, float] = {}
-    for omega, names in zip(omega_values, names_by_omega):
+    out_dir = own_out_dir(Path(out), "retrieval")  # made only once every setting is known to be sound
+    views, sift = ViewParams(), SiftParams()
+    coll, results, failed = describe_split(psb_root, split, options.limit, views, sift, workers, scheduler)
+    labels = [coll[r["name"]].labels[0] for r in results]
+    t_views = time.perf_counter() - t0
+    t = time.perf_counter()
+    codebook = split_codebook(results, options, len(coll.models))
+    t_codebook = time.perf_counter() - t
+    bags = np.stack([pack_bags(codebook.bags(r["descriptors"].astype(np.float32), r["offsets"])) for r in results])
+    descriptors = capset_statistics(bags, labels, omegas, codebook.n_words, options, out_dir)
+    descriptors += baseline_statistics(results, labels, options.seed, out_dir)
+    report = {
+        "split": split, "psb": str(psb_root), "models": len(results), "missing_on_disk": len(coll.missing),
+        "failed": failed, "codebook": {"words": codebook.n_words, "method": codebook.method,
+                                       "descriptor": codebook.descriptor, "seconds": t_codebook,
+                                       "given": options.codebook_path},
+        "views": {"seconds": t_views, "features_per_view": float(np.mean([len(r["descriptors"]) / 60 for r in results]))},
+        "config": {"views": views.__dict__, "sift": sift.__dict__, "seed": options.seed},
+        "descriptors": descriptors,
+        "model_names": [r["name"] for r in results], "labels": labels,
+    }
+    codebook.save(out_dir / "codebook.npz")
+    (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
+    (out_dir / "retrieval.partial.jsonl").unlink(missing_ok=True)
+    _keep_only_distances(out_dir, {d["descriptor"] for d in descriptors})
+    from cgdb_mj.plots import plot_precision_recall
+
+    plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
+                          title=f"PSB {split}: {len(results)} models")
+    return report
+
+
+def capset_omegas(options: RetrievalOptions) -> list[tuple[float, list[str]]]:
+    """Each CapSet's solid angle (sr, made distinguishable on the store's viewpoints) with the
+    names its distances are reported under (one per prior); two solid angles that would be
+    reported under one name are a CgdbInputError."""
+    from cgdb_mj.descriptors import distinguishable_omegas
+    from cgdb_mj.errors import CgdbInputError
+    from cgdb_mj.views import viewpoints
+
+    out, named = [], {}
+    for omega in distinguishable_omegas(viewpoints(), options.omegas):
+        names = _capset_names(omega, options.priors)
         other = named.setdefault(names[0], omega)
         if other != omega:
             raise CgdbInputError(f"solid angles {other / np.pi:.6g}π and {omega / np.pi:.6g}π would both be "
                                  f"reported as {names[0]}: give solid angles further apart")
-    if limit is not None:
-        _check_count("limit (--limit)", limit)
-    from cgdb_mj.cli import own_out_dir
+        out.append((omega, names))
+    return out
 
-    out_dir = own_out_dir(Path(out), "retrieval")  # made only once every setting is known to be sound
+
+def describe_split(psb_root: str, split: str, limit: int | None, views: ViewParams, sift: SiftParams, workers: int,
+                   scheduler: str | None):
+    """The split's models (its first ``limit``) rendered and described (`model_descriptors`) by
+    ``workers`` processes or the cluster at ``scheduler``: (the collection, the descriptions of
+    those that worked, {name: why} of those that did not). Fewer than two described is a
+    CgdbInputError."""
+    from tqdm import tqdm
+
+    from cgdb_mj.collections import Collection, psb
+    from cgdb_mj.errors import CgdbInputError
+    from cgdb_mj.parallel import executor
+
     # Before the PSB is read, so that an unreachable or malformed --scheduler is the first error.
     submit, as_completed, close = executor(workers, scheduler)
     try:
         coll = psb(psb_root, split)
-    except BaseException:
-        close()
-        raise
-    if limit is not None:
-        coll = Collection(coll.name, coll.models[:limit], coll.missing)
-    n_words, method = codebook_choice(len(coll.models), n_words, method)
-    views, sift = ViewParams(), SiftParams()
-    try:
+        if limit is not None:
+            coll = Collection(coll.name, coll.models[:limit], coll.missing)
         futures = {submit(model_descriptors, spec, views, sift): i for i, spec in enumerate(coll)}
         results = [None] * len(coll)
         for fut in tqdm(as_completed(futures), total=len(futures), desc="views", unit="model"):
@@ -351,28 +414,48 @@ def run(psb_root: str, split: str, out: str, *, n_words: int | None = None, meth
     if len(results) < 2:
         raise CgdbInputError(f"{len(results)} of {len(coll)} models could be described, and retrieval needs two"
                              + "".join(f"; {k}: {v}" for k, v in list(failed.items())[:3]))
-    labels = [coll[r["name"]].labels[0] for r in results]
-    t_views = time.perf_counter() - t0
+    return coll, results, failed
 
-    t = time.perf_counter()
-    if codebook_path:
-        codebook = load_codebook(codebook_path)
-    else:
-        faces = np.concatenate([r["face_descriptors"] for r in results]).astype(np.float32)
-        if codebook_features and codebook_features < len(faces):
-            # A seeded subsample: affinity propagation's kNN graph and messages grow with n^2 and n*500.
-            faces = faces[np.sort(np.random.default_rng(seed).choice(len(faces), codebook_features, replace=False))]
-        codebook = build_codebook(faces, min(n_words, len(faces) // 4), method=method, seed=seed,
-                                  descriptor=descriptor)
-    t_codebook = time.perf_counter() - t
-    bags = np.stack([pack_bags(codebook.bags(r["descriptors"].astype(np.float32), r["offsets"])) for r in results])
 
-    descriptors = []
-    # Each Ω's statistics are written as they come, so that a killed run resumes after them.
+def split_codebook(results: list[dict], options: RetrievalOptions, n_models: int) -> Codebook:
+    """The codebook the split's views are encoded with: ``options.codebook_path``'s, or one
+    clustered from the models' face descriptors (``codebook_features`` of them, a seeded
+    subsample, when set) with ``codebook_choice``'s words and method for ``n_models``."""
+    from cgdb_mj.codebook import build_codebook
+
+    if options.codebook_path:
+        return load_codebook(options.codebook_path)
+    n_words, method = codebook_choice(n_models, options.n_words, options.method)
+    faces = np.concatenate([r["face_descriptors"] for r in results]).astype(np.float32)
+    if options.codebook_features and options.codebook_features < len(faces):
+        # A seeded subsample: affinity propagation's kNN graph and messages grow with n^2 and n*500.
+        faces = faces[np.sort(np.random.default_rng(options.seed).choice(len(faces), options.codebook_features,
+                                                                         replace=False))]
+    return build_codebook(faces, min(n_words, len(faces) // 4), method=method, seed=options.seed,
+                          descriptor=options.descriptor)
+
+
+def capset_statistics(bags: np.ndarray, labels: list[str], omegas: list[tuple[float, list[str]]], n_words: int,
+                      options: RetrievalOptions, out_dir) -> list[dict]:
+    """Each CapSet_Ω's distance matrices (one per prior, saved in ``out_dir``) and their PSB
+    statistics, one entry per name. Each Ω's entries are appended to
+    ``out_dir/retrieval.partial.jsonl`` as they come, keyed by the run's content, so that a killed
+    run takes them back instead of computing them again."""
+    import json
+    import time
+
+    from tqdm import tqdm
+
+    from cgdb_mj.cache import content_key
+    from cgdb_mj.descriptors import caps
+    from cgdb_mj.views import viewpoints
+
+    directions = viewpoints()
     partial = out_dir / "retrieval.partial.jsonl"
-    run_key = content_key(bags, np.array(labels), seed, priors, _STATISTICS_VERSION)
+    run_key = content_key(bags, np.array(labels), options.seed, options.priors, _STATISTICS_VERSION)
     done = _finished_descriptors(partial, run_key)
-    for omega, names in tqdm(list(zip(omega_values, names_by_omega)), desc="CapSet_Ω", unit="Ω"):
+    descriptors = []
+    for omega, names in tqdm(omegas, desc="CapSet_Ω", unit="Ω"):
         if all(name in done and done[name]["omega"] == float(omega) and _has_distances(out_dir, name, len(bags))
                for name in names):
             descriptors += [done[name] for name in names]
@@ -381,46 +464,36 @@ def run(psb_root: str, split: str, out: str, *, n_words: int | None = None, meth
         capsets = np.stack([caps(b, directions, omega) for b in bags])
         if omega >= 4 * np.pi - 1e-9:
             capsets = capsets[:, :1]  # one cap holds the whole sphere
-        matrices = capset_distance_matrices(capsets, codebook.n_words, priors)
-        seconds = (time.perf_counter() - t) / len(priors)
-        for name, p, distances in zip(names, priors, matrices):
+        matrices = capset_distance_matrices(capsets, n_words, options.priors)
+        seconds = (time.perf_counter() - t) / len(options.priors)
+        for name, p, distances in zip(names, options.priors, matrices):
             _save_distances(out_dir, name, distances)
-            stats = psb_statistics(distances, labels, seed)
             descriptors.append({"descriptor": name, "omega": float(omega), "prior": p, "seconds": seconds,
-                                **stats.to_dict()})
+                                **psb_statistics(distances, labels, options.seed).to_dict()})
             with open(partial, "a") as f:
                 f.write(json.dumps({"key": run_key, "entry": descriptors[-1]}, default=float) + "\n")
+    return descriptors
+
+
+def baseline_statistics(results: list[dict], labels: list[str], seed: int, out_dir) -> list[dict]:
+    """The baselines' entries: 3D Zernike (order 20) and D2 (L1) distance matrices of the models'
+    descriptions (saved in ``out_dir``) and their PSB statistics."""
+    import time
+
     from scipy.spatial.distance import cdist
 
+    from cgdb_mj.zernike import zernike_distances
+
+    out = []
     for name, distance_fn, key in (("Zernike3D_order20", zernike_distances, "zernike"),
                                    ("D2", lambda h: cdist(h, h, "cityblock"), "d2")):
         t = time.perf_counter()
         distances = distance_fn(np.stack([r[key] for r in results]))
         seconds = time.perf_counter() - t
         _save_distances(out_dir, name, distances)
-        descriptors.append({"descriptor": name, "omega": None, "prior": None, "seconds": seconds,
-                            **psb_statistics(distances, labels, seed).to_dict()})
-
-    features_per_view = float(np.mean([len(r["descriptors"]) / 60 for r in results]))
-    report = {
-        "split": split, "psb": str(psb_root), "models": len(results), "missing_on_disk": len(coll.missing),
-        "failed": failed, "codebook": {"words": codebook.n_words, "method": codebook.method,
-                                       "descriptor": codebook.descriptor, "seconds": t_codebook,
-                                       "given": codebook_path},
-        "views": {"seconds": t_views, "features_per_view": features_per_view},
-        "config": {"views": views.__dict__, "sift": sift.__dict__, "seed": seed},
-        "descriptors": descriptors,
-        "model_names": [r["name"] for r in results], "labels": labels,
-    }
-    codebook.save(out_dir / "codebook.npz")
-    (out_dir / "retrieval.json").write_text(json.dumps(report, indent=1, default=float))
-    partial.unlink(missing_ok=True)
-    _keep_only_distances(out_dir, {d["descriptor"] for d in descriptors})
-    from cgdb_mj.plots import plot_precision_recall
-
-    plot_precision_recall([d for d in descriptors if not d["prior"]], out_dir / "retrieval.png",
-                          title=f"PSB {split}: {len(results)} models")
-    return report
+        out.append({"descriptor": name, "omega": None, "prior": None, "seconds": seconds,
+                    **psb_statistics(distances, labels, seed).to_dict()})
+    return out
 
 
 OUT_MARKER = ".cgdb_mj-retrieval"  # what cli.own_out_dir marks this command's --out with
@@ -543,10 +616,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     args = ap.parse_args(argv)
     try:
-        report = run(args.psb, args.split, args.out, n_words=args.words, method=args.method,
-                     descriptor=args.descriptor, codebook_path=args.codebook, workers=args.workers,
-                     scheduler=args.scheduler, limit=args.limit, codebook_features=args.codebook_features, prior=args.prior,
-                     omegas=PAPER_OMEGAS if args.omegas is None else tuple(k * np.pi for k in args.omegas))
+        options = RetrievalOptions(n_words=args.words, method=args.method, descriptor=args.descriptor,
+                                   codebook_path=args.codebook, limit=args.limit, codebook_features=args.codebook_features,
+                                   prior=args.prior,
+                                   omegas=PAPER_OMEGAS if args.omegas is None else tuple(k * np.pi for k in args.omegas))
+        report = run(args.psb, args.split, args.out, options, workers=args.workers, scheduler=args.scheduler)
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -264,6 +264,23 @@ def test_the_benchmark_refuses_solid_angles_it_would_report_under_one_name_and_a
     assert not (tmp_path / "out").exists()
 
 
+def test_the_options_are_checked_once_and_say_which_capsets_are_reported():
+    from cgdb_mj.errors import CgdbInputError
+    from cgdb_mj.retrieval import RetrievalOptions, capset_omegas
+
+    assert RetrievalOptions().priors == (0.0, 40.0) and RetrievalOptions(prior=0).priors == (0.0,)
+    for bad, match in (({"method": "spectral"}, "method='spectral'"), ({"descriptor": "orb"}, "descriptor='orb'"),
+                       ({"n_words": 0}, "n_words"), ({"codebook_features": -5}, "codebook_features"),
+                       ({"prior": -1.0}, "prior")):
+        with pytest.raises(CgdbInputError, match=match):
+            RetrievalOptions(**bad)
+    # The paper's five solid angles, each reported under eq. (3)'s name and the prior's.
+    named = capset_omegas(RetrievalOptions())
+    assert [round(o / np.pi, 3) for o, _ in named] == [0.0, 0.333, 1.0, 2.0, 4.0]
+    assert [names for _, names in named][2] == ["CapSet_1pi", "CapSet_1pi_prior40"]
+    assert [names for _, names in capset_omegas(RetrievalOptions(prior=0))][2] == ["CapSet_1pi"]
+
+
 def test_a_split_whose_models_all_fail_is_refused_with_their_errors(tmp_path):
     from cgdb_mj import retrieval
     from cgdb_mj.errors import CgdbInputError
