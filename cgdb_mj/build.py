@@ -479,15 +479,52 @@ def build(
     ``model_timeout``: seconds one model may take in one step on a local pool (None: no limit);
     past it, its worker is killed and the model rejected with that reason. Each step records in
     the store's attrs ``provenance`` the ``command`` that wrote it and the library versions."""
-    unknown = set(steps) - set(STEPS) - set(OPTIONAL_STEPS)
-    if unknown:
-        raise CgdbInputError(f"unknown build steps {sorted(unknown)}: choose from {', '.join(STEPS + OPTIONAL_STEPS)}")
-    wanted = set(steps) | ({"views"} if "codebook" in steps else set()) | ({"grasps"} if "dynamics" in steps else set())
+    wanted = _wanted_steps(steps)
     from cgdb_mj.hands import load as load_hand
 
     n_dofs = load_hand(hand).n_dofs  # an unknown hand is an error before anything is written
-    grasps_step, dynamics_step = hand_step("grasps", hand), hand_step("dynamics", hand)
+    _check_run(collection, workers, scheduler, model_timeout)
     path = Path(out)
+    root = open_store(path, collection, config)
+    _claim_work_dir(path)
+    run = dict(workers=workers or available_cores(), scheduler=scheduler, progress=progress,
+               model_timeout=model_timeout)
+    hand_grasps, hand_dynamics = hand_step("grasps", hand), hand_step("dynamics", hand)
+
+    def finish(step: str, summary: dict) -> None:
+        root.attrs["provenance"] = {**root.attrs.get("provenance", {}), step: provenance(command, model_timeout)}
+        root.attrs["steps"] = {**root.attrs.get("steps", {}), step: {"complete": True, **summary}}
+        shutil.rmtree(work_dir(path) / "staging" / step, ignore_errors=True)
+        log.info("%s: %s", step, summary)
+
+    def pending(step: str) -> bool:
+        return not root.attrs.get("steps", {}).get(step, {}).get("complete")
+
+    if pending("objects"):
+        finish("objects", objects_step(root, path, collection, config, run))
+    names = Database(path).names
+    if "views" in wanted and pending("views"):
+        finish("views", views_step(root, path, names, config, run))
+    if "codebook" in wanted and pending("codebook"):
+        _build_codebook(root, Database(path), config)
+        finish("codebook", {"words": int(root["codebook/words"].shape[0])})
+    if "grasps" in wanted and pending(hand_grasps):
+        finish(hand_grasps, grasps_step(root, path, names, config, hand, n_dofs, run))
+    if "dynamics" in wanted and pending(hand_dynamics):
+        finish(hand_dynamics, dynamics_step(root, path, names, config, hand, run))
+    return path
+
+
+def _wanted_steps(steps: Sequence[str]) -> set[str]:
+    """``steps`` and the steps they need (the codebook needs views, dynamics need grasps)."""
+    unknown = set(steps) - set(STEPS) - set(OPTIONAL_STEPS)
+    if unknown:
+        raise CgdbInputError(f"unknown build steps {sorted(unknown)}: choose from {', '.join(STEPS + OPTIONAL_STEPS)}")
+    return set(steps) | ({"views"} if "codebook" in steps else set()) | ({"grasps"} if "dynamics" in steps else set())
+
+
+def _check_run(collection: Collection, workers, scheduler, model_timeout) -> None:
+    """How a build is asked to run, checked before anything is written."""
     if len(collection) == 0:
         raise CgdbInputError(f"collection {collection.name!r} is empty: nothing to build")
     if model_timeout is not None and not (isinstance(model_timeout, (int, float)) and model_timeout > 0):
@@ -496,90 +533,85 @@ def build(
         raise CgdbInputError(f"workers={workers!r}: give at least 1")
     if scheduler:
         try:
-            import distributed  # noqa: F401  (checked before anything is written)
+            import distributed  # noqa: F401
         except ImportError as exc:
             raise CgdbInputError("--scheduler needs Dask distributed: pip install 'cgdb_mj[distributed]'") from exc
-    root = open_store(path, collection, config)
-    # Also for a store moved or copied without its work folder.
+
+
+def _claim_work_dir(path: Path) -> None:
+    """The store's work folder, made and marked as a build's (also for a store moved or copied
+    without it); a folder of that name that is not a build's is a CgdbInputError."""
     work = work_dir(path)
     if work.exists() and not _own_work_dir(work):
         raise CgdbInputError(f"{work} exists and is not a cgdb_mj build's work folder (no {WORK_MARKER} in it): "
                              "move it, and run the build again")
     work.mkdir(parents=True, exist_ok=True)
     (work / WORK_MARKER).write_text(f"work folder of the cgdb_mj build of {path.name}\n")
-    run = dict(workers=workers or available_cores(), scheduler=scheduler, progress=progress,
-               model_timeout=model_timeout)
 
-    def done(step: str) -> bool:
-        return bool(root.attrs.get("steps", {}).get(step, {}).get("complete"))
 
-    def finish(step: str, summary: dict) -> None:
-        root.attrs["provenance"] = {**root.attrs.get("provenance", {}), step: provenance(command, model_timeout)}
-        root.attrs["steps"] = {**root.attrs.get("steps", {}), step: {"complete": True, **summary}}
-        shutil.rmtree(work_dir(path) / "staging" / step, ignore_errors=True)
-        log.info("%s: %s", step, summary)
+def objects_step(root, path: Path, collection: Collection, config: BuildConfig, run: dict) -> dict:
+    """Every model of ``collection`` made simulable (`build_object`: repaired, scaled, coacd
+    parts) and written; the rejected ones recorded with their reasons. Its summary."""
+    records = run_step(path, "objects", [(spec.name, (spec, config)) for spec in collection], build_object, **run)
+    ok = [r for r in records if r["status"] == "ok"]
+    rejected = [r for r in records if r["status"] != "ok"]
+    if not ok:
+        raise CgdbInputError(f"no model of {collection.name!r} could be made simulable: "
+                             + "; ".join(f"{r['name']}: {r['reason']}" for r in rejected[:3])
+                             + (f"; and {len(rejected) - 3} more" if len(rejected) > 3 else ""))
+    write_objects(root, ok, rejected)
+    return {"models": len(ok), "rejected": len(rejected), "missing_from_source": len(collection.missing)}
 
-    if not done("objects"):
-        records = run_step(path, "objects", [(spec.name, (spec, config)) for spec in collection], build_object, **run)
-        ok = [r for r in records if r["status"] == "ok"]
-        rejected = [r for r in records if r["status"] != "ok"]
-        if not ok:
-            raise CgdbInputError(f"no model of {collection.name!r} could be made simulable: "
-                                 + "; ".join(f"{r['name']}: {r['reason']}" for r in rejected[:3])
-                                 + (f"; and {len(rejected) - 3} more" if len(rejected) > 3 else ""))
-        write_objects(root, ok, rejected)
-        finish("objects", {"models": len(ok), "rejected": len(rejected), "missing_from_source": len(collection.missing)})
-    names = Database(path).names
 
-    if "views" in wanted and not done("views"):
-        from cgdb_mj.views import viewpoints
+def views_step(root, path: Path, names: Sequence[str], config: BuildConfig, run: dict) -> dict:
+    """Every model's depth views rendered and their SIFT features written (`view_features`); a
+    model whose views failed keeps empty bags (it can still be grasped, never matched). Its summary."""
+    from cgdb_mj.views import viewpoints
 
-        records = run_step(path, "views", [(n, (str(path), n, config)) for n in names], view_features, **run)
-        # A model whose views failed keeps empty bags (it can still be grasped, never matched).
-        failed = {r["name"]: r["reason"] for r in records if r["status"] != "ok"}
-        records = [r if r["status"] == "ok" else _no_views(r) for r in records]
-        write_views(root, records, viewpoints(), 6)
-        n_feat = sum(len(r["descriptors"]) for r in records)
-        finish("views", {"models": len(records), "failed": failed,
-                         "features_per_view": n_feat / max(1, 60 * len(records))})
+    records = run_step(path, "views", [(n, (str(path), n, config)) for n in names], view_features, **run)
+    failed = {r["name"]: r["reason"] for r in records if r["status"] != "ok"}
+    records = [r if r["status"] == "ok" else _no_views(r) for r in records]
+    write_views(root, records, viewpoints(), 6)
+    n_feat = sum(len(r["descriptors"]) for r in records)
+    return {"models": len(records), "failed": failed, "features_per_view": n_feat / max(1, 60 * len(records))}
 
-    if "codebook" in wanted and not done("codebook"):
-        _build_codebook(root, Database(path), config)
-        finish("codebook", {"words": int(root["codebook/words"].shape[0])})
 
-    if "grasps" in wanted and not done(grasps_step):
-        items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
-        records = run_step(path, grasps_step, items, plan_model, unit="model-scale", **run)
-        records = [r if r["status"] == "ok" else _no_grasps(r, n_dofs) for r in records]
-        write_grasps(root, records, len(names), len(config.scales), hand=hand, n_dofs=n_dofs)
-        counts = np.array([len(r["epsilon"]) for r in records])
-        finish(grasps_step, {"model_scales": len(records), "grasps": int(counts.sum()),
-                             "share_with_5": float(np.mean(counts >= config.planner.min_wanted))})
+def grasps_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, n_dofs: int, run: dict) -> dict:
+    """``hand``'s grasps planned on every model and scale (`plan_model`) and written; a
+    model-scale whose planning failed has none. Its summary."""
+    items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
+    records = run_step(path, hand_step("grasps", hand), items, plan_model, unit="model-scale", **run)
+    records = [r if r["status"] == "ok" else _no_grasps(r, n_dofs) for r in records]
+    write_grasps(root, records, len(names), len(config.scales), hand=hand, n_dofs=n_dofs)
+    counts = np.array([len(r["epsilon"]) for r in records])
+    return {"model_scales": len(records), "grasps": int(counts.sum()),
+            "share_with_5": float(np.mean(counts >= config.planner.min_wanted))}
 
-    if "dynamics" in wanted and not done(dynamics_step):
-        from dataclasses import asdict
 
-        from cgdb_mj.dynamics import DynamicsConfig
+def dynamics_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, run: dict) -> dict:
+    """Every stored grasp of ``hand`` simulated under both protocols with the disturbance test
+    (`dynamics_model`) and written with its masses' sources and the resolved `DynamicsConfig`.
+    Any model-scale failing is a CgdbInputError (no partial dynamics). Its summary."""
+    from dataclasses import asdict
 
-        db = Database(path)
-        counts = db.grasp_counts(hand)
-        items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
-        records = run_step(path, dynamics_step, items, dynamics_model, **run)
-        failed = [r["name"] for r in records if r["status"] != "ok"]
-        if failed:
-            raise CgdbInputError(f"the dynamics step failed on {len(failed)} model scales ({', '.join(failed[:3])}): "
-                                 "see the build log; run the build again after fixing the cause")
-        sources = [records[i * len(config.scales)]["mass_source"] for i in range(len(names))]
-        resolved = json.loads(json.dumps(asdict(DynamicsConfig()), default=str))
-        write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu, hand=hand)
-        share = {}
-        for protocol in ("paper", "squeeze"):
-            held = np.concatenate([r[f"{protocol}_held"] for r in records])
-            dirs = np.concatenate([r[f"{protocol}_directions"] for r in records])
-            share[protocol] = {"held": float(held.mean()), "all_6_directions": float(np.mean(dirs == 6))}
-        finish(dynamics_step, {"grasps": int(counts.sum()), "published_masses": sources.count("ycb_published"),
-                               **share})
-    return path
+    from cgdb_mj.dynamics import DynamicsConfig
+
+    counts = Database(path).grasp_counts(hand)
+    items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
+    records = run_step(path, hand_step("dynamics", hand), items, dynamics_model, **run)
+    failed = [r["name"] for r in records if r["status"] != "ok"]
+    if failed:
+        raise CgdbInputError(f"the dynamics step failed on {len(failed)} model scales ({', '.join(failed[:3])}): "
+                             "see the build log; run the build again after fixing the cause")
+    sources = [records[i * len(config.scales)]["mass_source"] for i in range(len(names))]
+    resolved = json.loads(json.dumps(asdict(DynamicsConfig()), default=str))
+    write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu, hand=hand)
+    share = {}
+    for protocol in ("paper", "squeeze"):
+        held = np.concatenate([r[f"{protocol}_held"] for r in records])
+        dirs = np.concatenate([r[f"{protocol}_directions"] for r in records])
+        share[protocol] = {"held": float(held.mean()), "all_6_directions": float(np.mean(dirs == 6))}
+    return {"grasps": int(counts.sum()), "published_masses": sources.count("ycb_published"), **share}
 
 
 def provenance(command: Sequence[str] | None, model_timeout: float | None) -> dict:

@@ -547,12 +547,59 @@ def build_codebook_ap(
     ptr, rows, cols, s, _, is_diag = _with_self_loops(*graph, scale)
     del graph
     messages = _Messages(ptr, cols, s, damping, seed)
+    (exemplar, n_iter, converged), history = _search_preference(messages, len(x), scale, target, tolerance, max_iter,
+                                                                convergence_iter, max_searches)
+    q_best = history[-1][0]
+    if not converged:
+        log.warning("affinity propagation did not converge in %d iterations (%d exemplars)", n_iter, exemplar.sum())
+    res = _clusters(messages, rows, is_diag, exemplar, n_iter, converged)
+    k_best = len(res.exemplars)
+    if abs(k_best - target) > tolerance * target:
+        log.warning(
+            "codebook: %d clusters after %d searches, target %d ± %.0f%%", k_best, len(history), target, 100 * tolerance
+        )
+    if k_best == 0:
+        raise CgdbInputError(
+            "affinity propagation found no exemplar: raise max_iter or damping, or use build_codebook_kmeans"
+        )
+    labels = res.labels.copy()
+    missing = labels < 0
+    if missing.any():
+        labels[missing] = nearest_rows(x[missing], x[res.exemplars])
+    words = cluster_means(x, labels, len(res.exemplars))
+    params = {
+        "n_words_target": target,
+        "n_words": len(res.exemplars),
+        "n_features": len(x),
+        "n_neighbors": n_neighbours,
+        "tolerance": tolerance,
+        "preference": q_best * scale,
+        "preference_over_median": q_best,
+        "damping": damping,
+        "max_iter": max_iter,
+        "convergence_iter": convergence_iter,
+        "n_iter": res.n_iter,
+        "converged": res.converged,
+        "search": [list(h) for h in history],
+        "seed": seed,
+    }
+    return Codebook(words, "affinity_propagation", params, descriptor)
+
+
+def _search_preference(messages: _Messages, n: int, scale: float, target: int, tolerance: float, max_iter: int,
+                       convergence_iter: int, max_searches: int) -> tuple[tuple[np.ndarray, int, bool], list]:
+    """The preference search of `build_codebook_ap`, one continuation of ``messages``: q (the
+    preference over the median similarity ``scale``) bracketed by factors of 4, then regula falsi
+    on the cluster count against log q, until a run lands within ``tolerance`` of ``target``
+    and stays there to convergence, or ``max_searches`` steps have run (then the q that came
+    closest is run to convergence). (the last run's (exemplar mask, iterations, converged), the
+    history [(q, clusters, iterations)] of every run, the kept one last)."""
     history: list[tuple[float, int, int]] = []
     state: tuple[np.ndarray, int, bool] | None = None
 
     def count(q: float, exact: bool) -> int:
         nonlocal state
-        messages.set_preference(np.full(len(x), q * scale))
+        messages.set_preference(np.full(n, q * scale))
         state = messages.run(max_iter, convergence_iter, None if exact else tolerance / 10)
         history.append((q, int(state[0].sum()), state[1]))
         log.info("preference %.4g × median similarity: %d clusters (%d iterations%s)",
@@ -593,42 +640,7 @@ def build_codebook_ap(
             frac = (many[1] - target) / (many[1] - few[1])
             t_many, t_few = math.log(many[0]), math.log(few[0])
             q = math.exp(t_many + min(max(frac, 0.1), 0.9) * (t_few - t_many))
-    exemplar, n_iter, converged = state
-    q_best = history[-1][0]
-    if not converged:
-        log.warning("affinity propagation did not converge in %d iterations (%d exemplars)", n_iter, exemplar.sum())
-    res = _clusters(messages, rows, is_diag, exemplar, n_iter, converged)
-    k_best = len(res.exemplars)
-    if abs(k_best - target) > tolerance * target:
-        log.warning(
-            "codebook: %d clusters after %d searches, target %d ± %.0f%%", k_best, len(history), target, 100 * tolerance
-        )
-    if k_best == 0:
-        raise CgdbInputError(
-            "affinity propagation found no exemplar: raise max_iter or damping, or use build_codebook_kmeans"
-        )
-    labels = res.labels.copy()
-    missing = labels < 0
-    if missing.any():
-        labels[missing] = nearest_rows(x[missing], x[res.exemplars])
-    words = cluster_means(x, labels, len(res.exemplars))
-    params = {
-        "n_words_target": target,
-        "n_words": len(res.exemplars),
-        "n_features": len(x),
-        "n_neighbors": n_neighbours,
-        "tolerance": tolerance,
-        "preference": q_best * scale,
-        "preference_over_median": q_best,
-        "damping": damping,
-        "max_iter": max_iter,
-        "convergence_iter": convergence_iter,
-        "n_iter": res.n_iter,
-        "converged": res.converged,
-        "search": [list(h) for h in history],
-        "seed": seed,
-    }
-    return Codebook(words, "affinity_propagation", params, descriptor)
+    return state, history
 
 
 def build_codebook_kmeans(
