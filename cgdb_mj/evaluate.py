@@ -709,14 +709,35 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     (a store model of the same name is left out of matching). A model counts as done when all
     its 6 queries are on record; ``retry_failed`` evaluates again the models with a failed query
     (a worker lost to memory, a cluster's hiccup), their old records dropped."""
-    from tqdm import tqdm
-
-    from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
-
     db = _database(store)
+    names = sweep_models(db, config, objects, models, limit)
+    # The models are not part of the marker: a model's records depend only on the store, the
+    # objects and the config, so a sweep of more models (a --limit run, then every model) in the
+    # same folder reuses those already done.
+    store = str(Path(store).resolve())  # what the workers open too, wherever a cluster runs them
+    settings = {"store": store, "objects": objects, "config": asdict(config)}
+    out = claim_out_dir(Path(out), settings)
+    records = sweep(out, names, store, config, objects, workers=workers, scheduler=scheduler, progress=progress,
+                    retry_failed=retry_failed)
+    order = {n: i for i, n in enumerate(names)}
+    records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
+    rep = report(records, config)
+    rep["configuration"] = {**settings, "models": names}
+    rep["versions"] = versions()
+    rep["runs"] = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []
+    (out / "evaluate.json").write_text(json.dumps(rep, indent=1))
+    plot(rep, out / "evaluate.png", config.top)
+    return rep
+
+
+def sweep_models(db, config: EvaluateConfig, objects: str | None, models: list[str] | None,
+                 limit: int | None) -> list[str]:
+    """The models a sweep evaluates: ``models``, else every model of the store (or of the
+    collection source ``objects``), every (len / ``limit``)-th when given; with the store
+    checked to hold what the sweep needs, and an unknown model a CgdbInputError."""
     for step in ("views", "codebook"):
         if not db.has(step):
-            raise CgdbInputError(f"{store} has no {step}: the sweep needs views, a codebook and grasps")
+            raise CgdbInputError(f"{db.path} has no {step}: the sweep needs views, a codebook and grasps")
     db.require_hand(config.hand)
     if objects is None:
         known = list(db.names)
@@ -732,13 +753,19 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     # Each model is left out of its own matching; an object from elsewhere may share a model's name.
     if config.k > len(db) - 1:
         raise CgdbInputError(f"--k {config.k}: a query is matched against the store's other models, "
-                             f"{len(db) - 1} in {store}")
+                             f"{len(db) - 1} in {db.path}")
     names = list(dict.fromkeys(models)) if models else list(known)
     if limit is not None:
         if limit < 1:
             raise CgdbInputError(f"--limit {limit}: give a positive number of models")
         names = names[:: max(1, len(names) // limit)][:limit]
-    out = Path(out)
+    return names
+
+
+def claim_out_dir(out: Path, settings: dict) -> Path:
+    """``out`` made (or found) as this sweep's folder and marked with its ``settings``: a file, a
+    folder another command wrote, one that cannot be written, or one holding a sweep with other
+    settings is a CgdbInputError, before anything is computed."""
     if out.exists() and not out.is_dir():
         raise CgdbInputError(f"--out {out} is a file: give a folder")
     if out.exists() and any(out.iterdir()) and not (out / MARKER).exists():
@@ -750,11 +777,6 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
         probe.unlink()
     except OSError as exc:
         raise CgdbInputError(f"cannot write --out {out}: {exc.strerror or exc}") from exc
-    # The models are not part of the marker: a model's records depend only on the store, the
-    # objects and the config, so a sweep of more models (a --limit run, then every model) in the
-    # same folder reuses those already done.
-    store = str(Path(store).resolve())  # what the workers open too, wherever a cluster runs them
-    settings = {"store": store, "objects": objects, "config": asdict(config)}
     marker = out / MARKER
     if marker.exists():
         held = json.loads(marker.read_text() or "{}")
@@ -766,6 +788,20 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
         if _identity(held) != _identity(settings):
             raise CgdbInputError(f"{out} holds a sweep with other settings ({marker}): give another --out")
     marker.write_text(json.dumps(settings))
+    return out
+
+
+def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objects: str | None, *,
+          workers: int | None, scheduler: str | None, progress: bool, retry_failed: bool) -> list[dict]:
+    """Every record of ``names`` in ``out/records.jsonl``: those on record read back (`_read_records`;
+    with ``retry_failed``, a model with a failed query evaluated again), the others computed by
+    ``workers`` local processes or the cluster at ``scheduler`` (`evaluate_model`), each model's
+    records appended as it finishes; a model whose worker died is recorded as failed. A run that
+    computed models appends its line to ``out/runs.jsonl``."""
+    from tqdm import tqdm
+
+    from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
+
     path = out / "records.jsonl"
     records = _read_records(path, retry=names if retry_failed else ())
     done = {r["model"] for r in records}
@@ -796,15 +832,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
                          "workers": None if scheduler else workers, "scheduler": scheduler,
                          "reference_mj_collision_us": _median_reference(records[n_before:])}])
     bar.close()
-    order = {n: i for i, n in enumerate(names)}
-    records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
-    rep = report(records, config)
-    rep["configuration"] = {**settings, "models": names}
-    rep["versions"] = versions()
-    rep["runs"] = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []
-    (out / "evaluate.json").write_text(json.dumps(rep, indent=1))
-    plot(rep, out / "evaluate.png", config.top)
-    return rep
+    return records
 
 
 def _median_reference(records: list[dict]) -> float | None:
