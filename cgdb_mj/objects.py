@@ -81,6 +81,8 @@ class ObjectModel:
         timings: dict[str, float] | None = None,
     ) -> ObjectModel:
         """Repair ``mesh`` (metres), decompose it with coacd (cached), and compute mass properties.
+        Warns where the convex parts (whose volume gives the mass) hold more than
+        ``OVERFILL`` × the volume of a closed mesh: fins, thin walls or cavities coacd filled.
 
         ``timings``, when given, receives the seconds spent in ``repair``, ``coacd`` (cache
         look-up included) and ``mass``.
@@ -98,6 +100,7 @@ class ObjectModel:
                 store_parts(key, parts)
         t2 = time.perf_counter()
         obj = cls.from_parts(repaired, parts, name, density=density, mesh_hash=key, repairs=repairs)
+        _warn_if_parts_overfill(obj)
         if timings is not None:
             timings.update(repair=t1 - t0, coacd=t2 - t1, mass=time.perf_counter() - t2)
         return obj
@@ -163,6 +166,25 @@ class ObjectModel:
         """The same geometry with another density (kg/m^3)."""
         mass, com, inertia = mass_properties(self.parts, density, self.name)
         return replace(self, density=density, mass=mass, inertia=inertia, center_of_mass=com)
+
+
+# Measured on the default database's closed meshes: the parts hold 1.00-1.09x the mesh's volume,
+# but for the hammer (1.7x), the cups (2.0-2.3x), a toy airplane and two duplo bricks (1.3-1.4x).
+OVERFILL = 1.1
+
+
+def _warn_if_parts_overfill(obj: ObjectModel) -> None:
+    """A warning naming how much more volume (so mass) ``obj``'s convex parts hold than its
+    closed mesh; nothing for a mesh that is not closed (no volume to compare with)."""
+    import warnings
+
+    if not obj.mesh.is_watertight or obj.mesh.volume <= 0:
+        return
+    ratio = obj.mass / obj.density / obj.mesh.volume
+    if ratio > OVERFILL:
+        warnings.warn(f"{obj.name}: its coacd parts hold {ratio:.2f}x the mesh's volume (fins, thin walls or "
+                      f"cavities filled), so its mass from the parts, {obj.mass:.3g} kg, is that much too high; "
+                      "give the real mass where it matters (masses.with_mass)", stacklevel=3)
 
 
 def repair_mesh(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[trimesh.Trimesh, tuple[str, ...]]:

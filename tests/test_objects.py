@@ -102,3 +102,18 @@ def test_a_damaged_cache_entry_is_a_miss_not_an_error(tmp_path, monkeypatch):
     assert cache.load_arrays("coacd", "k") is None and load_parts("k") is None
     monkeypatch.setenv("CGDB_MJ_CACHE", "")
     assert cache.cache_dir().name == "cgdb_mj"  # an empty setting is no setting, not the working folder
+
+
+def test_parts_that_hold_more_than_the_closed_mesh_are_a_warning_naming_the_excess():
+    import warnings
+
+    box = trimesh.creation.box((0.06, 0.05, 0.04))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a plain box: its parts are the box, no warning
+        ObjectModel.from_mesh(box, "box")
+    # A zero-thickness fin on the box's top: coacd fills round it, the mass grows with no volume.
+    v = np.vstack([box.vertices, [[0, 0, 0.05], [-0.03, 0, 0.02], [0.03, 0, 0.02]]])
+    fin = trimesh.Trimesh(v, np.vstack([box.faces, [[8, 9, 10]]]), process=False)
+    with pytest.warns(UserWarning, match=r"fin: its coacd parts hold 1\.1\dx the mesh's volume") as got:
+        obj = ObjectModel.from_mesh(fin, "fin")
+    assert obj.mass > 1.1 * box.volume * obj.density and "masses.with_mass" in str(got[0].message)
