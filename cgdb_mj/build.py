@@ -96,7 +96,9 @@ def simulable_object(spec: ModelSpec, config: BuildConfig, seconds: dict[str, fl
     repaired.apply_scale(factor)
     seconds["repair"] = time.perf_counter() - t
     timings: dict[str, float] = {}
-    obj = ObjectModel.from_mesh(repaired, spec.name, density=config.density, coacd_params=config.coacd, timings=timings)
+    # The build's workers have their own per-model time limit: coacd runs in them.
+    obj = ObjectModel.from_mesh(repaired, spec.name, density=config.density, coacd_params=config.coacd, timings=timings,
+                                coacd_time_limit=None)
     seconds["repair"] += timings["repair"]
     seconds["coacd"] = timings["coacd"]
     seconds["mass"] = timings["mass"]

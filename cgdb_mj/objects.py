@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ import trimesh
 from scipy.spatial import QhullError
 
 from cgdb_mj import cache
+from cgdb_mj.coacd_run import coacd_hulls
 from cgdb_mj.errors import CgdbInputError
 
 log = logging.getLogger(__name__)
@@ -46,6 +47,10 @@ class CoacdParams:
     mcts_max_depth: int = 2
     max_convex_hull: int = 24
     seed: int = 0
+
+
+# coacd on a 200-triangle soup ran for over 120 s; a few thousand faces take 5-60 s.
+COACD_TIME_LIMIT = 600.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,13 +84,16 @@ class ObjectModel:
         coacd_params: CoacdParams = CoacdParams(),
         use_cache: bool = True,
         timings: dict[str, float] | None = None,
+        coacd_time_limit: float | None = COACD_TIME_LIMIT,
     ) -> ObjectModel:
         """Repair ``mesh`` (metres), decompose it with coacd (cached), and compute mass properties.
         Warns where the convex parts (whose volume gives the mass) hold more than
         ``OVERFILL`` × the volume of a closed mesh: fins, thin walls or cavities coacd filled.
 
         ``timings``, when given, receives the seconds spent in ``repair``, ``coacd`` (cache
-        look-up included) and ``mass``.
+        look-up included) and ``mass``. ``coacd_time_limit`` (s): coacd runs in a subprocess
+        stopped past it, a CgdbInputError (coacd can run for minutes on a triangle soup); None
+        runs it in this process without a limit (the build does, under its per-model limit).
         """
         t0 = time.perf_counter()
         check_density(density, name)  # before coacd's minutes, not after
@@ -95,7 +103,7 @@ class ObjectModel:
         key = cache.content_key(repaired.vertices, repaired.faces, coacd_params, _coacd_version())
         parts = load_parts(key) if use_cache else None
         if parts is None:
-            parts = decompose(repaired, name, coacd_params)
+            parts = decompose(repaired, name, coacd_params, time_limit=coacd_time_limit)
             if use_cache:
                 store_parts(key, parts)
         t2 = time.perf_counter()
@@ -239,23 +247,18 @@ def repair_mesh(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[trimesh.Trim
     return m, tuple(repairs)
 
 
-def decompose(mesh: trimesh.Trimesh, name: str, params: CoacdParams = CoacdParams()) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """Convex parts of ``mesh`` from coacd: a tuple of (vertices (n, 3) m, faces (m, 3) int32) hulls."""
-    import coacd
-
-    coacd.set_log_level("error")
-    result = coacd.run_coacd(
-        coacd.Mesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)),
-        threshold=params.threshold,
-        preprocess_mode=params.preprocess_mode,
-        preprocess_resolution=params.preprocess_resolution,
-        resolution=params.resolution,
-        mcts_nodes=params.mcts_nodes,
-        mcts_iterations=params.mcts_iterations,
-        mcts_max_depth=params.mcts_max_depth,
-        max_convex_hull=params.max_convex_hull,
-        seed=params.seed,
-    )
+def decompose(mesh: trimesh.Trimesh, name: str, params: CoacdParams = CoacdParams(),
+              time_limit: float | None = None) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Convex parts of ``mesh`` from coacd: a tuple of (vertices (n, 3) m, faces (m, 3) int32) hulls.
+    ``time_limit`` (s): coacd runs in a subprocess, stopped past it with a CgdbInputError
+    (coacd's native code cannot be interrupted from Python); None: in this process, no limit."""
+    v, f = np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
+    if time_limit is None:
+        result = coacd_hulls(v, f, **asdict(params))
+    else:
+        if not (isinstance(time_limit, (int, float)) and time_limit > 0):
+            raise CgdbInputError(f"{name}: coacd_time_limit={time_limit!r}: give seconds > 0, or None for no limit")
+        result = _coacd_in_subprocess(v, f, params, float(time_limit), name)
     parts = []
     for v, f in result:
         # coacd's hulls can carry stray interior points; re-hulling makes every part strictly convex
@@ -271,6 +274,33 @@ def decompose(mesh: trimesh.Trimesh, name: str, params: CoacdParams = CoacdParam
         raise CgdbInputError(f"{name}: coacd produced no convex part with volume; the mesh cannot be simulated")
     log.info("%s: coacd made %d convex parts", name, len(parts))
     return tuple(parts)
+
+
+def _coacd_in_subprocess(v: np.ndarray, f: np.ndarray, params: CoacdParams, limit: float, name: str):
+    """`coacd_run.coacd_hulls` in a fresh Python process (``python -c``: nothing of the caller's main
+    module is imported again), stopped past ``limit`` seconds: the mesh and the hulls travel as
+    ``.npz`` files in a temporary folder. A CgdbInputError naming ``name`` when it runs out of
+    time or its process fails."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="cgdb_mj-coacd-") as tmp:
+        given, got = Path(tmp) / "mesh.npz", Path(tmp) / "parts.npz"
+        np.savez(given, v=v, f=f)
+        code = "import sys; from cgdb_mj.coacd_run import decompose_files; decompose_files(*sys.argv[1:])"
+        try:
+            run = subprocess.run([sys.executable, "-c", code, str(given), str(got), json.dumps(asdict(params))],
+                                 timeout=limit, capture_output=True, text=True)
+        except subprocess.TimeoutExpired:
+            raise CgdbInputError(f"{name}: coacd ran past its time limit of {limit:g} s (a triangle soup, or a mesh "
+                                 "with no inside?): repair the mesh, or raise coacd_time_limit") from None
+        if run.returncode != 0 or not got.is_file():
+            last = (run.stderr.strip().splitlines() or ["no message"])[-1]
+            raise CgdbInputError(f"{name}: coacd's process failed (exit {run.returncode}): {last}")
+        with np.load(got) as z:
+            return [(z[f"v{i}"], z[f"f{i}"]) for i in range(int(z["n"]))]
 
 
 def check_density(density, name: str = "object") -> float:

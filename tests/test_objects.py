@@ -117,3 +117,23 @@ def test_parts_that_hold_more_than_the_closed_mesh_are_a_warning_naming_the_exce
     with pytest.warns(UserWarning, match=r"fin: its coacd parts hold 1\.1\dx the mesh's volume") as got:
         obj = ObjectModel.from_mesh(fin, "fin")
     assert obj.mass > 1.1 * box.volume * obj.density and "masses.with_mass" in str(got[0].message)
+
+
+def test_coacd_runs_under_a_time_limit_in_a_child_and_gives_the_same_parts():
+    import time
+
+    from cgdb_mj.objects import decompose
+
+    box = trimesh.creation.box((0.04, 0.05, 0.06))
+    child, here = decompose(box, "box", time_limit=60.0), decompose(box, "box")
+    assert len(child) == len(here) > 0
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(child, here))
+    # 200 random triangles: coacd runs for minutes on such a soup; the limit stops it.
+    rng = np.random.default_rng(0)
+    soup = trimesh.Trimesh(rng.uniform(-0.05, 0.05, (600, 3)), np.arange(600).reshape(200, 3), process=False)
+    t = time.perf_counter()
+    with pytest.raises(CgdbInputError, match=r"soup: coacd ran past its time limit of 2 s"):
+        ObjectModel.from_mesh(soup, "soup", use_cache=False, coacd_time_limit=2.0)
+    assert time.perf_counter() - t < 15
+    with pytest.raises(CgdbInputError, match="coacd_time_limit"):
+        ObjectModel.from_mesh(box, "box", use_cache=False, coacd_time_limit=0)
