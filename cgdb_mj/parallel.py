@@ -131,6 +131,7 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
             from distributed import Client, as_completed
         except ImportError as exc:
             raise CgdbInputError("--scheduler needs Dask distributed: pip install 'cgdb_mj[distributed]'") from exc
+        _check_address(scheduler)
         try:
             client = Client(scheduler)
         except (OSError, ValueError, TypeError) as exc:  # a timeout is an OSError, a malformed address a ValueError
@@ -144,6 +145,22 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_share_cores,
                                initargs=(max(1, available_cores() // workers), os.getpid()))
     return pool.submit, pool_as_completed, lambda: pool.shutdown(cancel_futures=True)
+
+
+def _check_address(scheduler: str) -> None:
+    """A CgdbInputError for a scheduler address that cannot be one (no port, a host name that is
+    not ASCII), before any connection is tried: resolving such a name can take the whole timeout."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(scheduler)
+        host = parse_host_port(location)[0] if scheme in ("tcp", "tls") else location
+    except ValueError as exc:
+        raise CgdbInputError(f"--scheduler {scheduler!r} is not a scheduler address ({exc}): give one such as "
+                             "tcp://host:8786") from None
+    if not host.isascii() or any(c.isspace() for c in host):
+        raise CgdbInputError(f"--scheduler {scheduler!r}: the host {host!r} is not a host name: give an address such "
+                             "as tcp://host:8786")
 
 
 def run_tasks(calls: Iterable[tuple[Hashable, Callable, tuple]], workers: int, scheduler: str | None,

@@ -69,6 +69,20 @@ def test_an_unreachable_scheduler_is_a_clear_error():
             parallel.executor(1, "tcp://127.0.0.1:9")
 
 
+def test_a_scheduler_address_that_cannot_be_one_is_refused_before_any_connection():
+    pytest.importorskip("distributed")
+    import time
+
+    from cgdb_mj.errors import CgdbInputError
+
+    t = time.perf_counter()
+    for address, match in (("Ó", "not a scheduler address"), ("tcp://host", "missing port"),
+                           ("tcp://Ó:8786", "not a host name")):
+        with pytest.raises(CgdbInputError, match=match):
+            parallel.executor(1, address)
+    assert time.perf_counter() - t < 2  # no name was looked up
+
+
 def _pool(crash_first_run: bool):
     """A stand-in for a local pool's batch runner (``isolate_crashes``' own argument, not a
     dependency): items run in order; item "X" kills its worker, which fails it and every item
