@@ -261,6 +261,7 @@ def normalize_sensor_views(
             clouds[i] = clouds[i][keep[a:b]]
         pts = pts[keep]
     _check_object_size(pts)
+    _check_views_agree(depths, clouds, K, Ts)
     if center is None or radius is None:
         c_est, r_est = sensed_bounding_sphere(pts, Ts[:, :3, 3])
         center = c_est if center is None else center
@@ -295,6 +296,55 @@ def normalize_sensor_views(
 # What a hand can grasp: an object seen larger or smaller than this is a unit error, not an object.
 LARGEST_OBJECT = 3.0  # m across
 SMALLEST_OBJECT = 0.005
+
+
+# A point of the object seen in one image projects inside the object's silhouette in every other
+# image. Measured on noisy simulated scans of five YCB objects, 3 images 25 degrees apart: a
+# median 1.00 of them do (0.995 at the least); with the focal length 10x too large 0.06-0.41; 2x
+# too large 0.62-0.92 (not caught).
+MIN_AGREEMENT = 0.5
+
+
+def views_agreement(depths: list[np.ndarray], clouds: list[np.ndarray], K: np.ndarray, Ts: np.ndarray,
+                    samples: int = 400) -> np.ndarray:
+    """(k, k) share of image i's points (``clouds[i]``, frame, up to ``samples`` of them) that
+    project inside image j's silhouette (its valid pixels, 2 px of slack) through ``K`` and pose
+    ``Ts[j]``; 1 on the diagonal. Wrong intrinsics or poses put the views' clouds apart."""
+    import cv2
+
+    k = len(depths)
+    out = np.ones((k, k))
+    masks = [cv2.dilate((np.isfinite(d) & (d > 0)).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0 for d in depths]
+    for i in range(k):
+        pts = clouds[i][:: max(1, len(clouds[i]) // samples)]
+        for j in range(k):
+            if i == j or not len(pts):
+                continue
+            cam = (pts - Ts[j][:3, 3]) @ Ts[j][:3, :3]
+            z = cam[:, 2]
+            ahead = z > 1e-9
+            u = np.full(len(pts), -1)
+            v = np.full(len(pts), -1)
+            u[ahead] = np.floor(K[0, 0] * cam[ahead, 0] / z[ahead] + K[0, 2] + 0.5).astype(int)
+            v[ahead] = np.floor(K[1, 1] * cam[ahead, 1] / z[ahead] + K[1, 2] + 0.5).astype(int)
+            h, w = masks[j].shape
+            inside = ahead & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            hit = np.zeros(len(pts), bool)
+            hit[inside] = masks[j][v[inside], u[inside]]
+            out[i, j] = hit.mean()
+    return out
+
+
+def _check_views_agree(depths: list[np.ndarray], clouds: list[np.ndarray], K: np.ndarray, Ts: np.ndarray) -> None:
+    """A CgdbInputError when the images disagree on where the object is (`views_agreement`)."""
+    if len(depths) < 2:
+        return
+    a = views_agreement(depths, clouds, K, Ts)
+    worst = float(np.median(a[~np.eye(len(a), dtype=bool)]))
+    if worst < MIN_AGREEMENT:
+        raise CgdbInputError(f"normalize_sensor_views: the images disagree on where the object is: a median "
+                             f"{worst:.0%} of one image's points fall inside another's silhouette: wrong intrinsics "
+                             "(a focal length in other units?), or poses that are not camera-to-frame in OpenCV axes")
 
 
 def _check_image_geometry(depths: list[np.ndarray], K: np.ndarray) -> None:

@@ -274,12 +274,23 @@ def _scaled_scene(poses, factor):
     (lambda d, K, T: (d, K + np.array([[0, 0, 1000.0], [0, 0, 0], [0, 0, 0]]), T),
      r"principal point \(1159.5, 119.5\) px lies outside the 320x240 images"),
     (lambda d, K, T: ([d[0], d[1][:200]], K, T), "images of 2 sizes"),
+    # Focal lengths 10x too large: each image's cloud is squeezed onto its own camera's axis.
+    (lambda d, K, T: (d, K * np.array([[10, 1, 1], [1, 10, 1], [1, 1, 1]]), T),
+     r"the images disagree on where the object is: a median \d+% of one image's points"),
 ])
 def test_depth_input_in_the_wrong_units_or_geometry_is_named(mug_views, spoil, message):
     from cgdb_mj.sensor import normalize_sensor_views
 
     with pytest.raises(CgdbInputError, match=message):
         normalize_sensor_views(*spoil(*mug_views))
+
+
+def test_images_of_one_object_agree_where_it_is(mug_views):
+    from cgdb_mj.sensor import backproject, views_agreement
+
+    depths, K, poses = mug_views
+    a = views_agreement(depths, [backproject(d, K, T) for d, T in zip(depths, poses)], K, poses)
+    assert a.shape == (2, 2) and a.min() > 0.95
 
 
 def test_a_stray_background_pixel_is_left_out_and_named(mug_views):
