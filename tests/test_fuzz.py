@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from cgdb_mj.errors import CgdbInputError
 
 FUZZ_EXAMPLES = {"meshes": 40, "static_grasp": 150, "grasp_steps": 60, "cli": 60, "retrieval": 40,
-                 "planner_config": 60, "physics": 80, "quality": 60}
+                 "planner_config": 60, "physics": 80, "quality": 60, "depth": 60}
 
 odd_floats = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=64),
@@ -260,3 +260,41 @@ def test_retrieval_cli_arguments_are_refused_before_any_work(tmp_path_factory, c
     # No PSB at that path: every run ends in a one-line error, a bad setting before the PSB is read.
     assert rc == 2 and "Traceback" not in err, (args, err)
     assert time.perf_counter() - t < 40
+
+
+# --- depth input ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def two_views():
+    from cgdb_mj.database import Database
+    from cgdb_mj.demo import DEFAULT_DATABASE
+    from cgdb_mj.sensor import SENSOR
+    from cgdb_mj.views import DepthRenderer, look_at
+
+    obj = Database(DEFAULT_DATABASE).object_model("025_mug", 1.0)
+    poses = np.stack([look_at(obj.center_of_mass + 0.45 * np.asarray(d) / np.linalg.norm(d), obj.center_of_mass)
+                      for d in ([1.0, 0.2, 0.5], [0.9, 0.5, 0.6])])
+    with DepthRenderer(obj, params=SENSOR) as r:
+        return [r.render(T) for T in poses], SENSOR.K.copy(), poses
+
+
+@given(focal=st.one_of(st.sampled_from([1.0, 10.0, 0.1, 1000.0]), odd_floats),
+       centre=st.sampled_from([(0.0, 0.0), (1000.0, 0.0), (0.0, -500.0), (math.nan, 0.0)]),
+       depth=st.sampled_from([1.0, 1000.0, 0.001, -1.0, math.nan, math.inf]),
+       scene=st.sampled_from([1.0, 100.0, 0.01]))
+@fuzz(FUZZ_EXAMPLES["depth"])
+def test_depth_input_in_other_units_or_geometry_succeeds_or_refuses(two_views, focal, centre, depth, scene):
+    # Intrinsics scaled or shifted, depth in another unit, the whole scene scaled: a scan or one line.
+    from cgdb_mj.sensor import normalize_sensor_views
+
+    depths, K, poses = two_views
+    K = K.copy()
+    K[0, 0] *= focal
+    K[1, 1] *= focal
+    K[:2, 2] += centre
+    T = poses.copy()
+    T[:, :3, 3] *= scene
+    with np.errstate(all="ignore"):
+        got = succeeds_or_refuses(normalize_sensor_views, [d * depth * scene for d in depths], K, T)
+    if not isinstance(got, CgdbInputError):
+        assert np.isfinite(got.points).all() and got.radius > 0
