@@ -353,13 +353,23 @@ class _Checker:
             want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
             self.fail(f"array {name} has shape {got}, the layout wants {want}")
 
+    def length(self, name: str, shape: tuple | None = None) -> int:
+        """``name``'s first axis: its number of rows (checked against ``shape`` first, when given),
+        a failure for an array with no axis."""
+        if shape is not None:
+            self.shape(name, shape)
+        got = self.arrays[name].shape if name in self.arrays else _Meta.read(self.root, self.path, name).shape
+        if not got:
+            self.fail(f"array {name} has shape (), the layout wants rows")
+        return got[0]
+
     def offsets(self, name: str, rows: int | None, values: str | int) -> np.ndarray:
         """A CSR offsets array: ``rows + 1`` long, starts at 0, never decreases, ends at the
         length of ``values`` (an array name or a count)."""
         off = self.root[name][:]
         if rows is not None and off.shape != (rows + 1,):
             self.fail(f"offsets {name} has shape {off.shape}, the layout wants ({rows + 1},)")
-        end = _Meta.read(self.root, self.path, values).shape[0] if isinstance(values, str) else values
+        end = self.length(values) if isinstance(values, str) else values
         if len(off) == 0 or off[0] != 0:
             self.fail(f"offsets {name} do not start at 0")
         if np.any(np.diff(off) < 0):
@@ -393,7 +403,7 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
     c.shape("parts/vertices", (None, 3))
     c.shape("parts/faces", (None, 3))
     c.shape("parts/model_offsets", (n + 1,))
-    n_parts = c.arrays["parts/vertex_offsets"].shape[0] - 1
+    n_parts = c.length("parts/vertex_offsets") - 1
     out["parts/model_offsets"] = c.offsets("parts/model_offsets", n, n_parts)
     if np.any(np.diff(out["parts/model_offsets"]) == 0):
         c.fail("offsets parts/model_offsets give a model no convex part")
@@ -434,7 +444,7 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
         if not isinstance(n_dofs, int) or n_dofs < 1:
             c.fail(f"group {gg} has n_dofs={n_dofs!r} in its attrs, not a positive count")
         c.shape(f"{gg}/offsets", (n * s + 1,))
-        g = c.arrays[f"{gg}/epsilon"].shape[0]
+        g = c.length(f"{gg}/epsilon", (None,))
         for k, tail in grasp_arrays(n_dofs).items():
             c.shape(f"{gg}/{k}", (g,) + tail)
         if deep:
@@ -445,7 +455,7 @@ def check_layout(root: StoreGroup, path: Path, *, deep: bool = False) -> dict[st
     for hand, dg in _hand_steps(steps, "dynamics"):
 
         eps = f"{hand_group('grasps', hand)}/epsilon"
-        g = c.arrays[eps].shape[0] if eps in c.arrays else None
+        g = c.length(eps) if eps in c.arrays else None
         for k in (f"{p}_{k}" for p in DYNAMIC_PROTOCOLS for k in DYNAMIC_ARRAYS):
             c.shape(f"{dg}/{k}", (g,))
         c.shape(f"{dg}/mass", (n, s))

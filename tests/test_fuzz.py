@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from cgdb_mj.errors import CgdbInputError
 
 FUZZ_EXAMPLES = {"meshes": 40, "static_grasp": 150, "grasp_steps": 60, "cli": 60, "retrieval": 40,
-                 "planner_config": 60, "physics": 80, "quality": 60, "depth": 60}
+                 "planner_config": 60, "physics": 80, "quality": 60, "depth": 60, "store": 60}
 
 odd_floats = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=64),
@@ -298,3 +298,61 @@ def test_depth_input_in_other_units_or_geometry_succeeds_or_refuses(two_views, f
         got = succeeds_or_refuses(normalize_sensor_views, [d * depth * scene for d in depths], K, T)
     if not isinstance(got, CgdbInputError):
         assert np.isfinite(got.points).all() and got.radius > 0
+
+
+# --- the store's metadata -------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def store_copy(tmp_path_factory):
+    import shutil
+
+    from cgdb_mj.demo import DEFAULT_DATABASE
+
+    out = tmp_path_factory.mktemp("store") / "ycb.zarr"
+    shutil.copytree(DEFAULT_DATABASE, out)
+    return out
+
+
+STORE_METADATA = ["zarr.json", "grasps/zarr.json", "grasps/epsilon/zarr.json", "scales/mass/zarr.json",
+                  "grasps/offsets/zarr.json", "views/directions/zarr.json", "hands/panda/grasps/dofs/zarr.json",
+                  "objects/part_offsets/zarr.json"]
+
+
+@given(which=st.sampled_from(STORE_METADATA),
+       spoil=st.sampled_from(["not json", "empty", "data_type int64", "data_type float32", "data_type nonsense",
+                              "shape longer", "shape empty", "no chunk_grid", "attributes dropped", "node_type group"]))
+@fuzz(FUZZ_EXAMPLES["store"])
+def test_a_store_with_damaged_metadata_opens_and_verifies_or_refuses(store_copy, which, spoil):
+    # One metadata file damaged, as a disk or a careless edit would: opening and verifying the
+    # store either succeed (the damage changed nothing that matters) or refuse in one line.
+    import json
+
+    from cgdb_mj.database import Database
+
+    path = store_copy / which
+    if not path.is_file():
+        return
+    original = path.read_text()
+    doc = json.loads(original)
+    text = {"not json": "{not json", "empty": ""}.get(spoil)
+    if text is None:
+        if spoil.startswith("data_type") and "data_type" in doc:
+            doc["data_type"] = spoil.split()[1]
+        elif spoil == "shape longer" and "shape" in doc:
+            doc["shape"] = [doc["shape"][0] + 1, *doc["shape"][1:]]
+        elif spoil == "shape empty" and "shape" in doc:
+            doc["shape"] = []
+        elif spoil == "no chunk_grid":
+            doc.pop("chunk_grid", None)
+        elif spoil == "attributes dropped":
+            doc.pop("attributes", None)
+        elif spoil == "node_type group":
+            doc["node_type"] = "group"
+        text = json.dumps(doc)
+    path.write_text(text)
+    try:
+        got = succeeds_or_refuses(lambda: Database(store_copy).verify(), seconds=60.0)
+    finally:
+        path.write_text(original)
+    if spoil.startswith("data_type int64") and which.endswith(("epsilon/zarr.json", "mass/zarr.json")):
+        assert isinstance(got, CgdbInputError), (which, spoil)

@@ -162,6 +162,17 @@ def test_metadata_declaring_another_data_type_is_damage_not_data(store, array, d
         Database(store)
 
 
+@pytest.mark.parametrize("array", ["grasps/epsilon", "parts/vertex_offsets", "mesh/vertices"])
+def test_metadata_declaring_an_array_with_no_axis_is_damage(store, array):
+    # Found by the fuzz: a shape of () raised IndexError from the layout check.
+    meta = store / array / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["shape"] = []
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(CgdbInputError, match=rf"array {array} has shape \(\)"):
+        Database(store)
+
+
 def test_unreadable_group_metadata_is_damage(store):
     (store / "grasps" / "zarr.json").write_text("{not json")
     with pytest.raises(CgdbInputError, match="group grasps has unreadable metadata"):
