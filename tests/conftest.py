@@ -61,3 +61,19 @@ def store_without_step(store, copy: Path, step: str) -> Path:
     steps.pop(step)
     root.attrs["steps"] = steps
     return copy
+
+
+@pytest.fixture(scope="module")
+def mug_views():
+    """Two depth images of the mug from nearby viewpoints (the simulated sensor's camera), its
+    intrinsics and the camera poses (object frame): input for the depth checks."""
+    from cgdb_mj.database import Database
+    from cgdb_mj.demo import DEFAULT_DATABASE
+    from cgdb_mj.sensor import SENSOR
+    from cgdb_mj.views import DepthRenderer, look_at
+
+    obj = Database(DEFAULT_DATABASE).object_model("025_mug", 1.0)
+    poses = np.stack([look_at(obj.center_of_mass + 0.45 * np.asarray(d) / np.linalg.norm(d), obj.center_of_mass)
+                      for d in ([1.0, 0.2, 0.5], [0.9, 0.5, 0.6])])
+    with DepthRenderer(obj, params=SENSOR) as r:
+        return [r.render(T) for T in poses], SENSOR.K.copy(), poses

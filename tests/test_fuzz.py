@@ -264,30 +264,16 @@ def test_retrieval_cli_arguments_are_refused_before_any_work(tmp_path_factory, c
 
 # --- depth input ------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def two_views():
-    from cgdb_mj.database import Database
-    from cgdb_mj.demo import DEFAULT_DATABASE
-    from cgdb_mj.sensor import SENSOR
-    from cgdb_mj.views import DepthRenderer, look_at
-
-    obj = Database(DEFAULT_DATABASE).object_model("025_mug", 1.0)
-    poses = np.stack([look_at(obj.center_of_mass + 0.45 * np.asarray(d) / np.linalg.norm(d), obj.center_of_mass)
-                      for d in ([1.0, 0.2, 0.5], [0.9, 0.5, 0.6])])
-    with DepthRenderer(obj, params=SENSOR) as r:
-        return [r.render(T) for T in poses], SENSOR.K.copy(), poses
-
-
 @given(focal=st.one_of(st.sampled_from([1.0, 10.0, 0.1, 1000.0]), odd_floats),
        centre=st.sampled_from([(0.0, 0.0), (1000.0, 0.0), (0.0, -500.0), (math.nan, 0.0)]),
        depth=st.sampled_from([1.0, 1000.0, 0.001, -1.0, math.nan, math.inf]),
        scene=st.sampled_from([1.0, 100.0, 0.01]))
 @fuzz(FUZZ_EXAMPLES["depth"])
-def test_depth_input_in_other_units_or_geometry_succeeds_or_refuses(two_views, focal, centre, depth, scene):
+def test_depth_input_in_other_units_or_geometry_succeeds_or_refuses(mug_views, focal, centre, depth, scene):
     # Intrinsics scaled or shifted, depth in another unit, the whole scene scaled: a scan or one line.
     from cgdb_mj.sensor import normalize_sensor_views
 
-    depths, K, poses = two_views
+    depths, K, poses = mug_views
     K = K.copy()
     K[0, 0] *= focal
     K[1, 1] *= focal

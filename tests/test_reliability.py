@@ -248,20 +248,6 @@ def test_commands_check_their_out_and_numbers_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "e").exists() and not (tmp_path / "p").exists()
 
 
-@pytest.fixture(scope="module")
-def mug_views():
-    from cgdb_mj.database import Database
-    from cgdb_mj.demo import DEFAULT_DATABASE
-    from cgdb_mj.sensor import SENSOR
-    from cgdb_mj.views import DepthRenderer, look_at
-
-    obj = Database(DEFAULT_DATABASE).object_model("025_mug", 1.0)
-    poses = np.stack([look_at(obj.center_of_mass + 0.45 * np.asarray(d) / np.linalg.norm(d), obj.center_of_mass)
-                      for d in ([1.0, 0.2, 0.5], [0.9, 0.5, 0.6])])
-    with DepthRenderer(obj, params=SENSOR) as r:
-        return [r.render(T) for T in poses], SENSOR.K.copy(), poses
-
-
 def _scaled_scene(poses, factor):
     out = poses.copy()
     out[:, :3, 3] *= factor
