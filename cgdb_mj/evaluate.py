@@ -281,9 +281,8 @@ def _query(db, hand, obj, heavy, config: EvaluateConfig, exclude, cap, scan_dire
     cands = plan.transferred
     orders = {"cross_test": plan.order, "own_epsilon": own_epsilon_order(cands), "random": random_order(len(cands), seed)}
     back = np.linalg.inv(T_frame)  # the judge works in the object's frame
-    judged = judge(hand, obj, heavy, [back @ c.T_sensor_palm for c in cands], [c.pregrasp_dofs for c in cands],
-                   orders, config, db.config.planner.mu)
-    seconds = judged.pop("seconds")
+    judged, seconds = judge(hand, obj, heavy, [back @ c.T_sensor_palm for c in cands], [c.pregrasp_dofs for c in cands],
+                            orders, config, db.config.planner.mu)
     rec = {"status": "ok", "T_frame": np.round(T_frame, 9).tolist(), **plan_record(plan),
            "orders": {k: [int(j) for j in v] for k, v in orders.items()}, **judged}
     if config.hull_baseline:
@@ -327,12 +326,12 @@ def plan_record(plan) -> dict:
 
 
 def judge(hand, obj, heavy, poses: list[np.ndarray], dofs: list[np.ndarray], orders: dict[str, np.ndarray],
-          config: EvaluateConfig, mu: float) -> dict:
+          config: EvaluateConfig, mu: float) -> tuple[dict, dict]:
     """The outcomes of candidates at palm ``poses`` (object frame, (4, 4) each) and pre-grasp
     ``dofs`` ranked by ``orders`` (name -> candidate indices): closed statically on ``obj`` and
     simulated dynamically on ``heavy`` (both protocols, with the disturbance test), as far as
-    the figures need (`judge_static`, `judge_dynamic`). The record's ``static``,
-    ``static_epsilon`` (null: not closed), ``evaluated`` and dynamic fields, and ``seconds``."""
+    the figures need (`judge_static`, `judge_dynamic`). (the record's ``static``, ``static_epsilon``
+    (null: not closed), ``evaluated`` and dynamic fields; the seconds of the two judgings)."""
     from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
     from cgdb_mj.grasping import static_grasp
 
@@ -363,8 +362,7 @@ def judge(hand, obj, heavy, poses: list[np.ndarray], dofs: list[np.ndarray], ord
         "static": [bool(static[j].form_closure) if j in static else None for j in range(n)],
         "static_epsilon": [float(static[j].epsilon) if j in static else None for j in range(n)],
         "evaluated": evaluated, **dynamic,
-        "seconds": {"judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4)},
-    }
+    }, {"judge_static": round(t_static, 4), "judge_dynamic": round(time.perf_counter() - t, 4)}
 
 
 def hull_baseline(db, hand, obj, heavy, scan, back: np.ndarray, config: EvaluateConfig, seed: int) -> dict:
@@ -383,9 +381,8 @@ def hull_baseline(db, hand, obj, heavy, scan, back: np.ndarray, config: Evaluate
     found = plan_grasps(hand, scan_hull(scan.points),
                         replace(db.config.planner, max_candidates=config.hull_baseline, seed=seed % 2**31))
     seconds = time.perf_counter() - t
-    judged = judge(hand, obj, heavy, [back @ T for T in found.T_object_palm], list(found.pregrasp_dofs),
-                   {HULL: np.arange(len(found))}, config, db.config.planner.mu)
-    judged.pop("seconds")
+    judged, _ = judge(hand, obj, heavy, [back @ T for T in found.T_object_palm], list(found.pregrasp_dofs),
+                      {HULL: np.arange(len(found))}, config, db.config.planner.mu)
     return {"epsilon": [float(e) for e in found.epsilon], "reason": found.reason, **judged, "seconds": round(seconds, 4)}
 
 
