@@ -168,6 +168,10 @@ def test_the_report_gives_the_share_grasped_within_the_first_n_on_records_of_kno
     assert both["dynamic_paper"]["scan_hull"]["mean"] == pytest.approx([0.5, 1.0])
     assert both["static"]["scan_hull"]["mean"] == pytest.approx([0.5, 1.0])
     assert both["dynamic_paper"]["cross_test"] == d["cross_test"]  # the planner's figures as they were
+    # In their own ε order, best first: a baseline whose best grasp closes succeeds at top 1.
+    best_first = _record("c", 0, [True], {"cross_test": [0], "own_epsilon": [0], "random": [0]})
+    best_first["scan_hull"] = {"static": [True, False], "evaluated": []}
+    assert report([best_first], EvaluateConfig(top=2, dynamic=False))["success"]["static"]["scan_hull"]["mean"] == [1.0, 1.0]
 
 
 def test_a_query_leaves_out_its_whole_ycb_family_and_only_it():
@@ -204,7 +208,7 @@ def test_a_robot_scan_is_a_few_nearby_images_in_a_random_frame_and_its_grasps_ar
     g = db.grasps("box_000", 1.0)
     poses = [T @ P for P in g["T_object_palm"][:3]]
     back = np.linalg.inv(T)
-    judged = judge(hand, obj, None, [back @ P for P in poses], list(g["pregrasp_dofs"][:3]),
+    judged, _ = judge(hand, obj, None, [back @ P for P in poses], list(g["pregrasp_dofs"][:3]),
                    {"cross_test": np.arange(3)}, EvaluateConfig(top=3, dynamic=False, judge_all=True), 0.5)
     again = [static_grasp(hand, obj, P, d, mu=0.5).epsilon for P, d in zip(g["T_object_palm"][:3], g["pregrasp_dofs"][:3])]
     assert judged["static_epsilon"] == pytest.approx(again, abs=1e-6) and all(judged["static"])
