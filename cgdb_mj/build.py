@@ -187,8 +187,8 @@ def dynamics_model(store: str, name: str, scale: float, config: BuildConfig, han
     obj = db.object_model(name, scale)
     mass, source = dynamic_mass(name, scale, obj.mass)
     obj = with_mass(obj, mass)
-    g = db.grasps(name, scale, hand=hand)
     hand = load_hand(hand)
+    g = db.grasps(name, scale, hand=hand.name)
     record: dict = {"name": name, "status": "ok", "seconds": {}, "mass": mass, "mass_source": source}
     for protocol in ("paper", "squeeze"):
         rs = [dynamic_grasp(hand, obj, T, d, protocol=protocol, mu=config.planner.mu, disturb=True)
@@ -474,7 +474,8 @@ def build(
 ) -> Path:
     """Build (or finish building) the store ``out`` from ``collection``: the given steps, each
     after the ones it needs (views need objects, the codebook needs views, grasps need objects,
-    dynamics need grasps). The grasps and dynamics steps are ``hand``'s (a `cgdb_mj.hands` name):
+    dynamics need grasps). The grasps and dynamics steps are ``hand``'s (a `cgdb_mj.hands` name,
+    or a hand description file, `cgdb_mj.hands.files`, whose absolute path the steps record):
     another hand's grasps are added to a store beside the Barrett's (`database.hand_step`), the
     rest of the store untouched.
 
@@ -484,14 +485,18 @@ def build(
     wanted = _wanted_steps(steps)
     from cgdb_mj.hands import load as load_hand
 
-    n_dofs = load_hand(hand).n_dofs  # an unknown hand is an error before anything is written
+    loaded = load_hand(hand)  # an unknown hand, or a bad description, is an error before anything is written
+    n_dofs, hand_name = loaded.n_dofs, loaded.name
+    # Workers load the hand again by this: a description by its absolute path, whatever their folder.
+    hand = hand if hand_name == hand else str(Path(hand).resolve())
     _check_run(collection, workers, scheduler, model_timeout)
     path = Path(out)
     root = open_store(path, collection, config)
     _claim_work_dir(path)
     run = dict(workers=workers or available_cores(), scheduler=scheduler, progress=progress,
                model_timeout=model_timeout)
-    hand_grasps, hand_dynamics = hand_step("grasps", hand), hand_step("dynamics", hand)
+    hand_grasps, hand_dynamics = hand_step("grasps", hand_name), hand_step("dynamics", hand_name)
+    described = {} if hand_name == hand else {"hand_file": hand}
 
     def finish(step: str, summary: dict) -> None:
         root.attrs["provenance"] = {**root.attrs.get("provenance", {}), step: provenance(command, model_timeout)}
@@ -511,9 +516,9 @@ def build(
         _build_codebook(root, Database(path), config)
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
     if "grasps" in wanted and pending(hand_grasps):
-        finish(hand_grasps, grasps_step(root, path, names, config, hand, n_dofs, run))
+        finish(hand_grasps, {**grasps_step(root, path, names, config, hand, hand_name, n_dofs, run), **described})
     if "dynamics" in wanted and pending(hand_dynamics):
-        finish(hand_dynamics, dynamics_step(root, path, names, config, hand, run))
+        finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, run), **described})
     return path
 
 
@@ -578,36 +583,39 @@ def views_step(root, path: Path, names: Sequence[str], config: BuildConfig, run:
     return {"models": len(records), "failed": failed, "features_per_view": n_feat / max(1, 60 * len(records))}
 
 
-def grasps_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, n_dofs: int, run: dict) -> dict:
-    """``hand``'s grasps planned on every model and scale (`plan_model`) and written; a
-    model-scale whose planning failed has none. Its summary."""
+def grasps_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, hand_name: str, n_dofs: int,
+                run: dict) -> dict:
+    """The grasps of ``hand`` (what `hands.load` takes; stored as ``hand_name``) planned on every
+    model and scale (`plan_model`) and written; a model-scale whose planning failed has none. Its
+    summary."""
     items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
-    records = run_step(path, hand_step("grasps", hand), items, plan_model, unit="model-scale", **run)
+    records = run_step(path, hand_step("grasps", hand_name), items, plan_model, unit="model-scale", **run)
     records = [r if r["status"] == "ok" else _no_grasps(r, n_dofs) for r in records]
-    write_grasps(root, records, len(names), len(config.scales), hand=hand, n_dofs=n_dofs)
+    write_grasps(root, records, len(names), len(config.scales), hand=hand_name, n_dofs=n_dofs)
     counts = np.array([len(r["epsilon"]) for r in records])
     return {"model_scales": len(records), "grasps": int(counts.sum()),
             "share_with_5": float(np.mean(counts >= config.planner.min_wanted))}
 
 
-def dynamics_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, run: dict) -> dict:
-    """Every stored grasp of ``hand`` simulated under both protocols with the disturbance test
+def dynamics_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, hand_name: str,
+                  run: dict) -> dict:
+    """Every stored grasp of ``hand`` (stored as ``hand_name``) simulated under both protocols with the disturbance test
     (`dynamics_model`) and written with its masses' sources and the resolved `DynamicsConfig`.
     Any model-scale failing is a CgdbInputError (no partial dynamics). Its summary."""
     from dataclasses import asdict
 
     from cgdb_mj.dynamics import DynamicsConfig
 
-    counts = Database(path).grasp_counts(hand)
+    counts = Database(path).grasp_counts(hand_name)
     items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
-    records = run_step(path, hand_step("dynamics", hand), items, dynamics_model, **run)
+    records = run_step(path, hand_step("dynamics", hand_name), items, dynamics_model, **run)
     failed = [r["name"] for r in records if r["status"] != "ok"]
     if failed:
         raise CgdbInputError(f"the dynamics step failed on {len(failed)} model scales ({', '.join(failed[:3])}): "
                              "see the build log; run the build again after fixing the cause")
     sources = [records[i * len(config.scales)]["mass_source"] for i in range(len(names))]
     resolved = json.loads(json.dumps(asdict(DynamicsConfig()), default=str))
-    write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu, hand=hand)
+    write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu, hand=hand_name)
     share = {}
     for protocol in ("paper", "squeeze"):
         held = np.concatenate([r[f"{protocol}_held"] for r in records])
@@ -700,8 +708,9 @@ def main(argv: Iterable[str] | None = None) -> int:
                     help="wall-clock limit per model and step on a local pool; a model past it is rejected "
                          "(0: no limit)")
     ap.add_argument("--hand", default=DEFAULT_HAND,
-                    help="the hand of the grasps and dynamics steps (cgdb_mj.hands.names()); another hand's grasps are "
-                         "added to a finished store beside the Barrett's with --steps grasps,dynamics")
+                    help="the hand of the grasps and dynamics steps (cgdb_mj.hands.names(), or a hand description "
+                         ".toml file, docs/hands.md); another hand's grasps are added to a finished store beside the "
+                         "Barrett's with --steps grasps,dynamics")
     ap.add_argument("--quiet", action="store_true", help="no progress bar and no INFO lines (warnings still shown)")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
 

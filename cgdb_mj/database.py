@@ -476,6 +476,30 @@ class Database:
             self._memo[key] = a
         return self._memo[key]
 
+    def hand_source(self, hand: str) -> str:
+        """What `hands.load` takes to make the hand whose grasps the store keeps as ``hand``: a
+        shipped hand's name, or the description file its build step recorded (``hand_file``);
+        a description file's path is returned as given."""
+        from cgdb_mj.hands import names
+        from cgdb_mj.hands.files import is_description
+
+        if not isinstance(hand, str) or hand in names() or is_description(hand):
+            return hand
+        recorded = self.steps.get(hand_step("grasps", hand), {}).get("hand_file")
+        if recorded is None:
+            return hand  # hands.load names the shipped hands in its error
+        if not Path(recorded).is_file():
+            raise CgdbInputError(f"{self.path} keeps grasps of the hand {hand!r} described by {recorded}, "
+                                 "which no longer exists: give the description's new path with --hand")
+        return recorded
+
+    def load_hand(self, hand: str):
+        """The `cgdb_mj.hands.Hand` named ``hand`` here (`hand_source`): a shipped hand, a lab's
+        hand the store holds grasps of, or a hand description file."""
+        from cgdb_mj.hands import load
+
+        return load(self.hand_source(hand))
+
     def require_hand(self, hand: str) -> None:
         """CgdbInputError, saying how to add them, unless the store holds grasps of ``hand``."""
         if hand not in self.hands:
@@ -557,9 +581,13 @@ class Database:
         return dict(self.root.attrs.get("provenance", {}))
 
     def summary(self) -> str:
-        """The store's path, model count, scales and build steps, as one JSON line."""
+        """The store's path, model count, sources, scales, hands (with the description file of a
+        lab's own hand) and build steps, as one JSON line."""
         return json.dumps({"path": str(self.path), "models": len(self), "sources": self.source_names,
                            "models_by_kind": dict(Counter(self.sources)), "scales": self.scales, "hands": self.hands,
+                           # A lab's hand, by the description file its grasps were built with.
+                           "hand_files": {h: f for h in self.hands
+                                          if (f := self.steps.get(hand_step("grasps", h), {}).get("hand_file"))},
                            "steps": self.steps})
 
     @property
@@ -592,7 +620,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("store", help="the store directory (STORE.zarr)")
     ap.add_argument("model", nargs="*", help="show: the model's name; remove: the models' names")
     ap.add_argument("--scale", type=float, default=1.0, help="show: the stored scale")
-    ap.add_argument("--hand", default=DEFAULT_HAND, help="show: whose stored grasps (cgdb_mj.hands.names())")
+    ap.add_argument("--hand", default=DEFAULT_HAND, help="show: whose stored grasps (a hand the store holds grasps of, "
+                    "or a hand description .toml file)")
     ap.add_argument("--grasps", type=int, default=None, metavar="N", help="show: at most the N best grasps (default all)")
     ap.add_argument("--dynamic", choices=("paper", "squeeze"), default=None,
                     help="show: instead, simulate grasp row --grasp under this protocol with the disturbance test "
@@ -632,7 +661,8 @@ def _show(args) -> int:
         raise CgdbInputError("show needs one MODEL and --out PAGE.html")
     out = check_out_path(args.out)
     t = time.perf_counter()
-    page = stored_view(Database(args.store), args.model[0], args.scale, args.hand, dynamic=args.dynamic,
+    db = Database(args.store)
+    page = stored_view(db, args.model[0], args.scale, db.hand_source(args.hand), dynamic=args.dynamic,
                        grasp=args.grasp, max_grasps=args.grasps)
     page.save(out)
     print(f"wrote {out} ({len(page.html) / 1e6:.1f} MB, {time.perf_counter() - t:.1f} s): {page.title}")

@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cgdb_mj", description="Grasp a YCB object with a hand.",
                                  formatter_class=HelpFormatter)
     ap.add_argument("--object", default="025_mug", help="a YCB object name")
-    ap.add_argument("--hand", default="barrett", help=f"the hand: {', '.join(hand_names())}")
+    ap.add_argument("--hand", default="barrett", help=f"the hand: {', '.join(hand_names())}, or a hand description .toml file")
     ap.add_argument("--n", type=int, default=100, help="random pre-grasps to try")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random pre-grasps")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")

@@ -129,9 +129,16 @@ class EvaluateConfig:
 
     def __post_init__(self) -> None:
         from cgdb_mj.hands import names as hand_names
+        from cgdb_mj.hands.files import is_description
 
-        if self.hand not in hand_names():
-            raise CgdbInputError(f"--hand {self.hand!r}: choose one of {', '.join(hand_names())}")
+        if isinstance(self.hand, str) and is_description(self.hand):
+            if not Path(self.hand).is_file():
+                raise CgdbInputError(f"--hand {self.hand}: no such hand description file")
+            # Workers load it by this path, whatever their folder.
+            object.__setattr__(self, "hand", str(Path(self.hand).resolve()))
+        elif self.hand not in hand_names():
+            raise CgdbInputError(f"--hand {self.hand!r}: choose one of {', '.join(hand_names())}, "
+                                 "or give a hand description file (.toml)")
         if type(self.k) is not int or self.k < 1:
             raise CgdbInputError(f"--k {self.k!r}: give a positive number of neighbours")
         if type(self.top) is not int or self.top < 1:
@@ -735,7 +742,7 @@ def sweep_models(db, config: EvaluateConfig, objects: str | None, models: list[s
     for step in ("views", "codebook"):
         if not db.has(step):
             raise CgdbInputError(f"{db.path} has no {step}: the sweep needs views, a codebook and grasps")
-    db.require_hand(config.hand)
+    db.require_hand(_hand(config.hand).name)
     if objects is None:
         known = list(db.names)
         for n in models or ():
@@ -861,7 +868,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="evaluate only about this many models, evenly spaced")
     ap.add_argument("--models", nargs="+", default=None, help="evaluate these models only")
     ap.add_argument("--hand", default=EvaluateConfig.hand, help="the hand whose stored grasps are planned with, "
-                    "cross-tested and judged (cgdb_mj.hands.names())")
+                    "cross-tested and judged (cgdb_mj.hands.names(), or a hand description .toml file)")
     ap.add_argument("--k", type=int, default=3, help="nearest neighbours")
     ap.add_argument("--top", type=int, default=5, help="candidates of each order simulated dynamically")
     ap.add_argument("--sensor", default="clean", choices=SENSORS,

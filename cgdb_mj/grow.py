@@ -117,7 +117,7 @@ def add_models(store: str | Path, collection: Collection, *, workers: int | None
     for hand in db.hands:
         t = time.perf_counter()
         wanted = ("grasps", "dynamics") if db.has(hand_step("dynamics", hand)) else ("grasps",)
-        build(coll, side, db.config, steps=wanted, hand=hand, **run)
+        build(coll, side, db.config, steps=wanted, hand=db.hand_source(hand), **run)
         seconds[f"grasps+dynamics:{hand}" if len(wanted) == 2 else f"grasps:{hand}"] = time.perf_counter() - t
     t = time.perf_counter()
     new = Database(side)

@@ -539,7 +539,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--intrinsics", required=True, help="a (3, 3) .npy or fx,fy,cx,cy in pixels")
     ap.add_argument("--poses", required=True, help="a (k, 4, 4) .npy of camera poses in the sensor frame (OpenCV camera axes)")
     ap.add_argument("--db", default=str(DEFAULT_DATABASE), help="the store to plan from")
-    ap.add_argument("--hand", default="barrett", help="the hand whose stored grasps are transferred (cgdb_mj.hands.names())")
+    ap.add_argument("--hand", default="barrett", help="the hand whose stored grasps are transferred (cgdb_mj.hands.names(), "
+                    "a hand the store holds grasps of, or a hand description .toml file)")
     ap.add_argument("--out", required=True, type=Path, help="folder for plan.json and plan.png")
     ap.add_argument("--k", type=int, default=3, help="nearest neighbours")
     ap.add_argument("--exclude", nargs="*", default=[], help="model names left out of matching (e.g. the scanned object itself)")
@@ -560,9 +561,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--version", action="version", version=f"%(prog)s {__import__('cgdb_mj').__version__}")
     args = ap.parse_args(argv)
     try:
-        from cgdb_mj.hands import load as load_hand
-
-        hand = load_hand(args.hand)
         if args.top < 1:
             raise CgdbInputError(f"--top {args.top}: give how many grasps plan.png draws, at least 1")
         options = PlanOptions(k=args.k, clearance=args.clearance, verify=args.verify, verify_scan=not args.no_verify_scan,
@@ -571,6 +569,7 @@ def main(argv: list[str] | None = None) -> int:
 
         own_out_dir(args.out, "plan", make=False)  # before any work
         db = Database(args.db)
+        hand = db.load_hand(args.hand)
         if not Path(args.poses).is_file():
             raise CgdbInputError(f"no poses file at {args.poses}")
         depths = [load_depth(p) for p in args.depth]

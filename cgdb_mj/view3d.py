@@ -110,7 +110,8 @@ def grasps_view(db, model: str | int, scale: float = 1.0, hand: str | Hand = "ba
     ``max_grasps``), one at a time: the object, the hand at its closed DOFs, the contacts and their
     friction cones (``mu``, the grasps' own by default), each grasp's index, ε, volume and, where the
     store has them, its dynamic results. Object frame. ``db`` a `cgdb_mj.database.Database`;
-    ``hand`` a shipped hand's name or a loaded `Hand` (then its ``name``'s grasps are read)."""
+    ``hand`` what `hands.load` takes (a shipped hand's name, a description file) or a loaded
+    `Hand`; its ``name``'s grasps are read."""
     from cgdb_mj.grasping import DEFAULT_MU, _check_positive, static_grasp, static_scene
     from cgdb_mj.hands import load
     from cgdb_mj.plan import _check_count
@@ -167,6 +168,7 @@ def stored_view(db, model: str | int, scale: float = 1.0, hand: str = "barrett",
         return grasps_view(db, model, scale, hand, max_grasps=max_grasps)
     index = db.index(model)
     h = load(hand)
+    hand = h.name
     grasps = db.grasps(index, scale, hand)
     if dynamic not in PROTOCOLS:
         raise CgdbInputError(f"--dynamic {dynamic!r}: choose one of {PROTOCOLS}")

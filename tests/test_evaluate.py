@@ -400,6 +400,33 @@ def test_bad_input_is_a_one_line_error(store, tmp_path, capsys):
     assert "no grasps" in capsys.readouterr().err
 
 
+def test_a_sweep_plans_and_judges_with_a_labs_own_hand_from_its_description_file(store, tmp_path):
+    """`build --hand FILE` adds a URDF gripper's grasps to a store, and `evaluate --hand FILE`
+    plans, cross-tests and judges with that hand: its records are the jaw's (two DOFs)."""
+    import shutil
+
+    from cgdb_mj.build import main as build_main
+    from cgdb_mj.database import Database
+    from tests.test_hands import _jaw
+
+    copy = tmp_path / "prims.zarr"
+    shutil.copytree(store, copy)
+    desc = _jaw(tmp_path)
+    assert build_main(["--source", "primitives:1:2", "--out", str(copy), "--workers", "2", "--quiet", "--steps", "grasps",
+                       "--codebook-method", "kmeans", "--words", "64", "--planner-candidates", "60", "--hand", str(desc)]) == 0
+    assert Database(copy).hands == ("barrett", "jaw")
+    out = tmp_path / "sweep"
+    assert main([*sweep_args(copy, out), "--hand", str(desc)]) == 0
+    records, config = load_sweep(out)
+    assert config.hand == str(desc.resolve())
+    planned = [r for r in records if r["status"] == "ok" and r["candidates"]]
+    assert planned, [r.get("reason") for r in records]
+    db = Database(copy)
+    for r in planned:
+        for neighbour, scale, row, eps in r["candidates"]:
+            assert db.grasps(neighbour, scale, hand="jaw")["epsilon"][row] == eps
+
+
 def test_a_sweep_whose_every_query_failed_still_reports_why(tmp_path):
     records = [{"model": "m", "view_set": f, "status": "error", "reason": "alignment failed"} for f in range(6)]
     rep = report(records, EvaluateConfig())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import replace
 
 import mujoco
@@ -13,6 +15,7 @@ from cgdb_mj import CgdbInputError, ObjectModel, dynamic_grasp, plan_grasps, Pla
 from cgdb_mj import hands
 from cgdb_mj.dynamics import dynamic_scene
 from cgdb_mj.hands import DofSpec, HandDescription, MjcfHand, MotorSpec
+from cgdb_mj.hands.files import read_description
 from cgdb_mj.hands.panda import DESCRIPTION as PANDA
 from cgdb_mj.masses import with_mass
 from cgdb_mj.scene import PhysicsOptions
@@ -366,3 +369,136 @@ def test_pictures_draw_a_closed_grasp_where_the_closing_left_the_fingers():
     np.testing.assert_array_equal(T, r.T_object_palm)
     T, q = _pose_and_joints(hand, (r.T_object_palm, r.pregrasp_dofs))
     np.testing.assert_allclose(q, hand.joint_angles(r.pregrasp_dofs))
+
+
+# --- a lab's own hand from a URDF and a TOML description ---
+
+JAW = """\
+name = "jaw"
+file = "jaw.urdf"
+root_body = "world"
+
+[motor]
+speed = 0.05
+force = 40.0
+kv = 1000.0
+
+[[dofs]]
+name = "left"
+joints = ["left_slide"]
+upper = 0.045
+
+[[dofs]]
+name = "right"
+joints = ["right_slide"]
+upper = 0.045
+"""
+
+PANDA_TOML = f"""\
+name = "panda"
+file = "{PANDA.file}"
+root_body = "right_gripper"
+palm_pos = [0.0, 0.0, 0.066]
+search = "antipodal"
+max_part_width = 0.079
+
+[motor]
+speed = 0.05
+force = 70.0
+kv = 2000.0
+
+[[dofs]]
+name = "left"
+joints = ["finger_joint1"]
+upper = 0.04
+gains = [-1.0]
+offsets = [0.04]
+
+[[dofs]]
+name = "right"
+joints = ["finger_joint2"]
+upper = 0.04
+gains = [1.0]
+offsets = [-0.04]
+"""
+
+
+def _jaw(folder, text: str = JAW):
+    (folder / "jaw.urdf").write_text(URDF)
+    path = folder / "jaw.toml"
+    path.write_text(text)
+    return path
+
+
+def test_a_description_file_reads_as_the_description_in_code(tmp_path):
+    """The jaw's TOML gives the same HandDescription as the code's, its file found beside it;
+    the Panda's gives the shipped Panda's, and the hand it loads closes on a box like it."""
+    assert read_description(_jaw(tmp_path)) == dataclasses.replace(urdf_description(tmp_path), file=(tmp_path / "jaw.urdf").resolve())
+    mine = tmp_path / "mine.toml"
+    mine.write_text(PANDA_TOML.replace('name = "panda"', 'name = "my_panda"'))
+    assert read_description(mine) == dataclasses.replace(PANDA, name="my_panda")
+    h, shipped = hands.load(mine), hands.load("panda")
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0, 0, 0.06]
+    obj = box(0.03, 0.05, 0.08)
+    a, b = static_grasp(h, obj, T, np.zeros(2)), static_grasp(shipped, obj, T, np.zeros(2))
+    assert h.name == "my_panda" and a.form_closure
+    np.testing.assert_allclose(a.dofs, 0.0145, atol=1e-4)
+    np.testing.assert_array_equal(a.dofs, b.dofs)
+    assert a.epsilon == b.epsilon
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('root_body = "world"\n', ""), "no 'root_body' .required"),
+    (lambda t: t + 'grip = "firm"\n', "unknown key 'grip'"),
+    (lambda t: t.replace("kv = 1000.0", "kv = 1000.0\ntorque = 2.0"), r"\[motor\]: unknown key 'torque'"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\npalm_pos = [0.0, 0.1]'), r"palm_pos = \[0.0, 0.1\]: give 3"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\nclearance = "5 mm"'), "clearance = '5 mm': give a finite"),
+    (lambda t: t.replace("upper = 0.045\n\n[[dofs]]", "\n[[dofs]]", 1), r"\[\[dofs\]\] 1: .*upper"),
+    (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slid"]'), "has no joint 'left_slid'"),
+    (lambda t: t.replace('name = "jaw"', 'name = "panda"'), "its name 'panda' is a shipped hand's"),
+    (lambda t: t.replace('file = "jaw.urdf"', 'file = "gone.urdf"'), "file not found"),
+    (lambda t: t.replace("[motor]", "[motor"), "is not valid TOML"),
+    (lambda t: t.replace("[motor]\nspeed = 0.05", "[motor]\nspeed = -0.05"), "MotorSpec.speed must be a positive"),
+])
+def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
+    with pytest.raises(CgdbInputError, match=message) as err:
+        hands.load(_jaw(tmp_path, edit(JAW)))
+    assert "\n" not in str(err.value)
+
+
+def test_a_missing_description_file_is_named(tmp_path):
+    with pytest.raises(CgdbInputError, match="hand description .*nothere.toml does not exist"):
+        hands.load(tmp_path / "nothere.toml")
+
+
+def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, capsys):
+    """`build --hand FILE` stores the hand's grasps under its name with the file's path; the store
+    then loads it by name (`database show --hand jaw` writes its page), and a moved file is named."""
+    from cgdb_mj.build import main as build_main
+    from cgdb_mj.database import Database
+    from cgdb_mj.database import main as database_main
+
+    desc = _jaw(tmp_path)
+    out = tmp_path / "db.zarr"
+    args = ["--source", "primitives:1:5", "--limit", "2", "--out", str(out), "--workers", "1", "--quiet",
+            "--planner-candidates", "40"]
+    assert build_main([*args, "--steps", "objects"]) == 0
+    assert build_main([*args, "--steps", "grasps", "--hand", str(desc)]) == 0
+    db = Database(out)
+    assert db.hands == ("jaw",)
+    assert db.steps["grasps:jaw"]["hand_file"] == str(desc.resolve())
+    assert db.grasp_counts("jaw").sum() > 0
+    assert db.load_hand("jaw").link_names == ("palm", "left", "right")
+    capsys.readouterr()
+    assert database_main(["info", str(out)]) == 0
+    info = json.loads(capsys.readouterr().out)["info"]
+    assert info["hands"] == ["jaw"] and info["hand_files"] == {"jaw": str(desc.resolve())}
+    name = db.names[int(np.argmax(db.grasp_counts("jaw").sum(axis=1)))]
+    page = tmp_path / "jaw.html"
+    assert database_main(["show", str(out), name, "--hand", "jaw", "--out", str(page)]) == 0
+    assert page.stat().st_size > 0
+    desc.rename(tmp_path / "moved.toml")
+    with pytest.raises(CgdbInputError, match="described by .*jaw.toml, which no longer exists"):
+        Database(out).load_hand("jaw")

@@ -1,0 +1,130 @@
+"""A lab's own hand from files: its MJCF or URDF and a short TOML description of what the file
+does not say (the palm frame, the closing DOFs, the motors), read into a `HandDescription`.
+
+    name = "my_gripper"              # the name the store keeps its grasps under
+    file = "my_gripper.urdf"         # relative to this file
+    root_body = "base_link"
+    palm_pos = [0.0, 0.0, 0.066]     # m, in the root body's frame (or palm_site = "...")
+    approach = [0.0, 0.0, 1.0]
+    search = "antipodal"             # or "approach"
+    max_part_width = 0.079
+
+    [motor]                          # velocity servos for the dynamic analysis
+    speed = 0.05
+    force = 70.0
+    kv = 2000.0
+
+    [[dofs]]
+    name = "left"
+    joints = ["finger_joint1"]
+    upper = 0.04
+    gains = [-1.0]
+    offsets = [0.04]
+
+Every key is a field of `HandDescription` (``[motor]`` of `MotorSpec`, each ``[[dofs]]`` of
+`DofSpec`). ``hands.load("path/to/hand.toml")`` builds the hand, and every command's ``--hand``
+takes the same path, so a store holds the lab's hand's grasps beside the shipped hands'.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+
+from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.hands.mjcf import DofSpec, HandDescription, MotorSpec
+
+SUFFIX = ".toml"
+
+_REQUIRED = ("name", "file", "root_body", "dofs")
+_VECTORS = {"palm_pos": 3, "approach": 3, "closing_axis": 3}
+_NUMBERS = ("pregrasp_closure", "closing_step", "closing_tolerance", "min_closing_step", "clearance", "max_part_width")
+
+
+def is_description(spec: str | Path) -> bool:
+    """Whether ``spec`` names a hand description file (ends in .toml) rather than a shipped hand."""
+    return str(spec).endswith(SUFFIX)
+
+
+def read_description(path: str | Path) -> HandDescription:
+    """The `HandDescription` in the TOML file ``path`` (see the module docstring), its ``file``
+    resolved against the description's folder; CgdbInputError naming the first problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CgdbInputError(f"hand description {path} does not exist")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise CgdbInputError(f"hand description {path} is not valid TOML: {exc}") from exc
+
+    def fail(what: str) -> CgdbInputError:
+        return CgdbInputError(f"hand description {path}: {what}")
+
+    fields = {f.name for f in dataclasses.fields(HandDescription)}
+    unknown = sorted(set(doc) - fields)
+    if unknown:
+        raise fail(f"unknown key {unknown[0]!r} (the keys are HandDescription's: {', '.join(sorted(fields))})")
+    missing = [k for k in _REQUIRED if k not in doc]
+    if missing:
+        raise fail(f"no {missing[0]!r} (required: {', '.join(_REQUIRED)})")
+    for key in ("name", "file", "root_body", "palm_site", "search", "dof_unit"):
+        if key in doc and not (isinstance(doc[key], str) and doc[key]):
+            raise fail(f"{key} = {doc[key]!r}: give a non-empty string")
+    for key, n in _VECTORS.items():
+        if key in doc:
+            doc[key] = _numbers(doc[key], n, key, fail)
+    for key in _NUMBERS:
+        if key in doc:
+            v = doc[key]
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+                raise fail(f"{key} = {v!r}: give a finite number")
+            doc[key] = float(v)
+    if "max_mesh_faces" in doc and not (type(doc["max_mesh_faces"]) is int and doc["max_mesh_faces"] > 0):
+        raise fail(f"max_mesh_faces = {doc['max_mesh_faces']!r}: give a positive whole number")
+    if not isinstance(doc["dofs"], list) or not doc["dofs"] or not all(isinstance(d, dict) for d in doc["dofs"]):
+        raise fail("dofs must be one or more [[dofs]] tables")
+    doc["dofs"] = tuple(_table(DofSpec, d, f"[[dofs]] {i + 1}", fail) for i, d in enumerate(doc["dofs"]))
+    if "motor" in doc:
+        if not isinstance(doc["motor"], dict):
+            raise fail("motor must be a [motor] table")
+        doc["motor"] = _table(MotorSpec, doc["motor"], "[motor]", fail)
+    if "eigengrasps" in doc:
+        rows = doc["eigengrasps"]
+        if not isinstance(rows, list) or not rows:
+            raise fail("eigengrasps must be a list of rows, one number per DOF")
+        doc["eigengrasps"] = tuple(_numbers(r, len(doc["dofs"]), "eigengrasps row", fail) for r in rows)
+    if "posture_ranges" in doc:
+        doc["posture_ranges"] = _numbers(doc["posture_ranges"], len(doc.get("eigengrasps") or (0,)), "posture_ranges", fail)
+    doc["file"] = (path.parent / doc["file"]).resolve()
+    return HandDescription(**doc)
+
+
+def _table(cls, values: dict, where: str, fail):
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - fields)
+    if unknown:
+        raise fail(f"{where}: unknown key {unknown[0]!r} (the keys are {cls.__name__}'s: {', '.join(sorted(fields))})")
+    args = dict(values)
+    for key in ("joints", "gains", "offsets"):
+        if key in args:
+            if not isinstance(args[key], list):
+                raise fail(f"{where}: {key} must be a list")
+            args[key] = tuple(args[key])
+    if "joints" in args and not all(isinstance(j, str) and j for j in args["joints"]):
+        raise fail(f"{where}: joints = {list(args['joints'])!r}: give the file's joint names")
+    if "name" in args and not (isinstance(args["name"], str) and args["name"]):
+        raise fail(f"{where}: name = {args['name']!r}: give a non-empty string")
+    try:
+        return cls(**args)
+    except TypeError as exc:  # a required key missing
+        raise fail(f"{where}: {exc}") from exc
+
+
+def _numbers(values, n: int, key: str, fail) -> tuple[float, ...]:
+    ok = (isinstance(values, list) and len(values) == n
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values))
+    if not ok:
+        raise fail(f"{key} = {values!r}: give {n} finite number{'s' if n > 1 else ''}")
+    return tuple(float(v) for v in values)
