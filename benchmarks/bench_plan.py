@@ -10,13 +10,14 @@ order of the same candidates, and an oracle (any candidate closes). A same-run r
 cost of one `mj_collision` call on the mug scene, is printed beside the times, and the cost of the
 dynamic check's simulations on the scan's hull and on the neighbours, held or not.
 
-    python benchmarks/bench_plan.py [--scans 100] [--seed 0] [--out FILE]
+    python benchmarks/bench_plan.py [--scans 100] [--seed 0] [--passes 2] [--paper] [--out FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -44,6 +45,9 @@ def main() -> None:
     ap.add_argument("--db", default=str(DEFAULT_DATABASE))
     ap.add_argument("--scans", type=int, default=100, help="scans, spread evenly over the models")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--passes", type=int, default=2,
+                    help="plan the scans this many times; the first is cold, the last warm (models in memory)")
+    ap.add_argument("--paper", action="store_true", help="time the paper's planner (reach, clearance, verify 0) beside")
     ap.add_argument("--out", type=Path, default=None, help="write the report here (JSON)")
     args = ap.parse_args()
 
@@ -52,7 +56,7 @@ def main() -> None:
     ref = collision_seconds(hand, db.object_model("025_mug", 1.0))
     orders = ("cross_test", "own_epsilon", "random")
     success = {o: np.zeros(TOP) for o in orders}
-    oracle, n_ok, failed, stage = 0, 0, [], {}
+    oracle, n_ok, failed = 0, 0, []
     check = dynamic_simulate(hand, mu=db.config.planner.mu)  # the planner's default, timed
     sims: dict[str, list[float]] = {}
 
@@ -64,7 +68,8 @@ def main() -> None:
         sims.setdefault("held" if held else "dropped", []).append(dt)
         return held, eps
 
-    for j in tqdm(range(args.scans), desc="plans", unit="scan"):
+    scans = []
+    for j in range(args.scans):
         name = db.names[j % len(db)]
         seed = args.seed * 100_000 + j
         obj = db.object_model(name, 1.0)
@@ -72,40 +77,68 @@ def main() -> None:
         T = np.eye(4)
         T[:3, :3] = Rotation.random(random_state=seed).as_matrix()
         T[:3, 3] = np.random.default_rng(seed).normal(size=3)
-        scan = transform_scan(scan, T)
-        try:
-            plan = plan_from_scan(scan, db, hand, k=3, exclude=name, verify_simulate=timed)
-        except CgdbInputError as exc:
-            failed.append((name, str(exc)))
-            continue
-        for key, v in plan.seconds.items():
-            stage.setdefault(key, []).append(v)
-        cands = plan.transferred
-        if not cands:
-            failed.append((name, "no candidates"))
-            continue
-        n_ok += 1
-        T_inv = np.linalg.inv(T)
-        closes = {}
+        scans.append((name, seed, obj, T, transform_scan(scan, T)))
 
-        def closed(i: int) -> bool:
-            if i not in closes:
-                c = cands[i]
-                closes[i] = static_grasp(hand, obj, T_inv @ c.T_sensor_palm, c.pregrasp_dofs).form_closure
-            return closes[i]
+    passes: list[dict[str, list[float]]] = [{} for _ in range(args.passes)]
+    paper: list[dict[str, list[float]]] = [{} for _ in range(args.passes)]
+    first_orders: dict[int, np.ndarray] = {}
+    changed = 0
+    for p in range(args.passes):
+        for j, (name, seed, obj, T, scan) in enumerate(tqdm(scans, desc=f"plans, pass {p + 1}", unit="scan")):
+            try:
+                plan = plan_from_scan(scan, db, hand, k=3, exclude=name, verify_simulate=timed)
+            except CgdbInputError as exc:
+                if p == 0:
+                    failed.append((name, str(exc)))
+                continue
+            for key, v in plan.seconds.items():
+                passes[p].setdefault(key, []).append(v)
+            if args.paper:
+                for key, v in plan_from_scan(scan, db, hand, k=3, exclude=name, reach=0, clearance=0,
+                                             verify=0).seconds.items():
+                    paper[p].setdefault(key, []).append(v)
+            if p:
+                changed += not np.array_equal(plan.order, first_orders[j])
+                continue
+            first_orders[j] = plan.order
+            cands = plan.transferred
+            if not cands:
+                failed.append((name, "no candidates"))
+                continue
+            n_ok += 1
+            T_inv = np.linalg.inv(T)
+            closes = {}
 
-        for o, order in (("cross_test", plan.order), ("own_epsilon", own_epsilon_order(cands)),
-                         ("random", random_order(len(cands), seed))):
-            hits = np.array([closed(int(i)) for i in order[:TOP]] + [False] * (TOP - min(TOP, len(order))))
-            success[o] += np.cumsum(hits) > 0
-        oracle += any(closed(i) for i in range(len(cands)))
+            def closed(i: int) -> bool:
+                if i not in closes:
+                    c = cands[i]
+                    closes[i] = static_grasp(hand, obj, T_inv @ c.T_sensor_palm, c.pregrasp_dofs).form_closure
+                return closes[i]
 
+            for o, order in (("cross_test", plan.order), ("own_epsilon", own_epsilon_order(cands)),
+                             ("random", random_order(len(cands), seed))):
+                hits = np.array([closed(int(i)) for i in order[:TOP]] + [False] * (TOP - min(TOP, len(order))))
+                success[o] += np.cumsum(hits) > 0
+            oracle += any(closed(i) for i in range(len(cands)))
+
+    def medians(stage: dict[str, list[float]]) -> dict[str, float]:
+        return {k: float(np.median(v)) for k, v in stage.items()}
+
+    stage = passes[0]
     report = {
         "db": args.db, "scans": args.scans, "planned": n_ok, "failed": failed,
         "top_n_success": {o: (success[o] / max(n_ok, 1)).tolist() for o in orders},
         "oracle": oracle / max(n_ok, 1),
-        "seconds_median": {k: float(np.median(v)) for k, v in stage.items()},
+        "seconds_median": medians(stage),
         "seconds_p90": {k: float(np.percentile(v, 90)) for k, v in stage.items()},
+        # Later passes plan the same scans again with the store's models already in the
+        # planner's memory: a robot planning on one store, past its first sight of each model.
+        "seconds_median_warm": medians(passes[-1]) if args.passes > 1 else None,
+        "paper_seconds_median": medians(paper[0]) if args.paper else None,
+        "paper_seconds_median_warm": medians(paper[-1]) if args.paper and args.passes > 1 else None,
+        "orders_changed_between_passes": changed,
+        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "command": "python " + " ".join(sys.argv),
         "verify_simulation_seconds_median": {k: float(np.median(v)) for k, v in sims.items()},
         "verify_simulations": {k: len(v) for k, v in sims.items()},
         "mj_collision_seconds": ref,
@@ -114,7 +147,11 @@ def main() -> None:
     for o in orders:
         print(f"  {o:12s} " + "  ".join(f"top{n + 1} {x:.3f}" for n, x in enumerate(report["top_n_success"][o])))
     print(f"  oracle (any candidate) {report['oracle']:.3f}")
-    print("median seconds per plan: " + ", ".join(f"{k} {v:.3f}" for k, v in report["seconds_median"].items()))
+    for label, key in (("", "seconds_median"), (", warm", "seconds_median_warm"), (", paper's planner", "paper_seconds_median"),
+                       (", paper's planner, warm", "paper_seconds_median_warm")):
+        if report[key]:
+            print(f"median seconds per plan{label}: " + ", ".join(f"{k} {v:.3f}" for k, v in report[key].items()))
+    print(f"orders that changed between passes: {changed}; max resident {report['max_rss_mb']:.0f} MB")
     print("the dynamic check's simulations, median seconds: " + ", ".join(
         f"{k} {np.median(v):.3f} ({len(v)})" for k, v in sims.items()))
     print(f"reference: one mj_collision call on the mug scene {ref * 1e6:.1f} µs")

@@ -1,5 +1,5 @@
 """Whether two evaluate sweeps of the same models wrote the same records, timings aside: the
-"seconds" and the same-run reference "mj_collision_us" of every record dropped, then record by record (model, view set) compared exactly.
+"seconds" (the record's and its scan-hull baseline's) and the same-run reference "mj_collision_us" of every record dropped, then record by record (model, view set) compared exactly.
 Prints how many records agree and the first fields that differ. Run:
 
     python benchmarks/replay_records.py DIR_A DIR_B [--json FILE]
@@ -22,6 +22,8 @@ def records(folder: Path) -> dict[tuple, dict]:
         r = json.loads(line)
         r.pop("seconds", None)
         r.pop("mj_collision_us", None)
+        if isinstance(r.get("scan_hull"), dict):
+            r["scan_hull"].pop("seconds", None)  # the hull baseline's planning time
         out[(r["model"], r["view_set"])] = r
     return out
 

@@ -151,38 +151,49 @@ def tested_rows(table: CrossTest) -> list[list[bool | None]]:
 
 
 class _ModelCache:
-    """A store's ObjectModels, stored grasps and alignment surfaces, least recently used dropped
-    past ``size`` entries."""
+    """A store's ObjectModels, stored grasps and alignment surfaces, kept between plans; past
+    ``sizes[kind]`` entries of a kind the least recently used is dropped.
 
-    def __init__(self, db: Database, size: int = 96):
-        self.db, self.size = db, size
-        self._items: OrderedDict = OrderedDict()
+    The bounds are per kind because the kinds weigh differently: an object model keeps its
+    compiled static scene and a dynamic model its dynamic scene (a few MB resident each), a
+    model-scale's grasps are a few KB. One plan touches about 5 models at 2 scales each, 30
+    entries: a shared bound of 96 held three plans' worth, so on the default database every plan
+    loaded and compiled its neighbours again (0.5 s of its 1.9 s; benchmarks/bench_plan.py,
+    warm against cold). A scene is about 3 MB resident, so the bounds hold a worker to about
+    1.5 GB; on the default database they keep most of its neighbours' model-scales once seen."""
 
-    def _get(self, key, make):
-        if key in self._items:
-            self._items.move_to_end(key)
-            return self._items[key]
-        value = self._items[key] = make()
-        while len(self._items) > self.size:
-            self._items.popitem(last=False)
+    SIZES = {"object": 256, "dynamic": 256, "grasps": 4096, "surface": 1024}
+
+    def __init__(self, db: Database, sizes: dict[str, int] | None = None):
+        self.db, self.sizes = db, {**self.SIZES, **(sizes or {})}
+        self._items: dict[str, OrderedDict] = {kind: OrderedDict() for kind in self.sizes}
+
+    def _get(self, kind: str, key, make):
+        items = self._items[kind]
+        if key in items:
+            items.move_to_end(key)
+            return items[key]
+        value = items[key] = make()
+        while len(items) > self.sizes[kind]:
+            items.popitem(last=False)
         return value
 
     def object_model(self, name: str, scale: float):
-        return self._get(("object", name, scale), lambda: self.db.object_model(name, scale))
+        return self._get("object", (name, scale), lambda: self.db.object_model(name, scale))
 
     def dynamic_model(self, name: str, scale: float):
         """The model with the mass the dynamic analysis uses (`masses.dynamic_object`)."""
         from cgdb_mj.masses import dynamic_object
 
-        return self._get(("dynamic", name, scale),
+        return self._get("dynamic", (name, scale),
                          lambda: dynamic_object(self.db, name, scale, self.object_model(name, scale)))
 
     def grasps(self, name: str, scale: float, hand: str) -> dict:
-        return self._get(("grasps", name, scale, hand), lambda: self.db.grasps(name, scale, hand=hand))
+        return self._get("grasps", (name, scale, hand), lambda: self.db.grasps(name, scale, hand=hand))
 
     def surface(self, name: str, params: AlignParams) -> ModelSurface:
         """The model's alignment surface at scale 1.0 (scaled copies share its views)."""
-        return self._get(("surface", name, params.samples, params.seed, params.roll_step, params.silhouette),
+        return self._get("surface", (name, params.samples, params.seed, params.roll_step, params.silhouette),
                          lambda: ModelSurface.of(self.object_model(name, 1.0), self.db.root["views/directions"][:], params))
 
 

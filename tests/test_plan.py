@@ -219,6 +219,25 @@ def test_a_neighbour_that_does_not_fit_is_replaced_by_the_next_nearest_model(db,
     assert reason.startswith("no candidate: none of the 5 models tried") and all(n in reason for n in match[:5])
 
 
+def test_the_model_cache_bounds_each_kind_apart_so_light_entries_outlive_heavy_ones(db):
+    """A plan touches about 30 entries: with one shared bound the compiled models pushed out the
+    grasps and surfaces every few plans. Past its bound a kind drops its least recently used entry,
+    and only its own."""
+    from cgdb_mj.plan import _ModelCache
+
+    cache = _ModelCache(db, sizes={"object": 2})
+    names = db.names[:3]
+    grasps = cache.grasps(names[0], 1.0, "barrett")
+    first = cache.object_model(names[0], 1.0)
+    assert cache.object_model(names[0], 1.0) is first
+    cache.object_model(names[1], 1.0)
+    cache.object_model(names[0], 1.0)  # used again: now the most recent
+    cache.object_model(names[2], 1.0)  # past the bound: names[1] goes, not names[0]
+    assert cache.object_model(names[0], 1.0) is first
+    assert cache.grasps(names[0], 1.0, "barrett") is grasps
+    assert list(cache._items["object"]) == [(names[2], 1.0), (names[0], 1.0)]
+
+
 def test_bad_input_is_one_clear_error(db, scan, tmp_path):
     with pytest.raises(CgdbInputError, match="k=70"):
         plan_from_scan(scan, db, k=70)
