@@ -10,7 +10,7 @@ order of the same candidates, and an oracle (any candidate closes). A same-run r
 cost of one `mj_collision` call on the mug scene, is printed beside the times, and the cost of the
 dynamic check's simulations on the scan's hull and on the neighbours, held or not.
 
-    python benchmarks/bench_plan.py [--scans 100] [--seed 0] [--passes 2] [--paper] [--out FILE]
+    python benchmarks/bench_plan.py [--scans 100] [--seed 0] [--passes 2] [--paper] [--workers 1] [--out FILE]
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cgdb_mj.simulation_pool import SimulationPool  # noqa: E402
 from cgdb_mj.database import Database  # noqa: E402
 from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
 from cgdb_mj.errors import CgdbInputError  # noqa: E402
@@ -48,6 +49,8 @@ def main() -> None:
     ap.add_argument("--passes", type=int, default=2,
                     help="plan the scans this many times; the first is cold, the last warm (models in memory)")
     ap.add_argument("--paper", action="store_true", help="time the paper's planner (reach, clearance, verify 0) beside")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="simulate in this many worker processes (cgdb_mj.simulation_pool); 1: in this one")
     ap.add_argument("--out", type=Path, default=None, help="write the report here (JSON)")
     args = ap.parse_args()
 
@@ -79,6 +82,7 @@ def main() -> None:
         T[:3, 3] = np.random.default_rng(seed).normal(size=3)
         scans.append((name, seed, obj, T, transform_scan(scan, T)))
 
+    pool = SimulationPool(db, hand, args.workers) if args.workers > 1 else None
     passes: list[dict[str, list[float]]] = [{} for _ in range(args.passes)]
     paper: list[dict[str, list[float]]] = [{} for _ in range(args.passes)]
     first_orders: dict[int, np.ndarray] = {}
@@ -86,7 +90,8 @@ def main() -> None:
     for p in range(args.passes):
         for j, (name, seed, obj, T, scan) in enumerate(tqdm(scans, desc=f"plans, pass {p + 1}", unit="scan")):
             try:
-                plan = plan_from_scan(scan, db, hand, k=3, exclude=name, verify_simulate=timed)
+                plan = plan_from_scan(scan, db, hand, k=3, exclude=name, pool=pool,
+                                      verify_simulate=timed if pool is None else None)
             except CgdbInputError as exc:
                 if p == 0:
                     failed.append((name, str(exc)))
@@ -95,7 +100,7 @@ def main() -> None:
                 passes[p].setdefault(key, []).append(v)
             if args.paper:
                 for key, v in plan_from_scan(scan, db, hand, k=3, exclude=name, reach=0, clearance=0,
-                                             verify=0).seconds.items():
+                                             verify=0, pool=pool).seconds.items():
                     paper[p].setdefault(key, []).append(v)
             if p:
                 changed += not np.array_equal(plan.order, first_orders[j])
@@ -121,6 +126,9 @@ def main() -> None:
                 success[o] += np.cumsum(hits) > 0
             oracle += any(closed(i) for i in range(len(cands)))
 
+    if pool is not None:
+        pool.close()
+
     def medians(stage: dict[str, list[float]]) -> dict[str, float]:
         return {k: float(np.median(v)) for k, v in stage.items()}
 
@@ -137,6 +145,7 @@ def main() -> None:
         "paper_seconds_median": medians(paper[0]) if args.paper else None,
         "paper_seconds_median_warm": medians(paper[-1]) if args.paper and args.passes > 1 else None,
         "orders_changed_between_passes": changed,
+        "simulation_workers": args.workers,
         "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "command": "python " + " ".join(sys.argv),
         "verify_simulation_seconds_median": {k: float(np.median(v)) for k, v in sims.items()},

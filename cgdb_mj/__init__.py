@@ -86,6 +86,7 @@ _EXPORTS = {
     "Plan": "cgdb_mj.plan",
     "PlannedGrasp": "cgdb_mj.plan",
     "plan_from_scan": "cgdb_mj.plan",
+    "SimulationPool": "cgdb_mj.simulation_pool",
     "render_scene": "cgdb_mj.pictures",
 }
 

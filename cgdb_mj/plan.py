@@ -346,6 +346,7 @@ def plan_from_scan(
     cap: np.ndarray | None = None,
     simulate: Simulate | None = None,
     verify_simulate: Simulate | None = None,
+    pool=None,
     **settings,
 ) -> Plan:
     """Ranked pre-grasps for the object ``sensor`` saw, from the nearest models of ``db``: the
@@ -359,7 +360,10 @@ def plan_from_scan(
     matching (leave-one-out experiments); ``cap``: a sensed Cap already known (e.g. a stored
     database Cap in the paper's experiment). ``simulate``: the cross-test hook
     (`ranking.static_simulate` of ``hand`` by default); ``verify_simulate``: the dynamic check's
-    (`ranking.dynamic_simulate` of ``hand``). Both use the store's μ.
+    (`ranking.dynamic_simulate` of ``hand``). Both use the store's μ. ``pool``: a
+    `simulation_pool.SimulationPool` of this store and hand that runs the cross-test's closings and
+    the dynamic check's simulations in its worker processes (the same plan), instead of these
+    hooks in this process.
     """
     options = PlanOptions(**settings) if options is None else replace(options, **settings)
     hand = _planning_hand(db, hand)
@@ -374,11 +378,12 @@ def plan_from_scan(
         candidates = clear_of_scan(hand, hull(), candidates, options.clearance)
     t_clearance = time.perf_counter() - t
     t = time.perf_counter()
-    table, order, votes, mean_eps = rank_by_cross_test(hand, candidates, fitted.models, simulate, db.config.planner.mu)
+    table, order, votes, mean_eps = rank_by_cross_test(hand, candidates, fitted.models, simulate, db.config.planner.mu,
+                                                        pool)
     t_cross = time.perf_counter() - t
     t = time.perf_counter()
     order, verified, verify_table, dyn_votes = dynamic_check(hand, db, candidates, order, fitted.models, hull, options,
-                                                             verify_simulate)
+                                                             verify_simulate, pool)
     seconds = {"neighbours": t_neighbours, **fitted.seconds, "clearance": t_clearance, "cross_test": t_cross,
                "verify": time.perf_counter() - t}
     seconds["total"] = sum(seconds.values())
@@ -472,10 +477,17 @@ def transfer(T_sensor_model: np.ndarray, grasps: dict, name: str, scale: float) 
 
 
 def rank_by_cross_test(hand, candidates: list[Candidate], models: list[TestModel], simulate: Simulate | None,
-                       mu: float) -> tuple[CrossTest, np.ndarray, np.ndarray, np.ndarray]:
+                       mu: float, pool=None) -> tuple[CrossTest, np.ndarray, np.ndarray, np.ndarray]:
     """Step 5: every candidate closed on the other neighbours' aligned models (``simulate``;
-    static closure of ``hand`` with friction ``mu`` when None), and ranked: (the table, the order
-    best first, votes, mean ε) (`ranking.cross_test_order`, `ranking.cross_test_scores`)."""
+    static closure of ``hand`` with friction ``mu`` when None; in the workers of ``pool``, a
+    `simulation_pool.SimulationPool`, when given), and ranked: (the table, the order best first,
+    votes, mean ε) (`ranking.cross_test_order`, `ranking.cross_test_scores`)."""
+    if pool is not None:
+        if simulate is not None:
+            raise CgdbInputError("give a simulate hook or a simulation pool, not both")
+        _check_pool(pool, hand, mu)
+        table = cross_test(candidates, models, simulate_many=pool.static)
+        return (table, cross_test_order(candidates, table), *cross_test_scores(candidates, table))
     if simulate is None:
         from cgdb_mj.ranking import static_simulate
 
@@ -484,8 +496,13 @@ def rank_by_cross_test(hand, candidates: list[Candidate], models: list[TestModel
     return (table, cross_test_order(candidates, table), *cross_test_scores(candidates, table))
 
 
+def _check_pool(pool, hand, mu: float) -> None:
+    if pool.hand.name != hand.name or pool.mu != mu:
+        raise CgdbInputError(f"the simulation pool simulates {pool.hand.name} at μ {pool.mu}, the plan {hand.name} at μ {mu}")
+
+
 def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.ndarray, models: list[TestModel],
-                  hull, options: PlanOptions, verify_simulate: Simulate | None = None
+                  hull, options: PlanOptions, verify_simulate: Simulate | None = None, pool=None
                   ) -> tuple[np.ndarray, np.ndarray, CrossTest | None, dict[int, float]]:
     """Step 6: up to ``options.verify`` of the best-ranked candidates simulated dynamically on the
     other neighbours' models at their dynamic masses (`ranking.verify_order`), the first that
@@ -494,12 +511,17 @@ def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.nda
     that up to ``screen`` candidates may try, those that drop it ranked last (unless all do:
     then the hull is suspect and the order stands). (order, the candidates checked in the order
     checked, their table, their dynamic votes by candidate); the order unchanged when
-    ``verify`` is 0 or there is nothing to check on."""
+    ``verify`` is 0 or there is nothing to check on. With ``pool`` (and no ``verify_simulate``)
+    the simulations run in its workers, the gate a batch of candidates ahead."""
     gated = options.verify_scan and bool(candidates)
     # One neighbour left (the others did not fit) has no other to test on, but the scan still is.
     if options.verify == 0 or not (len(models) > 1 or gated):
         return order, np.zeros(0, int), None, {}
-    if verify_simulate is None:
+    many, lookahead = None, 1
+    if verify_simulate is None and pool is not None:
+        _check_pool(pool, hand, db.config.planner.mu)
+        many, lookahead = pool.dynamic, pool.workers
+    elif verify_simulate is None:
         from cgdb_mj.ranking import dynamic_simulate
 
         verify_simulate = dynamic_simulate(hand, mu=db.config.planner.mu)
@@ -511,7 +533,8 @@ def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.nda
 
         mass = float(np.median([m.payload.mass for m in heavy]))
         gate = TestModel(SCAN, 1.0, np.eye(4), with_mass(hull(), mass))
-    order, verified, table = verify_order(candidates, order, heavy, verify_simulate, options.verify, gate, options.screen)
+    order, verified, table = verify_order(candidates, order, heavy, verify_simulate, options.verify, gate, options.screen,
+                                          many, lookahead)
     votes = dict(zip(verified.tolist(), cross_test_scores([candidates[j] for j in verified], table)[0]))
     return order, verified, table, votes
 

@@ -98,6 +98,7 @@ class CrossTest:
 
 
 Simulate = Callable[[Candidate, TestModel], "tuple[bool, float]"]
+SimulateMany = Callable[["list[tuple[Candidate, TestModel]]"], "list[tuple[bool, float]]"]
 
 
 def in_model_frame(candidate: Candidate, model: TestModel) -> np.ndarray:
@@ -125,24 +126,27 @@ def static_simulate(hand=None, **static_grasp_kwargs) -> Simulate:
     return simulate
 
 
-def cross_test(candidates: Sequence[Candidate], models: Sequence[TestModel], simulate: Simulate | None = None) -> CrossTest:
+def cross_test(candidates: Sequence[Candidate], models: Sequence[TestModel], simulate: Simulate | None = None,
+               simulate_many: SimulateMany | None = None) -> CrossTest:
     """Run every candidate on every test model of another neighbour through
     ``simulate(candidate, model) -> (closed, epsilon)`` (`static_simulate` by default), called once
     per (candidate, model) pair with ``model.name != candidate.neighbour``, candidates in order,
-    models in order within each."""
-    sim = simulate if simulate is not None else static_simulate()
+    models in order within each; or all those pairs, in that order, through one call of
+    ``simulate_many(pairs) -> [(closed, epsilon), ...]`` (e.g. `simulation_pool.SimulationPool`)."""
     C, M = len(candidates), len(models)
     closed = np.zeros((C, M), dtype=bool)
     eps = np.full((C, M), np.nan)
     tested = np.zeros((C, M), dtype=bool)
-    for i, c in enumerate(candidates):
-        for j, m in enumerate(models):
-            if m.name == c.neighbour:
-                continue
-            ok, e = sim(c, m)
-            tested[i, j] = True
-            closed[i, j] = bool(ok)
-            eps[i, j] = float(e)
+    cells = [(i, j) for i, c in enumerate(candidates) for j, m in enumerate(models) if m.name != c.neighbour]
+    if simulate_many is not None:
+        results = simulate_many([(candidates[i], models[j]) for i, j in cells]) if cells else []
+    else:
+        sim = simulate if simulate is not None else static_simulate()
+        results = (sim(candidates[i], models[j]) for i, j in cells)
+    for (i, j), (ok, e) in zip(cells, results):
+        tested[i, j] = True
+        closed[i, j] = bool(ok)
+        eps[i, j] = float(e)
     return CrossTest(closed, eps, tested, tuple(m.name for m in models), tuple(float(m.scale) for m in models))
 
 
@@ -226,8 +230,14 @@ def _joined(tables: Sequence[CrossTest], axis: int) -> CrossTest:
                      models, scales)
 
 
-def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Sequence[TestModel], simulate: Simulate,
-                 m: int, gate: TestModel | None = None, screen: int | None = None) -> tuple[np.ndarray, np.ndarray, CrossTest]:
+def _row(table: CrossTest, i: int) -> CrossTest:
+    """Row ``i`` of ``table`` as a (1, M) table."""
+    return CrossTest(table.closed[i:i + 1], table.epsilon[i:i + 1], table.tested[i:i + 1], table.models, table.scales)
+
+
+def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Sequence[TestModel], simulate: Simulate | None,
+                 m: int, gate: TestModel | None = None, screen: int | None = None,
+                 simulate_many: SimulateMany | None = None, lookahead: int = 1) -> tuple[np.ndarray, np.ndarray, CrossTest]:
     """``order`` (candidate indices, best first) with one candidate moved to the front by a second
     test on the other neighbours' ``models``: the candidates are tested through ``simulate`` in
     rank order (`cross_test`, one row each), at most ``m`` of them, until one succeeds on every
@@ -242,7 +252,12 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     failed it go last (in rank order), behind every candidate not tested: failing the object's own
     seen shape is the surest evidence the check has, unless no candidate passes it (then the order
     stands). Returns the new order, the indices tested (in the order tested)
-    and their table (rows aligned with them; the gate's column first)."""
+    and their table (rows aligned with them; the gate's column first).
+
+    ``simulate_many`` (instead of ``simulate``) runs a batch of pairs at once (a pool of worker
+    processes): a tested candidate's models in one batch, and the gate ``lookahead`` candidates
+    at a time, ahead of need; what the tests decide is the same, the look-ahead's unused results
+    are dropped."""
     order = np.asarray(order, dtype=int)
     m = max(int(m), 0)
     front = [gate] if gate is not None else []
@@ -253,13 +268,23 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     passers: list[tuple[int, float]] = []  # (index, votes) of the others, in the order tested
     full = False
     reach = m if gate is None else max(m, int(screen or 0))
-    for j in order[:reach]:
+    window = order[:reach]
+    gated: dict[int, CrossTest] = {}  # the gate's row of each candidate of the window, by position
+
+    def gate_row(k: int) -> CrossTest:
+        if k not in gated:
+            batch = window[k:k + max(1, int(lookahead))]
+            rows = cross_test([candidates[j] for j in batch], front, simulate, simulate_many)
+            gated.update({k + i: _row(rows, i) for i in range(len(batch))})
+        return gated[k]
+
+    for k, j in enumerate(window):
         if len(passers) >= m:
             break
         c = candidates[j]
-        row = cross_test([c], front, simulate)
+        row = gate_row(k)
         passed = bool(row.closed.all())
-        row = _joined([row, cross_test([c], models, simulate) if passed else _untested(1, models)], axis=1)
+        row = _joined([row, cross_test([c], models, simulate, simulate_many) if passed else _untested(1, models)], axis=1)
         rows.append(row)
         tried.append(int(j))
         if not passed:

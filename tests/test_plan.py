@@ -219,6 +219,46 @@ def test_a_neighbour_that_does_not_fit_is_replaced_by_the_next_nearest_model(db,
     assert reason.startswith("no candidate: none of the 5 models tried") and all(n in reason for n in match[:5])
 
 
+def test_a_simulation_pool_gives_the_plan_made_in_one_process(db, hand):
+    """Two worker processes make the same cross-test table entry for entry, and the same dynamic
+    check (the gate looking two candidates ahead; on this drill it tries 11 of its 15 and stops
+    mid-batch), so the same order; a pool of another hand is refused, and a closed pool says so."""
+    from cgdb_mj.hands import load
+    from cgdb_mj.simulation_pool import SimulationPool
+
+    drill = simulated_scan(db.object_model("035_power_drill", 1.0), nearby_directions(3, 0.4, 4), seed=4,
+                           params=db.config.views)
+    plan = plan_from_scan(drill, db, hand, k=3, exclude="035_power_drill")
+    with SimulationPool(db, hand, workers=2) as pool:
+        pooled = plan_from_scan(drill, db, hand, k=3, exclude="035_power_drill", pool=pool)
+        assert pool.static([]) == []
+        # The workers' models are the check's: the dynamic mass for a dynamic analysis.
+        from cgdb_mj.masses import dynamic_object
+        from cgdb_mj.ranking import Candidate, TestModel, dynamic_simulate
+
+        mug = TestModel("025_mug", 1.0, np.eye(4), dynamic_object(db, "025_mug", 1.0))  # its published mass
+        assert mug.payload.mass != db.object_model("025_mug", 1.0).mass
+        g = db.grasps("025_mug", 1.0)
+        pairs = [(Candidate(T, d, "x", 1.0, i, 0.0), mug) for i, (T, d) in enumerate(zip(g["T_object_palm"][:4], g["pregrasp_dofs"]))]
+        here = dynamic_simulate(hand, mu=db.config.planner.mu)
+        assert pool.dynamic(pairs) == [here(c, t) for c, t in pairs]
+    np.testing.assert_array_equal(pooled.order, plan.order)
+    for a, b in ((pooled.table, plan.table), (pooled.verify_table, plan.verify_table)):
+        np.testing.assert_array_equal(a.closed, b.closed)
+        np.testing.assert_array_equal(a.tested, b.tested)
+        np.testing.assert_array_equal(a.epsilon, b.epsilon)
+        assert a.models == b.models and a.scales == b.scales
+    np.testing.assert_array_equal(pooled.verified, plan.verified)
+    assert 2 < len(plan.verified) < plan.options.screen and len(plan.verified) % 2  # stopped inside a batch of 2
+    with pytest.raises(CgdbInputError, match="this SimulationPool is closed"):
+        pool.static([(plan.transferred[0], plan.models[0])])
+    with SimulationPool(db, load("panda"), workers=1) as other, \
+            pytest.raises(CgdbInputError, match="the simulation pool simulates panda .*the plan barrett"):
+        plan_from_scan(drill, db, hand, k=3, exclude="035_power_drill", pool=other)
+    with pytest.raises(CgdbInputError, match="workers=0"):
+        SimulationPool(db, hand, workers=0)
+
+
 def test_the_model_cache_bounds_each_kind_apart_so_light_entries_outlive_heavy_ones(db):
     """A plan touches about 30 entries: with one shared bound the compiled models pushed out the
     grasps and surfaces every few plans. Past its bound a kind drops its least recently used entry,

@@ -149,6 +149,38 @@ def test_verify_order_screens_past_the_first_m_on_the_gate_and_ranks_its_failure
     assert verify_order(cands, order, models, simulate, 5, gate, screen=9)[0].tolist() == [1, 4, 0, 2, 3]
 
 
+def test_verify_order_in_batches_decides_as_one_at_a_time_and_its_look_ahead_only_adds_gate_tests():
+    """A pool's ``simulate_many`` with the gate three candidates ahead: the same order, the same
+    candidates tried and the same table, for every pattern of holds; the extra calls are only the
+    gate's, on candidates the check did not reach."""
+    cands = [candidate("a", 0.1, g) for g in range(4)] + [candidate("b", 0.1, g) for g in range(3)]
+    order = np.array([6, 0, 5, 1, 4, 2, 3])
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        models, gate, simulate, calls, holds = gated_check()
+        names = [f"{c.neighbour}{c.grasp}" for c in cands]
+        holds |= {(n, t) for n in names for t in ("<scan>", "a", "b") if rng.random() < 0.5}
+        serial = verify_order(cands, order, models, simulate, 2, gate, screen=5)
+        one_by_one = list(calls)
+        calls.clear()
+        batches = []
+
+        def many(pairs):
+            batches.append(len(pairs))
+            return [simulate(c, t) for c, t in pairs]
+
+        batched = verify_order(cands, order, models, None, 2, gate, screen=5, simulate_many=many, lookahead=3)
+        for x, y in zip(serial[:2], batched[:2]):
+            np.testing.assert_array_equal(x, y)
+        for field in ("closed", "epsilon", "tested"):
+            np.testing.assert_array_equal(getattr(serial[2], field), getattr(batched[2], field))
+        extra = list(calls)
+        for call in one_by_one:
+            extra.remove(call)
+        assert all(t == "<scan>" for _, t in extra)
+        assert max(batches) <= 3
+
+
 def test_in_model_frame_inverts_the_models_pose():
     rng = np.random.default_rng(1)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
