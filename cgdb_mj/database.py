@@ -490,7 +490,8 @@ class Database:
             return hand  # hands.load names the shipped hands in its error
         if not Path(recorded).is_file():
             raise CgdbInputError(f"{self.path} keeps grasps of the hand {hand!r} described by {recorded}, "
-                                 "which no longer exists: give the description's new path with --hand")
+                                 "which no longer exists: put it back (build --add reads it there), or give its new path "
+                                 "with --hand")
         return recorded
 
     def load_hand(self, hand: str):

@@ -105,7 +105,8 @@ class EvaluateConfig:
     ``judge_all`` True to close every candidate statically and simulate every candidate of each
     order's top dynamically, not only each order's up to its first success (`judge_static`,
     `judge_dynamic`; the figures are the same, the records fuller). ``hand``: the hand whose
-    stored grasps are planned with, cross-tested and judged (a `cgdb_mj.hands` name).
+    stored grasps are planned with, cross-tested and judged (a `cgdb_mj.hands` name, or a hand
+    description file's path, kept absolute).
     ``hull_baseline``: the model-free baseline, the grasp planner of the build (`planner.plan_grasps`,
     this many candidates; 0: none) searching the scan's own convex hull, its grasps in ε order
     judged like the planner's (the order "scan_hull")."""

@@ -165,8 +165,15 @@ class _ModelCache:
     SIZES = {"object": 256, "dynamic": 256, "grasps": 4096, "surface": 1024}
 
     def __init__(self, db: Database, sizes: dict[str, int] | None = None):
+        unknown = set(sizes or {}) - set(self.SIZES)
+        if unknown:
+            raise CgdbInputError(f"_ModelCache: unknown kind {sorted(unknown)[0]!r} (the kinds are {', '.join(self.SIZES)})")
         self.db, self.sizes = db, {**self.SIZES, **(sizes or {})}
         self._items: dict[str, OrderedDict] = {kind: OrderedDict() for kind in self.sizes}
+
+    def holds(self, payload, name: str, scale: float) -> bool:
+        """Whether ``payload`` is this cache's object model or dynamic model of ``name`` at ``scale``."""
+        return any(self._items[kind].get((name, scale)) is payload for kind in ("object", "dynamic"))
 
     def _get(self, kind: str, key, make):
         items = self._items[kind]
@@ -485,7 +492,7 @@ def rank_by_cross_test(hand, candidates: list[Candidate], models: list[TestModel
     if pool is not None:
         if simulate is not None:
             raise CgdbInputError("give a simulate hook or a simulation pool, not both")
-        _check_pool(pool, hand, mu)
+        _check_pool(pool, hand, mu, models)
         table = cross_test(candidates, models, simulate_many=pool.static)
         return (table, cross_test_order(candidates, table), *cross_test_scores(candidates, table))
     if simulate is None:
@@ -496,9 +503,13 @@ def rank_by_cross_test(hand, candidates: list[Candidate], models: list[TestModel
     return (table, cross_test_order(candidates, table), *cross_test_scores(candidates, table))
 
 
-def _check_pool(pool, hand, mu: float) -> None:
+def _check_pool(pool, hand, mu: float, models: list[TestModel]) -> None:
     if pool.hand.name != hand.name or pool.mu != mu:
         raise CgdbInputError(f"the simulation pool simulates {pool.hand.name} at μ {pool.mu}, the plan {hand.name} at μ {mu}")
+    for m in models:
+        if not pool.serves(m):
+            raise CgdbInputError(f"the simulation pool's store {pool.db.path} does not hold the plan's model {m.name} ×{m.scale:g} "
+                                 "as the plan has it: start the pool on the plan's store")
 
 
 def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.ndarray, models: list[TestModel],
@@ -518,8 +529,9 @@ def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.nda
     if options.verify == 0 or not (len(models) > 1 or gated):
         return order, np.zeros(0, int), None, {}
     many, lookahead = None, 1
-    if verify_simulate is None and pool is not None:
-        _check_pool(pool, hand, db.config.planner.mu)
+    if verify_simulate is not None and pool is not None:
+        raise CgdbInputError("give a verify_simulate hook or a simulation pool, not both")
+    if pool is not None:
         many, lookahead = pool.dynamic, pool.workers
     elif verify_simulate is None:
         from cgdb_mj.ranking import dynamic_simulate
@@ -527,6 +539,8 @@ def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.nda
         verify_simulate = dynamic_simulate(hand, mu=db.config.planner.mu)
     cache = _cache(db)
     heavy = [TestModel(m.name, m.scale, m.T_sensor_model, cache.dynamic_model(m.name, m.scale)) for m in models]
+    if pool is not None:
+        _check_pool(pool, hand, db.config.planner.mu, heavy)
     gate = None
     if gated:
         from cgdb_mj.masses import with_mass

@@ -140,6 +140,8 @@ def cross_test(candidates: Sequence[Candidate], models: Sequence[TestModel], sim
     cells = [(i, j) for i, c in enumerate(candidates) for j, m in enumerate(models) if m.name != c.neighbour]
     if simulate_many is not None:
         results = simulate_many([(candidates[i], models[j]) for i, j in cells]) if cells else []
+        if len(results) != len(cells):
+            raise ValueError(f"simulate_many gave {len(results)} results for {len(cells)} pairs")
     else:
         sim = simulate if simulate is not None else static_simulate()
         results = (sim(candidates[i], models[j]) for i, j in cells)
@@ -258,6 +260,8 @@ def verify_order(candidates: Sequence[Candidate], order: np.ndarray, models: Seq
     processes): a tested candidate's models in one batch, and the gate ``lookahead`` candidates
     at a time, ahead of need; what the tests decide is the same, the look-ahead's unused results
     are dropped."""
+    if simulate is None and simulate_many is None:
+        raise TypeError("verify_order needs simulate or simulate_many")
     order = np.asarray(order, dtype=int)
     m = max(int(m), 0)
     front = [gate] if gate is not None else []

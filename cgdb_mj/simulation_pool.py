@@ -22,6 +22,7 @@ import multiprocessing
 import pickle
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
@@ -40,6 +41,10 @@ def _start_worker(store: str, hand_bytes: bytes, mu: float) -> None:
 
     hand = pickle.loads(hand_bytes)
     _WORKER.update(db=Database(store), static=static_simulate(hand, mu=mu), dynamic=dynamic_simulate(hand, mu=mu))
+
+
+def _ready(_: int) -> bool:
+    return "db" in _WORKER
 
 
 def _payload(kind: str, model) -> object:
@@ -74,10 +79,27 @@ class SimulationPool:
         self.db, self.hand, self.workers = db, hand, workers
         self.mu = db.config.planner.mu if mu is None else float(mu)
         self._names = set(db.names)
-        # Spawned, not forked: the parent's zarr and MuJoCo threads do not survive a fork.
+        # Spawned, not forked: the parent's zarr and MuJoCo threads do not survive a fork (so a
+        # script that starts a pool needs the `if __name__ == "__main__":` guard).
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=_start_worker,
                                          initargs=(str(db.path), pickle.dumps(hand), self.mu))
+        try:
+            list(self._pool.map(_ready, range(workers)))  # a store or hand that fails, now
+        except BrokenProcessPool as exc:
+            self.close()
+            raise CgdbInputError(f"SimulationPool: the workers could not start on {db.path} with {hand.name} "
+                                 "(is the script's work under `if __name__ == \"__main__\":`?)") from exc
+
+    def serves(self, model: TestModel) -> bool:
+        """Whether the workers simulate ``model`` as given: a model of another name travels with
+        its payload; one of the store's travels by name and scale, so its payload must be the
+        planner's own (`plan._ModelCache`: the object model, or the dynamic one), or None."""
+        if model.name not in self._names or model.payload is None:
+            return True
+        from cgdb_mj.plan import _cache
+
+        return _cache(self.db).holds(model.payload, model.name, model.scale)
 
     def static(self, pairs: Sequence[tuple[Candidate, TestModel]]) -> list[tuple[bool, float]]:
         """(closed, ε) of each (candidate, model) pair's static closing, in order; a model of the
@@ -92,6 +114,10 @@ class SimulationPool:
     def _map(self, kind: str, pairs: Sequence[tuple[Candidate, TestModel]]) -> list[tuple[bool, float]]:
         if self._pool is None:
             raise CgdbInputError("this SimulationPool is closed")
+        for _, m in pairs:
+            if not self.serves(m):
+                raise CgdbInputError(f"SimulationPool: {m.name} ×{m.scale:g} has a payload other than the store's own; "
+                                     "give its payload under another name")
         # Store models go by name (each worker caches its own); the payload goes only for others.
         light = [(c, TestModel(m.name, m.scale, m.T_sensor_model) if m.name in self._names else m) for c, m in pairs]
         chunks = [c for c in np.array_split(np.arange(len(light)), self.workers * CHUNKS_PER_WORKER) if len(c)]

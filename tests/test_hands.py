@@ -461,6 +461,10 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
     (lambda t: t.replace('file = "jaw.urdf"', 'file = "gone.urdf"'), "file not found"),
     (lambda t: t.replace("[motor]", "[motor"), "is not valid TOML"),
     (lambda t: t.replace("[motor]\nspeed = 0.05", "[motor]\nspeed = -0.05"), "MotorSpec.speed must be a positive"),
+    (lambda t: t.replace('name = "jaw"', 'name = "../jaw"'), "name = '../jaw': use letters, digits"),
+    (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ngains = ["one"]'), r"\[\[dofs\]\] 1: gains"),
+    (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ncloses = "no"'), "closes = 'no': give true or false"),
+    (lambda t: t.replace("upper = 0.045", "upper = true", 1), "upper = True: give a number"),
 ])
 def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
     with pytest.raises(CgdbInputError, match=message) as err:

@@ -236,12 +236,20 @@ def test_a_simulation_pool_gives_the_plan_made_in_one_process(db, hand):
         from cgdb_mj.masses import dynamic_object
         from cgdb_mj.ranking import Candidate, TestModel, dynamic_simulate
 
-        mug = TestModel("025_mug", 1.0, np.eye(4), dynamic_object(db, "025_mug", 1.0))  # its published mass
+        from cgdb_mj.plan import _cache
+
+        mug = TestModel("025_mug", 1.0, np.eye(4), _cache(db).dynamic_model("025_mug", 1.0))  # its published mass
         assert mug.payload.mass != db.object_model("025_mug", 1.0).mass
         g = db.grasps("025_mug", 1.0)
         pairs = [(Candidate(T, d, "x", 1.0, i, 0.0), mug) for i, (T, d) in enumerate(zip(g["T_object_palm"][:4], g["pregrasp_dofs"]))]
         here = dynamic_simulate(hand, mu=db.config.planner.mu)
         assert pool.dynamic(pairs) == [here(c, t) for c, t in pairs]
+        # A store model's name with another payload would be simulated as the store's: refused.
+        other = TestModel("025_mug", 1.0, np.eye(4), dynamic_object(db, "025_mug", 1.0))
+        with pytest.raises(CgdbInputError, match="025_mug ×1 has a payload other than the store's own"):
+            pool.dynamic([(pairs[0][0], other)])
+        with pytest.raises(CgdbInputError, match="the simulation pool's store .* does not hold the plan's model"):
+            plan_from_scan(drill, Database(DEFAULT_DATABASE), hand, k=3, exclude="035_power_drill", pool=pool)
     np.testing.assert_array_equal(pooled.order, plan.order)
     for a, b in ((pooled.table, plan.table), (pooled.verify_table, plan.verify_table)):
         np.testing.assert_array_equal(a.closed, b.closed)

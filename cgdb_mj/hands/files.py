@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.hands.mjcf import DofSpec, HandDescription, MotorSpec
 
 SUFFIX = ".toml"
+_NAME = re.compile(r"[A-Za-z0-9_-]+")
 
 _REQUIRED = ("name", "file", "root_body", "dofs")
 _VECTORS = {"palm_pos": 3, "approach": 3, "closing_axis": 3}
@@ -58,6 +60,8 @@ def read_description(path: str | Path) -> HandDescription:
         doc = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise CgdbInputError(f"hand description {path} is not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise CgdbInputError(f"hand description {path} cannot be read: {exc}") from exc
 
     def fail(what: str) -> CgdbInputError:
         return CgdbInputError(f"hand description {path}: {what}")
@@ -72,6 +76,8 @@ def read_description(path: str | Path) -> HandDescription:
     for key in ("name", "file", "root_body", "palm_site", "search", "dof_unit"):
         if key in doc and not (isinstance(doc[key], str) and doc[key]):
             raise fail(f"{key} = {doc[key]!r}: give a non-empty string")
+    if not _NAME.fullmatch(doc["name"]):
+        raise fail(f"name = {doc['name']!r}: use letters, digits, _ and - only (it names the hand's group in a store)")
     for key, n in _VECTORS.items():
         if key in doc:
             doc[key] = _numbers(doc[key], n, key, fail)
@@ -112,6 +118,14 @@ def _table(cls, values: dict, where: str, fail):
             if not isinstance(args[key], list):
                 raise fail(f"{where}: {key} must be a list")
             args[key] = tuple(args[key])
+    for key in ("gains", "offsets"):
+        if key in args:
+            args[key] = _numbers(list(args[key]), len(args[key]), f"{where}: {key}", fail)
+    if "upper" in args and (isinstance(args["upper"], bool) or not isinstance(args["upper"], (int, float))):
+        raise fail(f"{where}: upper = {args['upper']!r}: give a number")
+    for key in ("closes", "backdrivable"):
+        if key in args and not isinstance(args[key], bool):
+            raise fail(f"{where}: {key} = {args[key]!r}: give true or false")
     if "joints" in args and not all(isinstance(j, str) and j for j in args["joints"]):
         raise fail(f"{where}: joints = {list(args['joints'])!r}: give the file's joint names")
     if "name" in args and not (isinstance(args["name"], str) and args["name"]):
