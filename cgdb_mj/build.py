@@ -497,6 +497,10 @@ def build(
                model_timeout=model_timeout)
     hand_grasps, hand_dynamics = hand_step("grasps", hand_name), hand_step("dynamics", hand_name)
     described = {} if hand_name == hand else {"hand_file": hand}
+    recorded = root.attrs.get("steps", {}).get(hand_grasps, {}).get("hand_file")
+    if recorded is not None and recorded != described.get("hand_file"):
+        raise CgdbInputError(f"{path} keeps grasps of a hand named {hand_name!r} built from {recorded}, not {hand}: "
+                             "give this hand another name, or the same file")
 
     def finish(step: str, summary: dict) -> None:
         root.attrs["provenance"] = {**root.attrs.get("provenance", {}), step: provenance(command, model_timeout)}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from dataclasses import replace
 
 import mujoco
@@ -503,6 +504,12 @@ def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, cap
     page = tmp_path / "jaw.html"
     assert database_main(["show", str(out), name, "--hand", "jaw", "--out", str(page)]) == 0
     assert page.stat().st_size > 0
+    other = tmp_path / "other" / "jaw.toml"
+    other.parent.mkdir()
+    _jaw(other.parent)
+    capsys.readouterr()
+    assert build_main([*args, "--steps", "grasps", "--hand", str(other)]) == 2
+    assert re.search("keeps grasps of a hand named 'jaw' built from .*, not .*other/jaw.toml", capsys.readouterr().err)
     desc.rename(tmp_path / "moved.toml")
     with pytest.raises(CgdbInputError, match="described by .*jaw.toml, which no longer exists"):
         Database(out).load_hand("jaw")
