@@ -53,6 +53,8 @@ def main() -> None:
                     help="simulate in this many worker processes (cgdb_mj.simulation_pool); 1: in this one")
     ap.add_argument("--out", type=Path, default=None, help="write the report here (JSON)")
     args = ap.parse_args()
+    if args.passes < 1 or args.workers < 1 or args.scans < 1:
+        ap.error("--passes, --workers and --scans take at least 1")
 
     db = Database(args.db)
     hand = BarrettHand()
@@ -146,7 +148,7 @@ def main() -> None:
         "paper_seconds_median_warm": medians(paper[-1]) if args.paper and args.passes > 1 else None,
         "orders_changed_between_passes": changed,
         "simulation_workers": args.workers,
-        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # this process, not a pool's workers
         "command": "python " + " ".join(sys.argv),
         "verify_simulation_seconds_median": {k: float(np.median(v)) for k, v in sims.items()},
         "verify_simulations": {k: len(v) for k, v in sims.items()},
