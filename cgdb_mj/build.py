@@ -496,7 +496,12 @@ def build(
     run = dict(workers=workers or available_cores(), scheduler=scheduler, progress=progress,
                model_timeout=model_timeout)
     hand_grasps, hand_dynamics = hand_step("grasps", hand_name), hand_step("dynamics", hand_name)
-    described = {} if hand_name == hand else {"hand_file": hand}
+    if hand_name == hand:
+        described = {}
+    else:
+        from cgdb_mj.hands.files import description_digest
+
+        described = {"hand_file": hand, "hand_sha1": description_digest(hand)}
     recorded = root.attrs.get("steps", {}).get(hand_grasps, {}).get("hand_file")
     if recorded is not None and recorded != described.get("hand_file"):
         raise CgdbInputError(f"{path} keeps grasps of a hand named {hand_name!r} built from {recorded}, not {hand}: "

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -492,6 +493,12 @@ class Database:
             raise CgdbInputError(f"{self.path} keeps grasps of the hand {hand!r} described by {recorded}, "
                                  "which no longer exists: put it back (build --add reads it there), or give its new path "
                                  "with --hand")
+        from cgdb_mj.hands.files import description_digest
+
+        sha1 = self.steps[hand_step("grasps", hand)].get("hand_sha1")
+        if sha1 is not None and description_digest(recorded) != sha1:
+            warnings.warn(f"{recorded} or the hand file it names changed since {self.path} stored the grasps of {hand!r}: "
+                          "they were made with the hand as it was", stacklevel=2)
         return recorded
 
     def load_hand(self, hand: str):

@@ -496,6 +496,7 @@ def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, cap
     assert db.steps["grasps:jaw"]["hand_file"] == str(desc.resolve())
     assert db.grasp_counts("jaw").sum() > 0
     assert db.load_hand("jaw").link_names == ("palm", "left", "right")
+    assert len(db.steps["grasps:jaw"]["hand_sha1"]) == 40
     capsys.readouterr()
     assert database_main(["info", str(out)]) == 0
     info = json.loads(capsys.readouterr().out)["info"]
@@ -510,6 +511,12 @@ def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, cap
     capsys.readouterr()
     assert build_main([*args, "--steps", "grasps", "--hand", str(other)]) == 2
     assert re.search("keeps grasps of a hand named 'jaw' built from .*, not .*other/jaw.toml", capsys.readouterr().err)
+    # An edit since the build (a stronger motor) is said: the stored grasps were the hand as it was.
+    text = desc.read_text()
+    desc.write_text(text.replace("force = 40.0", "force = 80.0"))
+    with pytest.warns(UserWarning, match="jaw.toml or the hand file it names changed since"):
+        Database(out).load_hand("jaw")
+    desc.write_text(text)
     desc.rename(tmp_path / "moved.toml")
     with pytest.raises(CgdbInputError, match="described by .*jaw.toml, which no longer exists"):
         Database(out).load_hand("jaw")

@@ -29,6 +29,7 @@ takes the same path, so a store holds the lab's hand's grasps beside the shipped
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import re
 import tomllib
@@ -48,6 +49,15 @@ _NUMBERS = ("pregrasp_closure", "closing_step", "closing_tolerance", "min_closin
 def is_description(spec: str | Path) -> bool:
     """Whether ``spec`` names a hand description file (ends in .toml) rather than a shipped hand."""
     return str(spec).endswith(SUFFIX)
+
+
+def description_digest(path: str | Path) -> str:
+    """SHA-1 of a description file and of the MJCF or URDF it names (not the meshes): what a
+    store records with the grasps built from it, to notice an edit since."""
+    path = Path(path)
+    digest = hashlib.sha1(path.read_bytes())
+    digest.update(Path(read_description(path).file).read_bytes())
+    return digest.hexdigest()
 
 
 def read_description(path: str | Path) -> HandDescription:
