@@ -46,7 +46,7 @@ from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.neighbours import smallest_cap
 from cgdb_mj.objects import ObjectModel
 from cgdb_mj.sensor import MIN_POINTS, SensorViews, sensed_bounding_sphere
-from cgdb_mj.views import ViewParams, look_at, view_distance
+from cgdb_mj.views import ViewParams, _camera_to_pixels, look_at, view_distance
 
 
 @dataclass(frozen=True)
@@ -231,9 +231,7 @@ def points_silhouette(points: np.ndarray, T_frame_camera: np.ndarray, params: Vi
     T = np.asarray(T_frame_camera, dtype=float)
     cam = (np.asarray(points, float) - T[:3, 3]) @ T[:3, :3]
     cam = cam[cam[:, 2] > 1e-9]
-    K = params.K
-    u = np.rint(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(np.int64)
+    u, v = _camera_to_pixels(cam, params.K)
     inside = (u >= 0) & (u < params.width) & (v >= 0) & (v < params.height)
     mask = np.zeros((params.height, params.width), dtype=np.uint8)
     mask[v[inside], u[inside]] = 1

@@ -486,7 +486,8 @@ class Database:
 
         if not isinstance(hand, str) or hand in names() or is_description(hand):
             return hand
-        recorded = self.steps.get(hand_step("grasps", hand), {}).get("hand_file")
+        step = self.steps.get(hand_step("grasps", hand), {})
+        recorded = step.get("hand_file")
         if recorded is None:
             return hand  # hands.load names the shipped hands in its error
         if not Path(recorded).is_file():
@@ -495,7 +496,7 @@ class Database:
                                  "with --hand")
         from cgdb_mj.hands.files import description_digest
 
-        sha1 = self.steps[hand_step("grasps", hand)].get("hand_sha1")
+        sha1 = step.get("hand_sha1")
         if sha1 is not None and description_digest(recorded) != sha1:
             warnings.warn(f"{recorded} or the hand file it names changed since {self.path} stored the grasps of {hand!r}: "
                           "they were made with the hand as it was", stacklevel=2)
@@ -591,12 +592,13 @@ class Database:
     def summary(self) -> str:
         """The store's path, model count, sources, scales, hands (with the description file of a
         lab's own hand) and build steps, as one JSON line."""
+        steps = self.steps
         return json.dumps({"path": str(self.path), "models": len(self), "sources": self.source_names,
                            "models_by_kind": dict(Counter(self.sources)), "scales": self.scales, "hands": self.hands,
                            # A lab's hand, by the description file its grasps were built with.
                            "hand_files": {h: f for h in self.hands
-                                          if (f := self.steps.get(hand_step("grasps", h), {}).get("hand_file"))},
-                           "steps": self.steps})
+                                          if (f := steps.get(hand_step("grasps", h), {}).get("hand_file"))},
+                           "steps": steps})
 
     @property
     def source_names(self) -> list[str]:

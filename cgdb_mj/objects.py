@@ -252,13 +252,13 @@ def decompose(mesh: trimesh.Trimesh, name: str, params: CoacdParams = CoacdParam
     """Convex parts of ``mesh`` from coacd: a tuple of (vertices (n, 3) m, faces (m, 3) int32) hulls.
     ``time_limit`` (s): coacd runs in a subprocess, stopped past it with a CgdbInputError
     (coacd's native code cannot be interrupted from Python); None: in this process, no limit."""
-    v, f = np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
+    vertices, faces = np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
     if time_limit is None:
-        result = coacd_hulls(v, f, **asdict(params))
+        result = coacd_hulls(vertices, faces, **asdict(params))
     else:
         if not (isinstance(time_limit, (int, float)) and time_limit > 0):
             raise CgdbInputError(f"{name}: coacd_time_limit={time_limit!r}: give seconds > 0, or None for no limit")
-        result = _coacd_in_subprocess(v, f, params, float(time_limit), name)
+        result = _coacd_in_subprocess(vertices, faces, params, float(time_limit), name)
     parts = []
     for v, f in result:
         # coacd's hulls can carry stray interior points; re-hulling makes every part strictly convex

@@ -31,6 +31,7 @@ from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.views import (
     DepthRenderer,
     ViewParams,
+    _camera_to_pixels,
     _check_sphere,
     _pixels_to_camera,
     backproject,
@@ -321,17 +322,12 @@ def views_agreement(depths: list[np.ndarray], clouds: list[np.ndarray], K: np.nd
             if i == j or not len(pts):
                 continue
             cam = (pts - Ts[j][:3, 3]) @ Ts[j][:3, :3]
-            z = cam[:, 2]
-            ahead = z > 1e-9
-            u = np.full(len(pts), -1)
-            v = np.full(len(pts), -1)
-            u[ahead] = np.floor(K[0, 0] * cam[ahead, 0] / z[ahead] + K[0, 2] + 0.5).astype(int)
-            v[ahead] = np.floor(K[1, 1] * cam[ahead, 1] / z[ahead] + K[1, 2] + 0.5).astype(int)
+            ahead = cam[:, 2] > 1e-9
+            u, v = _camera_to_pixels(cam[ahead], K)
             h, w = masks[j].shape
-            inside = ahead & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            hit = np.zeros(len(pts), bool)
-            hit[inside] = masks[j][v[inside], u[inside]]
-            out[i, j] = hit.mean()
+            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            # Points behind the camera, or outside the image, miss its silhouette.
+            out[i, j] = masks[j][v[inside], u[inside]].sum() / len(pts)
     return out
 
 
@@ -340,10 +336,10 @@ def _check_views_agree(depths: list[np.ndarray], clouds: list[np.ndarray], K: np
     if len(depths) < 2:
         return
     a = views_agreement(depths, clouds, K, Ts)
-    worst = float(np.median(a[~np.eye(len(a), dtype=bool)]))
-    if worst < MIN_AGREEMENT:
+    median = float(np.median(a[~np.eye(len(a), dtype=bool)]))
+    if median < MIN_AGREEMENT:
         raise CgdbInputError(f"normalize_sensor_views: the images disagree on where the object is: a median "
-                             f"{worst:.0%} of one image's points fall inside another's silhouette: wrong intrinsics "
+                             f"{median:.0%} of one image's points fall inside another's silhouette: wrong intrinsics "
                              "(a focal length in other units?), or poses that are not camera-to-frame in OpenCV axes")
 
 

@@ -31,7 +31,6 @@ from cgdb_mj.ranking import Candidate, TestModel, dynamic_simulate, static_simul
 
 # Batches per worker: enough that a worker finishing early takes another.
 CHUNKS_PER_WORKER = 4
-KINDS = ("static", "dynamic")
 
 _WORKER: dict = {}
 

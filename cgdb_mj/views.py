@@ -256,6 +256,13 @@ def _pixels_to_camera(u: np.ndarray, v: np.ndarray, z: np.ndarray, K: np.ndarray
     return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=-1)
 
 
+def _camera_to_pixels(points_camera: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel (column u, row v) int64 nearest each camera-frame point (n, 3) (z > 0), pinhole ``K``."""
+    p = points_camera
+    return (np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64),
+            np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64))
+
+
 def backproject(depth: np.ndarray, K: np.ndarray, T_frame_camera: np.ndarray | None = None) -> np.ndarray:
     """Points (n, 3) metres of the valid pixels of ``depth`` (H, W) (row-major pixel order), in the
     frame of ``T_frame_camera`` (4, 4) (the camera frame when None), through intrinsics ``K`` (3, 3)."""
@@ -284,8 +291,7 @@ def points_to_depth(
     out = np.zeros((height, width), dtype=np.float32)
     if len(p) == 0:
         return out
-    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2])
-    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2])
+    u, v = _camera_to_pixels(p, K)
     pix, zs = [], []
     for k in np.unique(fp):  # a handful of footprint sizes, each splatted in one vectorised pass
         sel = fp == k

@@ -1,29 +1,11 @@
 """A lab's own hand from files: its MJCF or URDF and a short TOML description of what the file
 does not say (the palm frame, the closing DOFs, the motors), read into a `HandDescription`.
 
-    name = "my_gripper"              # the name the store keeps its grasps under
-    file = "my_gripper.urdf"         # relative to this file
-    root_body = "base_link"
-    palm_pos = [0.0, 0.0, 0.066]     # m, in the root body's frame (or palm_site = "...")
-    approach = [0.0, 0.0, 1.0]
-    search = "antipodal"             # or "approach"
-    max_part_width = 0.079
-
-    [motor]                          # velocity servos for the dynamic analysis
-    speed = 0.05
-    force = 70.0
-    kv = 2000.0
-
-    [[dofs]]
-    name = "left"
-    joints = ["finger_joint1"]
-    upper = 0.04
-    gains = [-1.0]
-    offsets = [0.04]
-
-Every key is a field of `HandDescription` (``[motor]`` of `MotorSpec`, each ``[[dofs]]`` of
-`DofSpec`). ``hands.load("path/to/hand.toml")`` builds the hand, and every command's ``--hand``
-takes the same path, so a store holds the lab's hand's grasps beside the shipped hands'.
+Every key is a field of `HandDescription` (``name``, ``file`` relative to the description,
+``root_body`` and ``[[dofs]]`` required); ``[motor]`` holds `MotorSpec`'s fields and each
+``[[dofs]]`` table `DofSpec`'s. docs/hands.md gives a whole example. ``hands.load("path/to/
+hand.toml")`` builds the hand, and every command's ``--hand`` takes the same path, so a store
+holds the lab's hand's grasps beside the shipped hands'.
 """
 
 from __future__ import annotations
@@ -93,10 +75,9 @@ def read_description(path: str | Path) -> HandDescription:
             doc[key] = _numbers(doc[key], n, key, fail)
     for key in _NUMBERS:
         if key in doc:
-            v = doc[key]
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
-                raise fail(f"{key} = {v!r}: give a finite number")
-            doc[key] = float(v)
+            if not _is_number(doc[key]):
+                raise fail(f"{key} = {doc[key]!r}: give a finite number")
+            doc[key] = float(doc[key])
     if "max_mesh_faces" in doc and not (type(doc["max_mesh_faces"]) is int and doc["max_mesh_faces"] > 0):
         raise fail(f"max_mesh_faces = {doc['max_mesh_faces']!r}: give a positive whole number")
     if not isinstance(doc["dofs"], list) or not doc["dofs"] or not all(isinstance(d, dict) for d in doc["dofs"]):
@@ -124,13 +105,14 @@ def _table(cls, values: dict, where: str, fail):
         raise fail(f"{where}: unknown key {unknown[0]!r} (the keys are {cls.__name__}'s: {', '.join(sorted(fields))})")
     args = dict(values)
     for key in ("joints", "gains", "offsets"):
-        if key in args:
-            if not isinstance(args[key], list):
-                raise fail(f"{where}: {key} must be a list")
-            args[key] = tuple(args[key])
+        if key in args and not isinstance(args[key], list):
+            raise fail(f"{where}: {key} must be a list")
     for key in ("gains", "offsets"):
         if key in args:
-            args[key] = _numbers(list(args[key]), len(args[key]), f"{where}: {key}", fail)
+            args[key] = _numbers(args[key], len(args[key]), f"{where}: {key}", fail)
+    if "joints" in args:
+        args["joints"] = tuple(args["joints"])
+    # Not-finite uppers go on to DofSpec, which names them.
     if "upper" in args and (isinstance(args["upper"], bool) or not isinstance(args["upper"], (int, float))):
         raise fail(f"{where}: upper = {args['upper']!r}: give a number")
     for key in ("closes", "backdrivable"):
@@ -146,9 +128,13 @@ def _table(cls, values: dict, where: str, fail):
         raise fail(f"{where}: {exc}") from exc
 
 
+def _is_number(v) -> bool:
+    """A finite int or float, not a bool (TOML's true is Python's True, an int)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def _numbers(values, n: int, key: str, fail) -> tuple[float, ...]:
-    ok = (isinstance(values, list) and len(values) == n
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values))
+    ok = isinstance(values, list) and len(values) == n and all(_is_number(v) for v in values)
     if not ok:
         raise fail(f"{key} = {values!r}: give {n} finite number{'s' if n > 1 else ''}")
     return tuple(float(v) for v in values)
