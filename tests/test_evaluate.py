@@ -427,6 +427,17 @@ def test_a_sweep_plans_and_judges_with_a_labs_own_hand_from_its_description_file
             assert db.grasps(neighbour, scale, hand="jaw")["epsilon"][row] == eps
 
 
+def test_a_hand_description_given_by_a_relative_path_is_kept_absolute(tmp_path, monkeypatch):
+    # Workers, a Dask worker on another folder too, load the hand by this path.
+    from tests.test_hands import _jaw
+
+    _jaw(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert EvaluateConfig(hand="jaw.toml").hand == str(tmp_path.resolve() / "jaw.toml")
+    with pytest.raises(CgdbInputError, match="--hand nothere.toml: no such hand description file"):
+        EvaluateConfig(hand="nothere.toml")
+
+
 def test_a_sweep_whose_every_query_failed_still_reports_why(tmp_path):
     records = [{"model": "m", "view_set": f, "status": "error", "reason": "alignment failed"} for f in range(6)]
     rep = report(records, EvaluateConfig())

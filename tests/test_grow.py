@@ -146,6 +146,21 @@ def test_bad_additions_are_refused_and_leave_the_store_as_it_was(stores, tmp_pat
         add_models(tmp_path / "nowhere.zarr", NEW)
 
 
+def test_a_labs_own_hand_in_the_store_gets_the_added_models_grasps_from_its_recorded_file(stores, tmp_path):
+    """The store records a lab's hand by its description file; growing the store builds the new
+    models' grasps of that hand from the file, as of the shipped hands."""
+    from tests.test_hands import _jaw
+
+    store = tmp_path / "lab.zarr"
+    shutil.copytree(stores[0], store)
+    build(OLD, store, CONFIG, steps=("grasps",), hand=str(_jaw(tmp_path)), workers=2, progress=False)
+    add_models(store, Collection("primitives:one", MODELS.models[5:6]), workers=2, progress=False)
+    db = Database(store)
+    assert db.hands == ("barrett", "jaw", "panda") and db.names[-1] == MODELS.models[5].name
+    assert db.grasp_counts("jaw").shape == (4, len(CONFIG.scales))
+    db.verify()
+
+
 def test_names_take_their_sources_prefix_where_they_collide():
     box = MODELS.models[0]
     theirs = replace(box, source="folder", path="/x/box.stl")

@@ -463,6 +463,7 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
     (lambda t: t.replace("[motor]", "[motor"), "is not valid TOML"),
     (lambda t: t.replace("[motor]\nspeed = 0.05", "[motor]\nspeed = -0.05"), "MotorSpec.speed must be a positive"),
     (lambda t: t.replace('name = "jaw"', 'name = "../jaw"'), "name = '../jaw': use letters, digits"),
+    (lambda t: t.replace('name = "jaw"', 'name = "jaw/left"'), "name = 'jaw/left': use letters, digits"),
     (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ngains = ["one"]'), r"\[\[dofs\]\] 1: gains"),
     (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ncloses = "no"'), "closes = 'no': give true or false"),
     (lambda t: t.replace("upper = 0.045", "upper = true", 1), "upper = True: give a number"),
@@ -517,6 +518,11 @@ def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, cap
     with pytest.warns(UserWarning, match="jaw.toml or the hand file it names changed since"):
         Database(out).load_hand("jaw")
     desc.write_text(text)
+    urdf = tmp_path / "jaw.urdf"
+    urdf.write_text(URDF.replace("<robot", "<!-- heavier fingers -->\n<robot", 1))
+    with pytest.warns(UserWarning, match="changed since"):
+        Database(out).load_hand("jaw")
+    urdf.write_text(URDF)
     desc.rename(tmp_path / "moved.toml")
     with pytest.raises(CgdbInputError, match="described by .*jaw.toml, which no longer exists"):
         Database(out).load_hand("jaw")

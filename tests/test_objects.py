@@ -125,8 +125,10 @@ def test_coacd_runs_under_a_time_limit_in_a_child_and_gives_the_same_parts():
     from cgdb_mj.objects import decompose
 
     box = trimesh.creation.box((0.04, 0.05, 0.06))
-    child, here = decompose(box, "box", time_limit=60.0), decompose(box, "box")
-    assert len(child) == len(here) > 0
+    # Two boxes apart: two parts, which must come back in coacd's order.
+    two = trimesh.util.concatenate([box, box.copy().apply_translation([0.1, 0, 0])])
+    child, here = decompose(two, "two", time_limit=60.0), decompose(two, "two")
+    assert len(child) == len(here) == 2
     assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(child, here))
     # 200 random triangles: coacd runs for minutes on such a soup; the limit stops it.
     rng = np.random.default_rng(0)

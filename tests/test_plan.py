@@ -267,6 +267,18 @@ def test_a_simulation_pool_gives_the_plan_made_in_one_process(db, hand):
         SimulationPool(db, hand, workers=0)
 
 
+def test_a_pool_whose_workers_cannot_open_the_store_says_so_when_it_starts(tmp_path, hand):
+    import shutil
+
+    from cgdb_mj.simulation_pool import SimulationPool
+
+    shutil.copytree(DEFAULT_DATABASE, tmp_path / "db.zarr")
+    gone = Database(tmp_path / "db.zarr")
+    shutil.rmtree(tmp_path / "db.zarr")
+    with pytest.raises(CgdbInputError, match="SimulationPool: the workers could not start on .*db.zarr with barrett"):
+        SimulationPool(gone, hand, workers=1)
+
+
 def test_the_model_cache_bounds_each_kind_apart_so_light_entries_outlive_heavy_ones(db):
     """A plan touches about 30 entries: with one shared bound the compiled models pushed out the
     grasps and surfaces every few plans. Past its bound a kind drops its least recently used entry,

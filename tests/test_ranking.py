@@ -8,6 +8,7 @@ import sys
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from cgdb_mj.ranking import (
     Candidate,
@@ -179,6 +180,12 @@ def test_verify_order_in_batches_decides_as_one_at_a_time_and_its_look_ahead_onl
             extra.remove(call)
         assert all(t == "<scan>" for _, t in extra)
         assert max(batches) <= 3
+
+
+def test_a_batch_that_gives_fewer_results_than_pairs_is_an_error_not_a_short_table():
+    cands = [candidate("a", 0.1, 0), candidate("b", 0.1, 0)]
+    with pytest.raises(ValueError, match="simulate_many gave 1 results for 2 pairs"):
+        cross_test(cands, [model("a"), model("b")], simulate_many=lambda pairs: [(True, 0.1)])
 
 
 def test_in_model_frame_inverts_the_models_pose():
