@@ -625,12 +625,16 @@ def dynamics_step(root, path: Path, names: Sequence[str], config: BuildConfig, h
     sources = [records[i * len(config.scales)]["mass_source"] for i in range(len(names))]
     resolved = json.loads(json.dumps(asdict(DynamicsConfig()), default=str))
     write_dynamics(root, records, len(names), len(config.scales), sources, resolved, config.planner.mu, hand=hand_name)
-    share = {}
-    for protocol in ("paper", "squeeze"):
-        held = np.concatenate([r[f"{protocol}_held"] for r in records])
-        dirs = np.concatenate([r[f"{protocol}_directions"] for r in records])
-        share[protocol] = {"held": float(held.mean()), "all_6_directions": float(np.mean(dirs == 6))}
+    share = {p: held_shares(np.concatenate([r[f"{p}_held"] for r in records]),
+                            np.concatenate([r[f"{p}_directions"] for r in records])) for p in ("paper", "squeeze")}
     return {"grasps": int(counts.sum()), "published_masses": sources.count("ycb_published"), **share}
+
+
+def held_shares(held: np.ndarray, directions: np.ndarray) -> dict[str, float]:
+    """A dynamics step's summary of one protocol: the share of grasps ``held`` and the share that
+    held all 6 disturbance ``directions`` (0 where the hand has no grasps)."""
+    return {"held": float(held.mean()) if len(held) else 0.0,
+            "all_6_directions": float(np.mean(directions == 6)) if len(directions) else 0.0}
 
 
 def provenance(command: Sequence[str] | None, model_timeout: float | None) -> dict:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, provenance, work_dir
+from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, held_shares, provenance, work_dir
 from cgdb_mj.collections import Collection, ModelSpec
 from cgdb_mj.database import Database
 from cgdb_mj.errors import CgdbInputError
@@ -258,9 +258,7 @@ def _grown_steps(root: zarr.Group, steps: dict, db: Database, *, failed: dict, m
             summary = {"grasps": int(counts.sum()),
                        "published_masses": sum(str(x) == "ycb_published" for x in g["mass_source"][:])}
             for p in DYNAMIC_PROTOCOLS:
-                held, dirs = g[f"{p}_held"][:], g[f"{p}_directions"][:]
-                summary[p] = {"held": float(held.mean()) if len(held) else 0.0,
-                              "all_6_directions": float(np.mean(dirs == 6)) if len(dirs) else 0.0}
+                summary[p] = held_shares(g[f"{p}_held"][:], g[f"{p}_directions"][:])
             out[step].update(summary)
     return out
 
