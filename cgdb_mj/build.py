@@ -160,18 +160,35 @@ def view_features(store: str, name: str, config: BuildConfig) -> dict:
 
 
 def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND) -> dict:
-    """The planner's grasps of ``hand`` for one model at one scale (runs in a worker)."""
+    """The planner's grasps of ``hand`` for one model at one scale (runs in a worker); for a hand
+    whose grasps must hold (`Hand.grasps_must_hold`), only those `held_check` passes."""
     from cgdb_mj.hands import load as load_hand
+    from cgdb_mj.masses import dynamic_object
     from cgdb_mj.planner import plan_grasps
 
     t = time.perf_counter()
-    planned = plan_grasps(load_hand(hand), Database(store).object_model(name, scale), config.planner)
+    hand, db = load_hand(hand), Database(store)
+    obj = db.object_model(name, scale)
+    keep = held_check(hand, dynamic_object(db, name, scale, obj), config.planner.mu) if hand.grasps_must_hold else None
+    planned = plan_grasps(hand, obj, config.planner, keep=keep)
     record = {"name": name, "status": "ok", "seconds": {"plan": time.perf_counter() - t},
               "reason": planned.reason, "candidates": planned.candidates,
-              "grasps_tried": planned.grasps_tried, "closures": planned.closures}
+              "grasps_tried": planned.grasps_tried, "closures": planned.closures, "refused": planned.refused}
     for key in ("T_object_palm", "pregrasp_dofs", "dofs", "standoff", "epsilon", "volume", "n_contacts"):
         record[key] = np.asarray(getattr(planned, key))
     return record
+
+
+def held_check(hand, obj: ObjectModel, mu: float) -> Callable:
+    """The planner's ``keep`` check for a hand whose stored grasps must hold: a closed grasp passes
+    when the dynamic analysis's squeeze protocol, as the dynamics step runs it (``obj`` with its
+    dynamic mass, `masses.dynamic_object`; the planner's ``mu``), holds it, so that every grasp stored holds there too."""
+    from cgdb_mj.dynamics import dynamic_grasp
+
+    def keep(closed) -> bool:
+        return dynamic_grasp(hand, obj, closed.T_object_palm, closed.pregrasp_dofs, protocol="squeeze", mu=mu).held
+
+    return keep
 
 
 def dynamics_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND) -> dict:
@@ -525,7 +542,8 @@ def build(
         _build_codebook(root, Database(path), config)
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
     if "grasps" in wanted and pending(hand_grasps):
-        finish(hand_grasps, {**grasps_step(root, path, names, config, hand, hand_name, n_dofs, run), **described})
+        finish(hand_grasps, {**grasps_step(root, path, names, config, hand, hand_name, n_dofs, run,
+                                                loaded.grasps_must_hold), **described})
     if "dynamics" in wanted and pending(hand_dynamics):
         finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, run), **described})
     return path
@@ -593,17 +611,20 @@ def views_step(root, path: Path, names: Sequence[str], config: BuildConfig, run:
 
 
 def grasps_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, hand_name: str, n_dofs: int,
-                run: dict) -> dict:
+                run: dict, must_hold: bool = False) -> dict:
     """The grasps of ``hand`` (what `hands.load` takes; stored as ``hand_name``) planned on every
     model and scale (`plan_model`) and written; a model-scale whose planning failed has none. Its
-    summary."""
+    summary, with the closures `held_check` refused when the hand's grasps ``must_hold``."""
     items = [(f"{n}@{s}", (str(path), n, s, config, hand)) for n in names for s in config.scales]
     records = run_step(path, hand_step("grasps", hand_name), items, plan_model, unit="model-scale", **run)
     records = [r if r["status"] == "ok" else _no_grasps(r, n_dofs) for r in records]
     write_grasps(root, records, len(names), len(config.scales), hand=hand_name, n_dofs=n_dofs)
     counts = np.array([len(r["epsilon"]) for r in records])
-    return {"model_scales": len(records), "grasps": int(counts.sum()),
-            "share_with_5": float(np.mean(counts >= config.planner.min_wanted))}
+    summary = {"model_scales": len(records), "grasps": int(counts.sum()),
+               "share_with_5": float(np.mean(counts >= config.planner.min_wanted))}
+    if must_hold:
+        summary["refused_by_held_check"] = int(sum(r.get("refused", 0) for r in records))
+    return summary
 
 
 def dynamics_step(root, path: Path, names: Sequence[str], config: BuildConfig, hand: str, hand_name: str,

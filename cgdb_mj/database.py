@@ -625,13 +625,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
                          "of an older format in the current one; info: models, scales, steps and each step's "
                          "provenance (command and library versions); show: a self-contained HTML page of MODEL "
-                         "with its stored grasps (cgdb_mj.view3d); remove: the store without the models named "
-                         "(cgdb_mj.grow)")
+                         "with its stored grasps (cgdb_mj.view3d); remove: the store without the models named, "
+                         "or with --hand NAME and no models without that hand's grasps and dynamics (cgdb_mj.grow)")
     ap.add_argument("store", help="the store directory (STORE.zarr)")
     ap.add_argument("model", nargs="*", help="show: the model's name; remove: the models' names")
     ap.add_argument("--scale", type=float, default=1.0, help="show: the stored scale")
-    ap.add_argument("--hand", default=DEFAULT_HAND, help="show: whose stored grasps (a hand the store holds grasps of, "
-                    "or a hand description .toml file)")
+    ap.add_argument("--hand", default=None, help="show: whose stored grasps (a hand the store holds grasps of, "
+                    "or a hand description .toml file; default barrett); remove: the hand whose grasps and dynamics "
+                    "to take out")
     ap.add_argument("--grasps", type=int, default=None, metavar="N", help="show: at most the N best grasps (default all)")
     ap.add_argument("--dynamic", choices=("paper", "squeeze"), default=None,
                     help="show: instead, simulate grasp row --grasp under this protocol with the disturbance test "
@@ -644,9 +645,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "show":
             return _show(args)
         if args.command == "remove":
-            from cgdb_mj.grow import remove_models
+            from cgdb_mj.grow import remove_hand, remove_models
 
-            print(json.dumps(remove_models(args.store, args.model)))
+            if args.hand is not None and args.model:
+                raise CgdbInputError("remove takes models or --hand NAME, not both")
+            print(json.dumps(remove_hand(args.store, args.hand) if args.hand is not None
+                             else remove_models(args.store, args.model)))
             return 0
         if args.model:
             raise CgdbInputError(f"{args.command} takes a store only, not models ({' '.join(args.model)})")
@@ -672,7 +676,7 @@ def _show(args) -> int:
     out = check_out_path(args.out)
     t = time.perf_counter()
     db = Database(args.store)
-    page = stored_view(db, args.model[0], args.scale, db.hand_source(args.hand), dynamic=args.dynamic,
+    page = stored_view(db, args.model[0], args.scale, db.hand_source(args.hand or DEFAULT_HAND), dynamic=args.dynamic,
                        grasp=args.grasp, max_grasps=args.grasps)
     page.save(out)
     print(f"wrote {out} ({len(page.html) / 1e6:.1f} MB, {time.perf_counter() - t:.1f} s): {page.title}")

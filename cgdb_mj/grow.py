@@ -10,7 +10,8 @@ old rows only keeps its bytes and checksum (the last, partly filled chunk of an 
 again, its old rows unchanged). The append is resumable too: its start is recorded in the store's
 attrs with every array's length, and a run that finds that record cuts the arrays back first.
 
-`remove_models` writes the store again without some models, aside, then puts it in place.
+`remove_models` writes the store again without some models, aside, then puts it in place;
+`remove_hand` takes one hand's grasps and dynamics out (to build them again, after the hand changed).
 
 Names stay unique: a new model whose name the store (or an earlier source of the same build)
 already has takes its source's prefix (``folder-mug``); one that still collides is an error, and
@@ -32,7 +33,7 @@ import zarr
 
 from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, held_shares, provenance, work_dir
 from cgdb_mj.collections import Collection, ModelSpec
-from cgdb_mj.database import Database
+from cgdb_mj.database import DEFAULT_HAND, Database
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.integrity import ARRAY_CONFIG, DYNAMIC_PROTOCOLS, csr_layout, hand_group, hand_step, walk, write_array
 
@@ -252,6 +253,8 @@ def _grown_steps(root: zarr.Group, steps: dict, db: Database, *, failed: dict, m
         counts = np.diff(root[f"{hand_group('grasps', hand)}/offsets"][:])
         out[hand_step("grasps", hand)].update(model_scales=len(counts), grasps=int(counts.sum()),
                                               share_with_5=float(np.mean(counts >= minimum)))
+        # The build's count of closures its held check refused is not kept per model: no longer true.
+        out[hand_step("grasps", hand)].pop("refused_by_held_check", None)
         step = hand_step("dynamics", hand)
         if step in out:
             g = root[hand_group("dynamics", hand)]
@@ -324,3 +327,26 @@ def remove_models(store: str | Path, names: Sequence[str]) -> dict:
     aside.rename(path)
     shutil.rmtree(old)
     return {"store": str(path), "removed": sorted(drop), "models": int(keep.sum())}
+
+
+def remove_hand(store: str | Path, hand: str) -> dict:
+    """The store ``store`` without the grasps and dynamics of ``hand`` (a stored hand's name, not
+    the Barrett's: its grasps are the store's own), so that ``build --hand NAME --steps
+    grasps,dynamics`` builds them again; every other array unchanged. The steps' records go first,
+    so that a kill in between leaves a store that no longer claims the hand."""
+    path = Path(store)
+    db = Database(path)
+    if hand == DEFAULT_HAND:
+        raise CgdbInputError(f"the Barrett's grasps are {path}'s own and cannot be removed: build another store")
+    if hand not in db.hands and hand_step("grasps", hand) not in db.steps:
+        raise CgdbInputError(f"{path} holds no grasps of a hand {hand!r} (it holds {', '.join(db.hands)})")
+    root = zarr.open_group(str(path), mode="a")
+    steps = (hand_step("grasps", hand), hand_step("dynamics", hand))
+    for key in ("steps", "provenance"):
+        root.attrs[key] = {k: v for k, v in root.attrs.get(key, {}).items() if k not in steps}
+    for step in ("grasps", "dynamics"):
+        group = hand_group(step, hand)
+        if group in root:
+            del root[group]
+        shutil.rmtree(work_dir(path) / "staging" / hand_step(step, hand), ignore_errors=True)
+    return {"store": str(path), "removed_hand": hand, "hands": list(Database(path).hands)}

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -180,7 +181,8 @@ class PlannedGrasps:
     too small or too large for the hand, no or too few form closures within the budget).
     ``stopped_by`` is what ended the search: "size", "plateau", "no_closure", "max_candidates" or
     "max_seconds". ``candidates`` counts the candidates tried (approaches that met nothing
-    included), ``closures`` those that gave form closure, ``grasps_tried`` the ``static_grasp`` calls.
+    included), ``closures`` those that gave form closure, ``grasps_tried`` the ``static_grasp`` calls,
+    ``refused`` the closures that `plan_grasps`'s ``keep`` check turned down.
     """
 
     object_name: str
@@ -199,6 +201,7 @@ class PlannedGrasps:
     closures: int
     seconds: float
     config: PlannerConfig = field(repr=False)
+    refused: int = 0
 
     @property
     def n_grasps(self) -> int:
@@ -228,11 +231,17 @@ def touch_positions(T_object_palm: np.ndarray, standoff: np.ndarray) -> np.ndarr
     return T_object_palm[:, :3, 3] + standoff[:, None] * T_object_palm[:, :3, 2]
 
 
-def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerConfig()) -> PlannedGrasps:
+def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerConfig(),
+                keep: Callable[[GraspResult], bool] | None = None, max_checks: int = 60) -> PlannedGrasps:
     """Search ``obj`` for up to ``config.max_grasps`` distinct form-closure grasps with ``hand``.
 
-    Never raises for an object the hand cannot grasp: the result then holds fewer grasps (maybe
-    none) and says why in ``reason``. Deterministic for a config (see the module docstring).
+    ``keep``, when given, is a further check of a closed grasp (the build's dynamic check,
+    `build.held_check`): the final selection takes, in its own order, only grasps it passes,
+    asking it about at most ``max_checks`` of them, so that an object with many closures and
+    few that pass costs a bounded number of checks. The search itself, and so its end, does not
+    depend on ``keep``. Never raises for an object the hand cannot grasp: the result then holds
+    fewer grasps (maybe none) and says why in ``reason``. Deterministic for a config and a
+    deterministic ``keep`` (see the module docstring).
     """
     t0 = time.perf_counter()
     too = _size_problem(hand, obj, config)
@@ -270,11 +279,15 @@ def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerCon
         score = float(archive.epsilon[selected].sum())
         if len(selected) > n_at_change or score > (1.0 + config.plateau_gain) * score_at_change:
             last_change, n_at_change, score_at_change = candidates, len(selected), score
-    reason = _shortfall_reason(len(selected), archive.n, candidates, stopped_by, config)
+    refused = 0
+    if keep is not None:
+        selected, refused = archive.select_kept(config.max_grasps, keep, max_checks)
+    reason = _shortfall_reason(len(selected), archive.n, candidates, stopped_by, config, refused)
     seconds = time.perf_counter() - t0
-    log.info("%s: %d grasps from %d candidates (%d closures) in %.1f s, stopped by %s",
-             obj.name, len(selected), candidates, archive.n, seconds, stopped_by)
-    return _result(hand, obj, config, archive, selected, reason, stopped_by, candidates, search.grasps_tried, seconds)
+    log.info("%s: %d grasps from %d candidates (%d closures, %d refused) in %.1f s, stopped by %s",
+             obj.name, len(selected), candidates, archive.n, refused, seconds, stopped_by)
+    return _result(hand, obj, config, archive, selected, reason, stopped_by, candidates, search.grasps_tried, seconds,
+                   refused)
 
 
 @dataclass(frozen=True)
@@ -421,23 +434,39 @@ class _Archive:
         or has ``cap`` taken grasps in its neighbourhood; ``cap`` starts at 1 (one grasp per
         neighbourhood) and grows while fewer than ``k`` are taken, so the best of every region
         comes before the second best of any."""
+        return self.select_kept(k)[0]
+
+    def select_kept(self, k: int, keep: Callable[[GraspResult], bool] | None = None,
+                    max_checks: int = 0) -> tuple[list[int], int]:
+        """`select` among the grasps ``keep`` passes: each grasp `select` would take next is
+        checked first, and one refused is passed over as if never found (it neither blocks its
+        duplicates nor crowds its neighbourhood); after ``max_checks`` checks nothing more is
+        taken. The indices and the number refused."""
         n = self.n
         eps = self.epsilon[:n]
         free = np.ones(n, bool)
         crowd = np.zeros(n, int)  # taken grasps in each grasp's neighbourhood
         out: list[int] = []
-        cap = 1
+        cap, checks, refused = 1, 0, 0
         while len(out) < k and free.any():
             ok = np.flatnonzero(free & (crowd < cap))
             if not len(ok):
                 cap += 1
                 continue
             i = int(ok[np.argmax(eps[ok])])
+            if keep is not None:
+                if checks == max_checks:
+                    break
+                checks += 1
+                if not keep(self.results[i]):
+                    free[i] = False
+                    refused += 1
+                    continue
             out.append(i)
             config = self._config
             free &= ~self._close(i, config.min_position_distance, config.min_angle_distance)
             crowd += self._close(i, config.neighbour_distance, config.neighbour_angle)
-        return sorted(out, key=lambda i: (-eps[i], i))
+        return sorted(out, key=lambda i: (-eps[i], i)), refused
 
 
 def _size_problem(hand: Hand, obj: ObjectModel, config: PlannerConfig) -> str:
@@ -465,17 +494,19 @@ def _min_width(vertices: np.ndarray) -> float:
     return float((proj.max(axis=0) - proj.min(axis=0)).min())
 
 
-def _shortfall_reason(n: int, closures: int, candidates: int, stopped_by: str, config: PlannerConfig) -> str:
+def _shortfall_reason(n: int, closures: int, candidates: int, stopped_by: str, config: PlannerConfig,
+                      refused: int = 0) -> str:
     if n >= config.min_wanted:
         return ""
     if closures == 0:
         return f"no form closure in {candidates} candidates (stopped by {stopped_by})"
-    return (f"only {n} distinct form-closure grasps ({closures} closures) in {candidates} candidates "
+    checked = f", {refused} refused by the check" if refused else ""
+    return (f"only {n} distinct form-closure grasps ({closures} closures{checked}) in {candidates} candidates "
             f"(stopped by {stopped_by})")
 
 
 def _result(hand, obj, config, archive: _Archive, selected: list[int], reason: str, stopped_by: str,
-            candidates: int, grasps_tried: int, seconds: float) -> PlannedGrasps:
+            candidates: int, grasps_tried: int, seconds: float, refused: int = 0) -> PlannedGrasps:
     results = [archive.results[i] for i in selected]
     cands = [archive.candidates[i] for i in selected]
 
@@ -502,6 +533,7 @@ def _result(hand, obj, config, archive: _Archive, selected: list[int], reason: s
         closures=archive.n,
         seconds=seconds,
         config=config,
+        refused=refused,
     )
 
 

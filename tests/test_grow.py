@@ -5,6 +5,7 @@ the grown store matches and verifies, and models come out again."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -229,3 +230,32 @@ def test_dynamics_settings_differ_only_where_both_stores_record_them():
                                 "mu": 0.5}) == []
     assert _differences(store, {"config": {"physics": {"mu": 0.7}, "time_limit": 3.0}, "mu": 0.5}) == [
         "config.physics.mu: 0.5 in the store, 0.7 now"]
+
+
+def test_a_hands_grasps_come_out_and_build_again_as_they_were(stores, tmp_path, capsys):
+    """`database remove STORE --hand NAME` takes one hand's grasps and dynamics out, every other
+    array unchanged; building that hand again gives back the store it was."""
+    before = stores[0]
+    store = tmp_path / "h.zarr"
+    shutil.copytree(before, store)
+    assert database_main(["remove", str(store), "--hand", "panda"]) == 0
+    assert json.loads(capsys.readouterr().out)["hands"] == ["barrett"]
+    db, full = Database(store), arrays(before)
+    assert db.hands == ("barrett",) and not any(k.startswith("grasps:panda") or k.startswith("dynamics:panda")
+                                                for k in list(db.steps) + list(db.provenance))
+    left = arrays(store)
+    assert set(left) == {k for k in full if not k.startswith("hands/panda/")}
+    for name in left:
+        np.testing.assert_array_equal(left[name], full[name], err_msg=name)
+    assert db.verify()
+    build(OLD, store, CONFIG, steps=("grasps", "dynamics"), hand="panda", workers=2, progress=False)
+    again = arrays(store)
+    assert again.keys() == full.keys()
+    for name in full:
+        np.testing.assert_array_equal(again[name], full[name], err_msg=name)
+    for argv, message in ((["--hand", "barrett"], "the Barrett's grasps are .* own"),
+                          (["--hand", "jaw"], "holds no grasps of a hand 'jaw' .it holds barrett, panda"),
+                          ([OLD.models[0].name, "--hand", "panda"], "models or --hand NAME, not both")):
+        assert database_main(["remove", str(store), *argv]) == 2
+        err = capsys.readouterr().err
+        assert re.search(message, err) and err.count("\n") == 1, err

@@ -467,6 +467,8 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
     (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ngains = ["one"]'), r"\[\[dofs\]\] 1: gains"),
     (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ncloses = "no"'), "closes = 'no': give true or false"),
     (lambda t: t.replace("upper = 0.045", "upper = true", 1), "upper = True: give a number"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\ngrasps_must_hold = "yes"'),
+     "grasps_must_hold must be true or false, got 'yes'"),
 ])
 def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
     with pytest.raises(CgdbInputError, match=message) as err:
@@ -526,3 +528,33 @@ def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, cap
     desc.rename(tmp_path / "moved.toml")
     with pytest.raises(CgdbInputError, match="described by .*jaw.toml, which no longer exists"):
         Database(out).load_hand("jaw")
+
+
+def test_a_hand_whose_grasps_must_hold_stores_only_grasps_that_hold(tmp_path):
+    """`grasps_must_hold`: the build keeps only closures the squeeze protocol holds, so its own
+    dynamics step holds every stored grasp; where the same hand without the check held all its
+    grasps anyway, the two store the same grasps (the check leaves the search as it was)."""
+    from cgdb_mj.build import main as build_main
+    from cgdb_mj.database import Database
+
+    _jaw(tmp_path)
+    held = tmp_path / "jaw_held.toml"
+    held.write_text(JAW.replace('name = "jaw"', 'name = "jaw_held"\ngrasps_must_hold = true'))
+    out = tmp_path / "db.zarr"
+    args = ["--source", "primitives:1:5", "--limit", "3", "--out", str(out), "--workers", "2", "--quiet",
+            "--planner-candidates", "60"]
+    assert build_main([*args, "--steps", "objects"]) == 0
+    for desc in (tmp_path / "jaw.toml", held):
+        assert build_main([*args, "--steps", "grasps,dynamics", "--hand", str(desc)]) == 0
+    db = Database(out)
+    plain, checked = db.steps["dynamics:jaw"]["squeeze"]["held"], db.steps["dynamics:jaw_held"]["squeeze"]["held"]
+    assert plain < 1.0 and checked == 1.0
+    assert db.steps["grasps:jaw_held"]["refused_by_held_check"] >= 1 and "refused_by_held_check" not in db.steps["grasps:jaw"]
+    same = 0
+    for name in db.names:
+        for s in db.scales:
+            if db.dynamic_results(name, s, "jaw")["squeeze_held"].all():
+                a, b = db.grasps(name, s, "jaw"), db.grasps(name, s, "jaw_held")
+                np.testing.assert_array_equal(a["T_object_palm"], b["T_object_palm"])
+                same += len(a["epsilon"]) > 0
+    assert same >= 3

@@ -137,3 +137,34 @@ def test_pose_distances_are_measured_at_touch():
 def test_bad_config_is_refused(bad):
     with pytest.raises(CgdbInputError):
         PlannerConfig(**bad)
+
+
+def test_a_keep_check_takes_only_grasps_it_passes_from_the_same_search(hand, box, planned):
+    """The build's held check: the search is the same (same candidates and closures), the kept
+    grasps all pass, a refused grasp is passed over in favour of the next in the selection's
+    order, and no more than ``max_checks`` grasps are asked about."""
+    asked = []
+
+    def keep(r) -> bool:  # refuse grasps approaching with +x in their approach: about half
+        asked.append(r)
+        return bool(r.T_object_palm[0, 2] <= 0.0)
+
+    kept = plan_grasps(hand, box, CONFIG, keep=keep, max_checks=40)
+    assert (kept.candidates, kept.closures) == (planned.candidates, planned.closures)
+    assert np.all(kept.T_object_palm[:, 0, 2] <= 0.0)
+    assert kept.refused == sum(not keep_ for keep_ in (r.T_object_palm[0, 2] <= 0.0 for r in asked)) > 0
+    assert len(asked) <= 40 and kept.n_grasps + kept.refused == len(asked)
+    # Refusals do not block the grasps near them: with the unfiltered selection's passing
+    # grasps available, at least those are kept.
+    passing = planned.T_object_palm[:, 0, 2] <= 0.0
+    assert kept.n_grasps >= passing.sum() and np.all(np.diff(kept.epsilon) <= 0)
+    everything = plan_grasps(hand, box, CONFIG, keep=lambda r: True)
+    np.testing.assert_array_equal(everything.T_object_palm, planned.T_object_palm)
+    assert everything.refused == 0
+
+
+def test_a_keep_check_that_refuses_all_is_bounded_and_said(hand, box):
+    calls = []
+    none = plan_grasps(hand, box, CONFIG, keep=lambda r: calls.append(r) and False, max_checks=7)
+    assert none.n_grasps == 0 and none.refused == 7 == len(calls)
+    assert "7 refused by the check" in none.reason

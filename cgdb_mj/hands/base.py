@@ -151,6 +151,9 @@ class Hand(ABC):
     # The planner's random candidates (`planner`): "approach" lines towards the centre of mass (the
     # Barrett's), or "antipodal" jaws closing along a surface normal (a parallel jaw, palm +y).
     search: str = "approach"
+    # The build stores only grasps that the dynamic analysis's squeeze protocol holds
+    # (`build.held_check`): for a hand whose static closures often fail to hold (the Inspire's).
+    grasps_must_hold: bool = False
     # Clutches the dynamic controller may disengage (the Barrett's breakaway, one per finger).
     n_clutches: int = 0
 

@@ -63,6 +63,9 @@ DESCRIPTION = HandDescription(
     # The opposed, open thumb's tip stands 90 mm in front of the palm: a convex part wider than
     # that less 5 mm in every direction cannot be wrapped between them.
     max_part_width=0.085,
+    # Half its static closures do not hold once the fingers push (docs/hands.md): the build keeps
+    # only those that hold.
+    grasps_must_hold=True,
 )
 
 

@@ -116,7 +116,8 @@ class HandDescription:
     for every row). ``max_mesh_faces``: a mesh file with more faces is lightened when the hand is built
     (cached on disk by content), for files whose CAD meshes would make every scene slow to compile:
     a colliding geom's mesh becomes its convex hull (what MuJoCo collides with anyway: exact), a
-    visual mesh is decimated to about this many faces.
+    visual mesh is decimated to about this many faces. ``grasps_must_hold``: the build stores only
+    grasps the dynamic analysis holds (`Hand.grasps_must_hold`).
     """
 
     name: str
@@ -139,6 +140,7 @@ class HandDescription:
     search: str = "approach"
     posture_ranges: tuple[float, ...] | None = None
     max_mesh_faces: int | None = None
+    grasps_must_hold: bool = False
 
 
 class MjcfHand(Hand):
@@ -169,6 +171,9 @@ class MjcfHand(Hand):
         if desc.search not in ("approach", "antipodal"):
             raise CgdbInputError(f"hand {desc.name!r}: search={desc.search!r}: use 'approach' or 'antipodal'")
         self.search = desc.search
+        if not isinstance(desc.grasps_must_hold, bool):
+            raise CgdbInputError(f"hand {desc.name!r}: grasps_must_hold must be true or false, got {desc.grasps_must_hold!r}")
+        self.grasps_must_hold = desc.grasps_must_hold
         # joint = offset + gain * dof, as one (n_joints, n_dofs) matrix and an offset vector.
         self._gain = np.zeros((len(self.joint_names), len(desc.dofs)))
         self._offset = np.zeros(len(self.joint_names))
