@@ -99,3 +99,15 @@ def test_the_default_database_carries_every_stored_grasps_dynamic_quality():
     assert sum(str(s) == "ycb_published" for s in g["mass_source"][:]) == sum(n in YCB_MASSES for n in db.names)
     r = db.dynamic_results("025_mug", 1.0)
     assert len(r["squeeze_held"]) == 15 and set(r) >= {"paper_reason", "squeeze_directions"}
+
+
+def test_the_default_databases_inspire_grasps_all_hold_where_its_build_checked_them():
+    """The Inspire's grasps must hold (`Hand.grasps_must_hold`): its stored grasps are those the
+    squeeze protocol held in the build, and its dynamics step, run after, holds every one."""
+    from cgdb_mj import hands
+
+    db = Database(DEFAULT_DATABASE)
+    assert hands.load("inspire").grasps_must_hold and not hands.load("panda").grasps_must_hold
+    held = db.root["hands/inspire/dynamics/squeeze_held"][:]
+    assert len(held) == db.grasp_counts("inspire").sum() > 0 and held.all()
+    assert db.steps["grasps:inspire"]["refused_by_held_check"] > 0
