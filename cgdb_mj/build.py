@@ -54,6 +54,8 @@ from cgdb_mj.database import (
     write_views,
 )
 from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.grasping import GraspResult
+from cgdb_mj.hands.base import Hand
 from cgdb_mj.objects import ObjectModel, repair_mesh
 from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
 from cgdb_mj.planner import PlannerConfig
@@ -163,13 +165,12 @@ def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: s
     """The planner's grasps of ``hand`` for one model at one scale (runs in a worker); for a hand
     whose grasps must hold (`Hand.grasps_must_hold`), only those `held_check` passes."""
     from cgdb_mj.hands import load as load_hand
-    from cgdb_mj.masses import dynamic_object
     from cgdb_mj.planner import plan_grasps
 
     t = time.perf_counter()
-    hand, db = load_hand(hand), Database(store)
-    obj = db.object_model(name, scale)
-    keep = held_check(hand, dynamic_object(db, name, scale, obj), config.planner.mu) if hand.grasps_must_hold else None
+    hand = load_hand(hand)
+    obj = Database(store).object_model(name, scale)
+    keep = held_check(hand, _with_dynamic_mass(obj, name, scale)[0], config.planner.mu) if hand.grasps_must_hold else None
     planned = plan_grasps(hand, obj, config.planner, keep=keep)
     record = {"name": name, "status": "ok", "seconds": {"plan": time.perf_counter() - t},
               "reason": planned.reason, "candidates": planned.candidates,
@@ -179,16 +180,27 @@ def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: s
     return record
 
 
-def held_check(hand, obj: ObjectModel, mu: float) -> Callable:
+def held_check(hand: Hand, obj: ObjectModel, mu: float) -> Callable[[GraspResult], bool]:
     """The planner's ``keep`` check for a hand whose stored grasps must hold: a closed grasp passes
     when the dynamic analysis's squeeze protocol, as the dynamics step runs it (``obj`` with its
-    dynamic mass, `masses.dynamic_object`; the planner's ``mu``), holds it, so that every grasp stored holds there too."""
+    dynamic mass, `_with_dynamic_mass`; the planner's ``mu``), holds it, so that every grasp stored
+    holds there too."""
     from cgdb_mj.dynamics import dynamic_grasp
 
-    def keep(closed) -> bool:
+    def keep(closed: GraspResult) -> bool:
+        # From the pre-grasp, not from ``closed``: the dynamics step closes the stored pre-grasp again.
         return dynamic_grasp(hand, obj, closed.T_object_palm, closed.pregrasp_dofs, protocol="squeeze", mu=mu).held
 
     return keep
+
+
+def _with_dynamic_mass(obj: ObjectModel, name: str, scale: float) -> tuple[ObjectModel, float, str]:
+    """Model ``name``'s ``obj`` at ``scale`` with the mass dynamic analysis gives it
+    (`masses.dynamic_mass`), that mass (kg) and its source."""
+    from cgdb_mj.masses import dynamic_mass, with_mass
+
+    mass, source = dynamic_mass(name, scale, obj.mass)
+    return with_mass(obj, mass), mass, source
 
 
 def dynamics_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND) -> dict:
@@ -197,13 +209,10 @@ def dynamics_model(store: str, name: str, scale: float, config: BuildConfig, han
     and the planner's μ, so that the dynamic and the stored static analysis share one friction."""
     from cgdb_mj.dynamics import dynamic_grasp
     from cgdb_mj.hands import load as load_hand
-    from cgdb_mj.masses import dynamic_mass, with_mass
 
     t = time.perf_counter()
     db = Database(store)
-    obj = db.object_model(name, scale)
-    mass, source = dynamic_mass(name, scale, obj.mass)
-    obj = with_mass(obj, mass)
+    obj, mass, source = _with_dynamic_mass(db.object_model(name, scale), name, scale)
     hand = load_hand(hand)
     g = db.grasps(name, scale, hand=hand.name)
     record: dict = {"name": name, "status": "ok", "seconds": {}, "mass": mass, "mass_source": source}

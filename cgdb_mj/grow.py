@@ -338,7 +338,7 @@ def remove_hand(store: str | Path, hand: str) -> dict:
     db = Database(path)
     if hand == DEFAULT_HAND:
         raise CgdbInputError(f"the Barrett's grasps are {path}'s own and cannot be removed: build another store")
-    if hand not in db.hands and hand_step("grasps", hand) not in db.steps:
+    if hand not in db.hands:
         raise CgdbInputError(f"{path} holds no grasps of a hand {hand!r} (it holds {', '.join(db.hands)})")
     root = zarr.open_group(str(path), mode="a")
     steps = (hand_step("grasps", hand), hand_step("dynamics", hand))
