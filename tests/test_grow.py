@@ -259,3 +259,18 @@ def test_a_hands_grasps_come_out_and_build_again_as_they_were(stores, tmp_path, 
         assert database_main(["remove", str(store), *argv]) == 2
         err = capsys.readouterr().err
         assert re.search(message, err) and err.count("\n") == 1, err
+
+
+def test_a_shrunk_store_no_longer_claims_the_builds_count_of_refused_closures(stores, tmp_path):
+    """The grasps step of a hand whose grasps must hold counts the closures its check refused; the
+    count is not kept per model, so a store grown or shrunk since drops it rather than keep a
+    figure no longer true."""
+    store = tmp_path / "s.zarr"
+    shutil.copytree(stores[0], store)
+    root = zarr.open_group(str(store), mode="r+")
+    steps = dict(root.attrs["steps"])
+    steps["grasps:panda"] = {**steps["grasps:panda"], "refused_by_held_check": 7}
+    root.attrs["steps"] = steps
+    remove_models(store, [OLD.models[0].name])
+    kept = Database(store).steps["grasps:panda"]
+    assert "refused_by_held_check" not in kept and kept["model_scales"] == 2 * len(CONFIG.scales)
