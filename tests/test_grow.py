@@ -274,3 +274,18 @@ def test_a_shrunk_store_no_longer_claims_the_builds_count_of_refused_closures(st
     remove_models(store, [OLD.models[0].name])
     kept = Database(store).steps["grasps:panda"]
     assert "refused_by_held_check" not in kept and kept["model_scales"] == 2 * len(CONFIG.scales)
+
+
+def test_removing_a_hand_drops_its_half_done_steps_work(stores, tmp_path):
+    """A hand's dynamics interrupted, then its grasps removed: the staged dynamics of the old
+    grasps must not be resumed onto the new ones."""
+    from cgdb_mj.build import work_dir
+    from cgdb_mj.grow import remove_hand
+
+    store = tmp_path / "w.zarr"
+    shutil.copytree(stores[0], store)
+    staged = work_dir(store) / "staging" / "dynamics:panda"
+    staged.mkdir(parents=True)
+    (staged / "x.npz").write_bytes(b"")
+    remove_hand(store, "panda")
+    assert not staged.exists()
