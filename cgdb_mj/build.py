@@ -551,8 +551,10 @@ def build(
         _build_codebook(root, Database(path), config)
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
     if "grasps" in wanted and pending(hand_grasps):
-        finish(hand_grasps, {**grasps_step(root, path, names, config, hand, hand_name, n_dofs, run,
-                                                loaded.grasps_must_hold), **described})
+        summary = grasps_step(root, path, names, config, hand, hand_name, n_dofs, run, loaded.grasps_must_hold)
+        if loaded.give_up_after > config.planner.give_up_after:  # the planner's patience was the hand's
+            summary["give_up_after"] = loaded.give_up_after
+        finish(hand_grasps, {**summary, **described})
     if "dynamics" in wanted and pending(hand_dynamics):
         finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, run), **described})
     return path

@@ -69,7 +69,7 @@ class PlannerConfig:
     machine's speed, so it is off by default). The search ends sooner once ``max_grasps`` distinct
     grasps are kept and the last ``plateau`` candidates have neither added a grasp nor raised the
     kept grasps' total ε by more than ``plateau_gain`` (relative), or when ``give_up_after``
-    candidates gave no form closure at all.
+    candidates (or the hand's `Hand.give_up_after`, when more) gave no form closure at all.
 
     Result: up to ``max_grasps`` grasps; fewer than ``min_wanted`` is reported in ``reason``.
     Distinctness (``min_position_distance``, ``min_angle_distance``) and spread
@@ -256,11 +256,12 @@ def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerCon
     candidates = last_change = n_at_change = 0
     score_at_change = 0.0
     stopped_by = "max_candidates"
+    give_up_after = max(config.give_up_after, hand.give_up_after)
     while candidates < config.max_candidates:
         if config.max_seconds is not None and time.perf_counter() - t0 >= config.max_seconds:
             stopped_by = "max_seconds"
             break
-        if archive.n == 0 and candidates >= config.give_up_after:
+        if archive.n == 0 and candidates >= give_up_after:
             stopped_by = "no_closure"
             break
         if len(selected) == config.max_grasps and candidates - last_change >= config.plateau:

@@ -469,11 +469,19 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
     (lambda t: t.replace("upper = 0.045", "upper = true", 1), "upper = True: give a number"),
     (lambda t: t.replace('root_body = "world"', 'root_body = "world"\ngrasps_must_hold = "yes"'),
      "grasps_must_hold must be true or false, got 'yes'"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 2.5'),
+     "give_up_after = 2.5: give a whole number >= 0"),
 ])
 def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
     with pytest.raises(CgdbInputError, match=message) as err:
         hands.load(_jaw(tmp_path, edit(JAW)))
     assert "\n" not in str(err.value)
+
+
+def test_a_description_may_make_the_planner_more_patient(tmp_path):
+    patient = hands.load(_jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 900')))
+    assert patient.give_up_after == 900 and hands.load("panda").give_up_after == 0
+    assert hands.load("inspire").give_up_after == 1000
 
 
 def test_a_missing_description_file_is_named(tmp_path):

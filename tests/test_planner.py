@@ -111,6 +111,17 @@ def test_an_object_the_fingers_cannot_close_on_is_given_up(hand):
     assert r.stopped_by == "no_closure" and r.candidates == 150
 
 
+@pytest.mark.parametrize("hand_give_up, candidates", [(300, 300), (100, 150)])
+def test_a_hand_may_make_the_planner_more_patient_not_less(hand_give_up, candidates):
+    from cgdb_mj import hands
+
+    patient = hands.load("barrett")
+    patient.give_up_after = hand_give_up
+    bead = make_object(trimesh.creation.icosphere(subdivisions=2, radius=0.005), "sphere_10mm")
+    r = plan_grasps(patient, bead, PlannerConfig(max_candidates=1000, give_up_after=150, seed=0))
+    assert r.stopped_by == "no_closure" and r.candidates == candidates
+
+
 def test_a_one_metre_box_is_too_large(hand):
     big = make_object(trimesh.creation.box((1.0, 1.0, 1.0)), "box_1m")
     r = plan_grasps(hand, big, CONFIG)

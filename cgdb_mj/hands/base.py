@@ -154,6 +154,10 @@ class Hand(ABC):
     # The build stores only grasps that the dynamic analysis's squeeze protocol holds
     # (`build.held_check`): for a hand whose static closures often fail to hold (the Inspire's).
     grasps_must_hold: bool = False
+    # The planner's patience on an object with no form closure yet: it gives up after this many
+    # candidates or `planner.PlannerConfig.give_up_after`, whichever is more, for a hand whose
+    # closures are rare (the Inspire's five fingers must all settle).
+    give_up_after: int = 0
     # Clutches the dynamic controller may disengage (the Barrett's breakaway, one per finger).
     n_clutches: int = 0
 

@@ -66,6 +66,9 @@ DESCRIPTION = HandDescription(
     # Half its static closures do not hold once the fingers push (docs/hands.md): the build keeps
     # only those that hold.
     grasps_must_hold=True,
+    # A five-finger closure is rare: on 12 of 14 objects where 300 candidates found none, 1000 found
+    # 15 grasps (benchmarks/bench_give_up.py, docs/hands.md).
+    give_up_after=1000,
 )
 
 

@@ -117,7 +117,9 @@ class HandDescription:
     (cached on disk by content), for files whose CAD meshes would make every scene slow to compile:
     a colliding geom's mesh becomes its convex hull (what MuJoCo collides with anyway: exact), a
     visual mesh is decimated to about this many faces. ``grasps_must_hold``: the build stores only
-    grasps the dynamic analysis holds (`Hand.grasps_must_hold`).
+    grasps the dynamic analysis holds (`Hand.grasps_must_hold`). ``give_up_after``: candidates
+    without a form closure before the planner gives up on an object, when more than the planner's
+    own (`Hand.give_up_after`).
     """
 
     name: str
@@ -141,6 +143,7 @@ class HandDescription:
     posture_ranges: tuple[float, ...] | None = None
     max_mesh_faces: int | None = None
     grasps_must_hold: bool = False
+    give_up_after: int = 0
 
 
 class MjcfHand(Hand):
@@ -174,6 +177,9 @@ class MjcfHand(Hand):
         if not isinstance(desc.grasps_must_hold, bool):
             raise CgdbInputError(f"hand {desc.name!r}: grasps_must_hold must be true or false, got {desc.grasps_must_hold!r}")
         self.grasps_must_hold = desc.grasps_must_hold
+        if not (type(desc.give_up_after) is int and desc.give_up_after >= 0):
+            raise CgdbInputError(f"hand {desc.name!r}: give_up_after must be a whole number >= 0, got {desc.give_up_after!r}")
+        self.give_up_after = desc.give_up_after
         # joint = offset + gain * dof, as one (n_joints, n_dofs) matrix and an offset vector.
         self._gain = np.zeros((len(self.joint_names), len(desc.dofs)))
         self._offset = np.zeros(len(self.joint_names))
