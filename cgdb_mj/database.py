@@ -621,14 +621,15 @@ def main(argv: list[str] | None = None) -> int:
                                              "holds and which commands built it (info), or write an interactive 3D page "
                                              "of a model's grasps (show).",
                                  formatter_class=HelpFormatter)
-    ap.add_argument("command", choices=("verify", "upgrade", "info", "show", "remove"),
+    ap.add_argument("command", choices=("verify", "upgrade", "info", "show", "remove", "merge"),
                     help="verify: read every chunk and check its checksum and the layout; upgrade: rewrite a store "
                          "of an older format in the current one; info: models, scales, steps and each step's "
                          "provenance (command and library versions); show: a self-contained HTML page of MODEL "
                          "with its stored grasps (cgdb_mj.view3d); remove: the store without the models named, "
-                         "or with --hand NAME and no models without that hand's grasps and dynamics (cgdb_mj.grow)")
+                         "or with --hand NAME and no models without that hand's grasps and dynamics; merge: every model of "
+                         "the finished store OTHER added to STORE as it is, nothing planned again (cgdb_mj.grow)")
     ap.add_argument("store", help="the store directory (STORE.zarr)")
-    ap.add_argument("model", nargs="*", help="show: the model's name; remove: the models' names")
+    ap.add_argument("model", nargs="*", help="show: the model's name; remove: the models' names; merge: OTHER")
     ap.add_argument("--scale", type=float, default=1.0, help="show: the stored scale")
     ap.add_argument("--hand", default=None, help="show: whose stored grasps (a hand the store holds grasps of, "
                     "or a hand description .toml file; default barrett); remove: the hand whose grasps and dynamics "
@@ -651,6 +652,14 @@ def main(argv: list[str] | None = None) -> int:
                 raise CgdbInputError("remove takes models or --hand NAME, not both")
             print(json.dumps(remove_hand(args.store, args.hand) if args.hand is not None
                              else remove_models(args.store, args.model)))
+            return 0
+        if args.command == "merge":
+            from cgdb_mj.grow import merge_store
+
+            if len(args.model) != 1:
+                raise CgdbInputError("merge takes STORE and one OTHER store")
+            raw = list(argv) if argv is not None else sys.argv[1:]
+            print(json.dumps(merge_store(args.store, args.model[0], command=["python -m cgdb_mj.database", *raw])))
             return 0
         if args.model:
             raise CgdbInputError(f"{args.command} takes a store only, not models ({' '.join(args.model)})")

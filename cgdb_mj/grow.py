@@ -10,6 +10,10 @@ old rows only keeps its bytes and checksum (the last, partly filled chunk of an 
 again, its old rows unchanged). The append is resumable too: its start is recorded in the store's
 attrs with every array's length, and a run that finds that record cuts the arrays back first.
 
+`merge_store` appends every model of another finished store (a PSB store built apart, a shard
+built on another machine) the same way, its per-model arrays taken as they are: nothing is computed
+again but the bags of its views under the store's codebook.
+
 `remove_models` writes the store again without some models, aside, then puts it in place;
 `remove_hand` takes one hand's grasps and dynamics out (to build them again, after the hand changed).
 
@@ -122,11 +126,68 @@ def add_models(store: str | Path, collection: Collection, *, workers: int | None
         seconds[f"grasps+dynamics:{hand}" if len(wanted) == 2 else f"grasps:{hand}"] = time.perf_counter() - t
     t = time.perf_counter()
     new = Database(side)
-    summary = _append(root, db, new, coll.name, provenance(command, run["model_timeout"]))
+    summary = _append(root, db, new, [coll.name], provenance(command, run["model_timeout"]))
     seconds["append"] = time.perf_counter() - t
     shutil.rmtree(side)
     shutil.rmtree(work_dir(side), ignore_errors=True)
     return {**summary, "seconds": seconds}
+
+
+# Settings that say how a mesh was made simulable or how a codebook was made, not what a model's
+# rows mean: a store merged from another may differ in them (each addition records its own).
+_OWN_SETTINGS = ("max_faces", "coacd", "n_words", "codebook_method", "codebook_descriptor")
+
+
+def merge_store(store: str | Path, other: str | Path, *, command: Sequence[str] | None = None) -> dict:
+    """Append every model of the finished store ``other`` to the finished store ``store``: its
+    objects, views (their bags and CapSets encoded with ``store``'s codebook) and the grasps and
+    dynamics of every hand ``store`` holds, which ``other`` must hold too, built the same way
+    (other hands of ``other`` are left out). The two must agree on every setting that decides what a
+    model's rows mean (scales, views, SIFT, the planner, the dynamics): a one-line error names the
+    first that differs. A name ``store`` already has takes its model's source prefix (``psb-m101``),
+    a mesh it already holds is an error. Resumable like ``add_models``; returns its summary."""
+    path, other_path = Path(store), Path(other)
+    if path.resolve() == other_path.resolve():
+        raise CgdbInputError(f"cannot merge {path} into itself")
+    for p in (path, other_path):
+        if not (p / "zarr.json").is_file():
+            Database(p)  # says what is missing
+    root = zarr.open_group(str(path), mode="r+")
+    _roll_back(root)
+    db, new = Database(path), Database(other_path)
+    for d, steps in ((db, ("objects", "views", "codebook")), (new, ("objects", "views"))):
+        for step in steps:
+            if not d.steps.get(step, {}).get("complete"):
+                raise CgdbInputError(f"{d.path} has no finished {step} step: finish its build before merging")
+    ours, theirs = db.config.to_dict(), new.config.to_dict()
+    differ = _differences({k: v for k, v in ours.items() if k not in _OWN_SETTINGS},
+                          {k: v for k, v in theirs.items() if k not in _OWN_SETTINGS}, theirs="in the other")
+    if differ:
+        raise CgdbInputError(f"{other_path} was built with another configuration than {path}: {differ[0]}")
+    for hand in db.hands:
+        for step in ("grasps", "dynamics") if db.has(hand_step("dynamics", hand)) else ("grasps",):
+            key = hand_step(step, hand)
+            if not new.steps.get(key, {}).get("complete"):
+                raise CgdbInputError(f"{other_path} has no finished {key} step, which {path} holds: "
+                                     f"build it with --hand {hand} --steps {step}, or remove the hand from {path}")
+        for setting in ("hand_sha1", "give_up_after"):
+            a, b = (d.steps[hand_step("grasps", hand)].get(setting) for d in (db, new))
+            if a != b:
+                raise CgdbInputError(f"{other_path} holds grasps of another {hand!r} than {path} ({setting}: "
+                                     f"{a!r} in the store, {b!r} in the other)")
+    _check_not_held(db, new)
+    taken, names = set(db.names), []
+    for name, source in zip(new.names, new.root["models/source"][:]):
+        if name in taken:
+            name = f"{source}-{name}"
+            if name in taken:
+                raise CgdbInputError(f"{other_path}'s model {name!r} collides with one of {path}'s, prefix and all: "
+                                     "remove one of them first")
+        taken.add(name)
+        names.append(name)
+    own = {k: v for k, v in theirs.items() if k in _OWN_SETTINGS and v != ours[k]}
+    wrote_by = {**provenance(command, None), "from_store": str(other_path.resolve()), "own_settings": own}
+    return _append(root, db, new, new.source_names, wrote_by, names=names)
 
 
 def _check_not_held(db: Database, new: Database) -> None:
@@ -164,7 +225,9 @@ def _offsets_base(name: str, lengths: dict[str, int], layout: dict) -> int | Non
     return lengths[values[0]] if values else lengths["parts/vertex_offsets"] - 1
 
 
-def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by: dict) -> dict:
+def _append(root: zarr.Group, db: Database, new: Database, sources: list[str], wrote_by: dict,
+            names: Sequence[str] | None = None) -> dict:
+    """Every model of ``new`` appended to ``root`` (store ``db``), named ``names`` when given."""
     from cgdb_mj.descriptors import caps, cardinality, pack_bags
 
     lengths = _lengths(root)
@@ -200,6 +263,9 @@ def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by
         data = side_arrays[name][:]
         base = _offsets_base(name, lengths, layout)
         rows[name] = data[1:] + base if base is not None else data
+    if names is not None:
+        rows["models/name"] = np.asarray(names, dtype=object)
+    source = " + ".join(sources)
 
     root.attrs["adding"] = {"source": source, "lengths": lengths}  # from here on, a kill is rolled back
     for name, data in rows.items():
@@ -214,7 +280,7 @@ def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by
     attrs["steps"] = _grown_steps(root, attrs["steps"], db, failed={**attrs["steps"]["views"].get("failed", {}),
                                                                   **new.steps["views"].get("failed", {})},
                                   missing=new.steps["objects"].get("missing_from_source", 0))
-    attrs["sources"] = db.source_names + [source]
+    attrs["sources"] = db.source_names + list(sources)
     attrs["collection"] = " + ".join(attrs["sources"])
     names = "\n".join(str(x) for x in root["models/name"][:]).encode()
     attrs["models_sha1"] = hashlib.sha1(names).hexdigest()
@@ -225,7 +291,7 @@ def _append(root: zarr.Group, db: Database, new: Database, source: str, wrote_by
             "rejected": int(new.root["rejected/name"].shape[0]), "models": n_old + n_new}
 
 
-def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+def _differences(a: dict, b: dict, prefix: str = "", theirs: str = "now") -> list[str]:
     """The settings two recorded configurations both have and give different values. A setting
     only one of them records is not a difference: a store's dynamics recorded before a setting
     existed (or before it moved to the hand, as the Barrett's motors did) ran as today's default
@@ -233,9 +299,9 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
     out = []
     for key in sorted(set(a) & set(b)):
         if isinstance(a[key], dict) and isinstance(b[key], dict):
-            out += _differences(a[key], b[key], f"{prefix}{key}.")
+            out += _differences(a[key], b[key], f"{prefix}{key}.", theirs)
         elif a[key] != b[key]:
-            out.append(f"{prefix}{key}: {a[key]!r} in the store, {b[key]!r} now")
+            out.append(f"{prefix}{key}: {a[key]!r} in the store, {b[key]!r} {theirs}")
     return out
 
 

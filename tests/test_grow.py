@@ -20,7 +20,7 @@ from cgdb_mj.collections import Collection, primitives
 from cgdb_mj.database import BuildConfig, Database
 from cgdb_mj.database import main as database_main
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.grow import add_models, combine, remove_models, unique_names
+from cgdb_mj.grow import add_models, combine, merge_store, remove_hand, remove_models, unique_names
 from cgdb_mj.integrity import walk
 from cgdb_mj.planner import PlannerConfig
 
@@ -289,3 +289,47 @@ def test_removing_a_hand_drops_its_half_done_steps_work(stores, tmp_path):
     (staged / "x.npz").write_bytes(b"")
     remove_hand(store, "panda")
     assert not staged.exists()
+
+
+def test_a_store_built_apart_merges_as_its_models_added(stores, tmp_path, capsys):
+    """`database merge STORE OTHER`: a store of the new models built apart, merged in, gives every
+    array that adding those models gives (nothing planned again), and says where they came from."""
+    before, grown, alone, _ = stores
+    store = tmp_path / "merged.zarr"
+    shutil.copytree(before, store)
+    assert database_main(["merge", str(store), str(alone)]) == 0
+    assert json.loads(capsys.readouterr().out)["models_added"] == len(NEW.models)
+    a, b = arrays(grown), arrays(store)
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(b[name], a[name], err_msg=name)
+    db = Database(store)
+    assert db.verify() and db.source_names == ["primitives:old", "primitives:new"]
+    assert db.steps["grasps:panda"] == Database(grown).steps["grasps:panda"]
+    assert db.root.attrs["additions"][-1]["from_store"] == str(alone.resolve())
+
+
+def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
+    before, _, alone, _ = stores
+    store = tmp_path / "s.zarr"
+    shutil.copytree(before, store)
+    content = arrays(store)
+    other = tmp_path / "other.zarr"
+    shutil.copytree(alone, other)
+    root = zarr.open_group(str(other), mode="r+")
+    config = dict(root.attrs["config"])
+    root.attrs["config"] = {**config, "planner": {**config["planner"], "mu": 0.7}}
+    with pytest.raises(CgdbInputError, match="another configuration than .*: planner.mu: 0.5 in the store, 0.7 in the other"):
+        merge_store(store, other)
+    root.attrs["config"] = {**config, "max_faces": 4000}  # how its meshes were made: its own
+    remove_hand(other, "panda")
+    with pytest.raises(CgdbInputError, match=r"has no finished grasps:panda step, which .* holds"):
+        merge_store(store, other)
+    with pytest.raises(CgdbInputError, match="already holds the mesh of 3 new models"):
+        merge_store(store, before)
+    with pytest.raises(CgdbInputError, match="into itself"):
+        merge_store(store, store)
+    for name, a in arrays(store).items():
+        np.testing.assert_array_equal(a, content[name], err_msg=name)
+    assert database_main(["merge", str(store)]) == 2
+    assert "merge takes STORE and one OTHER store" in capsys.readouterr().err
