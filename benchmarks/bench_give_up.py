@@ -33,6 +33,7 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     db, hand = Database(args.store), hands.load(args.hand)
+    hand.give_up_after = 0  # the hand's own patience (the Inspire's 1000) would override --give-up
     rows = []
     for case in args.cases:
         name, scale = case.rsplit("@", 1)

@@ -285,6 +285,10 @@ class Database:
         steps = self.root.attrs.get("steps", {})
         if not steps.get("objects", {}).get("complete"):
             raise CgdbInputError(f"{self.path} is an unfinished build: run `python -m cgdb_mj.build` again to finish it")
+        adding = self.root.attrs.get("adding")
+        if adding:
+            raise CgdbInputError(f"{self.path} is in the middle of adding {adding.get('source')!r}: run the "
+                                 "`build --add` or `database merge` that began it again (it undoes the partial append first)")
         self.config = BuildConfig.from_dict(self.root.attrs["config"])
         # Every finished step's arrays present, checksummed, whole, with consistent shapes and offsets.
         offsets = check_layout(self.root, self.path)
@@ -608,8 +612,8 @@ class Database:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cgdb_mj.database verify|upgrade|info STORE``: 0 when the store is sound, 2 with
-    one line naming the problem otherwise."""
+    """``python -m cgdb_mj.database verify|upgrade|info|show|remove|merge STORE ...``: 0 when the
+    command succeeded, 2 with one line naming the problem otherwise."""
     import argparse
     import sys
 
@@ -656,8 +660,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "merge":
             from cgdb_mj.grow import merge_store
 
-            if len(args.model) != 1:
-                raise CgdbInputError("merge takes STORE and one OTHER store")
+            if len(args.model) != 1 or args.hand is not None:
+                raise CgdbInputError("merge takes STORE and one OTHER store (and no --hand: it merges every hand of STORE)")
             raw = list(argv) if argv is not None else sys.argv[1:]
             print(json.dumps(merge_store(args.store, args.model[0], command=["python -m cgdb_mj.database", *raw])))
             return 0

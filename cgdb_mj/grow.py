@@ -28,7 +28,7 @@ import hashlib
 import json
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,23 +50,28 @@ _ENCODED = ("bags/", "caps/", "codebook/")
 def unique_names(specs: Sequence[ModelSpec], taken: Sequence[str], what: str) -> tuple[ModelSpec, ...]:
     """``specs`` with every name that ``taken`` (or an earlier spec) already has prefixed by its
     source (``folder-mug``); CgdbInputError naming the models whose names still collide."""
+    names = _unique(((s.name, s.source) for s in specs), taken, what)
+    return tuple(s if n == s.name else replace(s, name=n) for s, n in zip(specs, names))
+
+
+def _unique(models: Iterable[tuple[str, str]], taken: Sequence[str], what: str) -> list[str]:
+    """The names of ``models`` (name, kind of source), each one ``taken`` (or an earlier model)
+    already has prefixed by its source; CgdbInputError naming the models whose names still collide."""
     seen = set(taken)
     out, clash = [], []
-    for spec in specs:
-        name = spec.name
+    for name, source in models:
         if name in seen:
-            name = f"{spec.source}-{spec.name}"
-            if name in seen:
-                clash.append(spec.name)
+            if f"{source}-{name}" in seen:
+                clash.append(name)
                 continue
-            spec = replace(spec, name=name)
+            name = f"{source}-{name}"
         seen.add(name)
-        out.append(spec)
+        out.append(name)
     if clash:
         raise CgdbInputError(f"{len(clash)} model names of {what} collide with models already there and cannot be "
                              f"told apart by their source's prefix: {', '.join(clash[:5])}"
                              + ("..." if len(clash) > 5 else "") + "; rename them")
-    return tuple(out)
+    return out
 
 
 def combine(collections: Sequence[Collection]) -> Collection:
@@ -144,8 +149,9 @@ def merge_store(store: str | Path, other: str | Path, *, command: Sequence[str] 
     dynamics of every hand ``store`` holds, which ``other`` must hold too, built the same way
     (other hands of ``other`` are left out). The two must agree on every setting that decides what a
     model's rows mean (scales, views, SIFT, the planner, the dynamics): a one-line error names the
-    first that differs. A name ``store`` already has takes its model's source prefix (``psb-m101``),
-    a mesh it already holds is an error. Resumable like ``add_models``; returns its summary."""
+    first that differs. A name ``store`` already has takes its model's source prefix (``psb-m101``);
+    a model it already holds is an error (by mesh, or by name and kind of source where the mesh
+    settings differ). Resumable like ``add_models``; returns its summary."""
     path, other_path = Path(store), Path(other)
     if path.resolve() == other_path.resolve():
         raise CgdbInputError(f"cannot merge {path} into itself")
@@ -170,22 +176,18 @@ def merge_store(store: str | Path, other: str | Path, *, command: Sequence[str] 
             if not new.steps.get(key, {}).get("complete"):
                 raise CgdbInputError(f"{other_path} has no finished {key} step, which {path} holds: "
                                      f"build it with --hand {hand} --steps {step}, or remove the hand from {path}")
-        for setting in ("hand_sha1", "give_up_after"):
-            a, b = (d.steps[hand_step("grasps", hand)].get(setting) for d in (db, new))
-            if a != b:
-                raise CgdbInputError(f"{other_path} holds grasps of another {hand!r} than {path} ({setting}: "
-                                     f"{a!r} in the store, {b!r} in the other)")
-    _check_not_held(db, new)
-    taken, names = set(db.names), []
-    for name, source in zip(new.names, new.root["models/source"][:]):
-        if name in taken:
-            name = f"{source}-{name}"
-            if name in taken:
-                raise CgdbInputError(f"{other_path}'s model {name!r} collides with one of {path}'s, prefix and all: "
-                                     "remove one of them first")
-        taken.add(name)
-        names.append(name)
+    sources = [str(x) for x in new.root["models/source"][:]]
     own = {k: v for k, v in theirs.items() if k in _OWN_SETTINGS and v != ours[k]}
+    if "max_faces" in own or "coacd" in own:
+        # Mesh hashes cover the mesh as made simulable: with other settings the same model hashes
+        # apart, so its name and kind of source are what tell it.
+        held = set(zip(db.names, (str(x) for x in db.root["models/source"][:])))
+        again = [n for n, src in zip(new.names, sources) if (n, src) in held]
+        if again:
+            raise CgdbInputError(f"{path} already holds {len(again)} models of {other_path} by name and source "
+                                 f"({', '.join(again[:5])}), built with other mesh settings: remove them from one store")
+    _check_not_held(db, new)
+    names = _unique(zip(new.names, sources), db.names, f"store {other_path}")
     wrote_by = {**provenance(command, None), "from_store": str(other_path.resolve()), "own_settings": own}
     return _append(root, db, new, new.source_names, wrote_by, names=names)
 
@@ -237,12 +239,18 @@ def _append(root: zarr.Group, db: Database, new: Database, sources: list[str], w
         if name.startswith(_ENCODED) or name in _SHARED:
             continue
         if name not in side_arrays:
-            raise CgdbInputError(f"the new models' side store {new.path} has no {name}: run the --add again")
+            raise CgdbInputError(f"the new models ({new.path}) have no {name}, which the store holds")
     for name in _SHARED:
         if not np.array_equal(root[name][:], side_arrays[name][:]):
             raise CgdbInputError(f"the new models' {name} differ from the store's: they were built with another "
                                  "configuration")
     for hand in db.hands:
+        for setting in ("hand_sha1", "give_up_after"):
+            a, b = (d.steps[hand_step("grasps", hand)].get(setting) for d in (db, new))
+            if a != b:
+                raise CgdbInputError(f"the new models' grasps of {hand!r} were planned with another hand than the "
+                                     f"store's ({setting}: {a!r} in the store, {b!r} now): build the store's "
+                                     f"{hand} grasps again (`database remove --hand {hand}`, then `build --hand {hand}`)")
         g = hand_group("dynamics", hand)
         if g in root:
             differ = _differences(dict(root[g].attrs), dict(side[g].attrs))
@@ -263,8 +271,11 @@ def _append(root: zarr.Group, db: Database, new: Database, sources: list[str], w
         data = side_arrays[name][:]
         base = _offsets_base(name, lengths, layout)
         rows[name] = data[1:] + base if base is not None else data
+    failed = new.steps["views"].get("failed", {})
     if names is not None:
         rows["models/name"] = np.asarray(names, dtype=object)
+        renamed = dict(zip(new.names, names))
+        failed = {renamed.get(k, k): v for k, v in failed.items()}
     source = " + ".join(sources)
 
     root.attrs["adding"] = {"source": source, "lengths": lengths}  # from here on, a kill is rolled back
@@ -278,7 +289,7 @@ def _append(root: zarr.Group, db: Database, new: Database, sources: list[str], w
     attrs.pop("adding")
     n_old, n_new = len(db), len(new)
     attrs["steps"] = _grown_steps(root, attrs["steps"], db, failed={**attrs["steps"]["views"].get("failed", {}),
-                                                                  **new.steps["views"].get("failed", {})},
+                                                                  **failed},
                                   missing=new.steps["objects"].get("missing_from_source", 0))
     attrs["sources"] = db.source_names + list(sources)
     attrs["collection"] = " + ".join(attrs["sources"])

@@ -322,6 +322,16 @@ def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
     with pytest.raises(CgdbInputError, match="another configuration than .*: planner.mu: 0.5 in the store, 0.7 in the other"):
         merge_store(store, other)
     root.attrs["config"] = {**config, "max_faces": 4000}  # how its meshes were made: its own
+    again = tmp_path / "again.zarr"
+    shutil.copytree(before, again)
+    zarr.open_group(str(again), mode="r+").attrs["config"] = {**config, "max_faces": 4000}
+    with pytest.raises(CgdbInputError, match="already holds 3 models of .* by name and source .*other mesh settings"):
+        merge_store(store, again)
+    steps = dict(root.attrs["steps"])
+    root.attrs["steps"] = {**steps, "grasps:panda": {**steps["grasps:panda"], "give_up_after": 1000}}
+    with pytest.raises(CgdbInputError, match="grasps of 'panda' were planned with another hand .*give_up_after: None"):
+        merge_store(store, other)
+    root.attrs["steps"] = steps
     remove_hand(other, "panda")
     with pytest.raises(CgdbInputError, match=r"has no finished grasps:panda step, which .* holds"):
         merge_store(store, other)
@@ -329,7 +339,24 @@ def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
         merge_store(store, before)
     with pytest.raises(CgdbInputError, match="into itself"):
         merge_store(store, store)
+    zarr.open_group(str(other), mode="r+").attrs["adding"] = {"source": "folder:x", "lengths": {}}
+    with pytest.raises(CgdbInputError, match="other.zarr is in the middle of adding 'folder:x': run the"):
+        merge_store(store, other)  # a killed addition is not taken for a store
     for name, a in arrays(store).items():
         np.testing.assert_array_equal(a, content[name], err_msg=name)
     assert database_main(["merge", str(store)]) == 2
     assert "merge takes STORE and one OTHER store" in capsys.readouterr().err
+
+
+def test_a_merged_model_whose_name_the_store_has_takes_its_sources_prefix(stores, tmp_path):
+    before = stores[0]
+    cone_as_box = Collection("primitives:x", (replace(MODELS.models[3], name=MODELS.models[0].name),))
+    other = make_store(cone_as_box, tmp_path / "x.zarr", steps=("objects", "views", "grasps", "dynamics"))
+    store = tmp_path / "s.zarr"
+    shutil.copytree(before, store)
+    merge_store(store, other)
+    db = Database(store)
+    renamed = f"primitives-{MODELS.models[0].name}"
+    assert db.names == Database(before).names + (renamed,)
+    np.testing.assert_array_equal(db.mesh(renamed).vertices, Database(other).mesh(0).vertices)
+    assert db.verify()

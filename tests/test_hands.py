@@ -470,7 +470,7 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
     (lambda t: t.replace('root_body = "world"', 'root_body = "world"\ngrasps_must_hold = "yes"'),
      "grasps_must_hold must be true or false, got 'yes'"),
     (lambda t: t.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 2.5'),
-     "give_up_after = 2.5: give a whole number >= 0"),
+     "give_up_after must be a whole number >= 0, got 2.5"),
 ])
 def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
     with pytest.raises(CgdbInputError, match=message) as err:

@@ -80,8 +80,6 @@ def read_description(path: str | Path) -> HandDescription:
             doc[key] = float(doc[key])
     if "max_mesh_faces" in doc and not (type(doc["max_mesh_faces"]) is int and doc["max_mesh_faces"] > 0):
         raise fail(f"max_mesh_faces = {doc['max_mesh_faces']!r}: give a positive whole number")
-    if "give_up_after" in doc and not (type(doc["give_up_after"]) is int and doc["give_up_after"] >= 0):
-        raise fail(f"give_up_after = {doc['give_up_after']!r}: give a whole number >= 0")
     if not isinstance(doc["dofs"], list) or not doc["dofs"] or not all(isinstance(d, dict) for d in doc["dofs"]):
         raise fail("dofs must be one or more [[dofs]] tables")
     doc["dofs"] = tuple(_table(DofSpec, d, f"[[dofs]] {i + 1}", fail) for i, d in enumerate(doc["dofs"]))
