@@ -111,3 +111,16 @@ def test_the_default_databases_inspire_grasps_all_hold_where_its_build_checked_t
     held = db.root["hands/inspire/dynamics/squeeze_held"][:]
     assert len(held) == db.grasp_counts("inspire").sum() > 0 and held.all()
     assert db.steps["grasps:inspire"]["refused_by_held_check"] > 0
+
+
+def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_patience():
+    """A hand's stored grasps are those its planner finds today: the store records the patience
+    (`Hand.give_up_after`) of each hand that asks for more than the build's planner config, so a
+    shipped hand changed without its grasps built again is noticed here (and by `build --add`)."""
+    from cgdb_mj import hands
+
+    db = Database(DEFAULT_DATABASE)
+    for name in db.hands:
+        patience = hands.load(name).give_up_after
+        recorded = db.steps[f"grasps:{name}"].get("give_up_after")
+        assert recorded == (patience if patience > db.config.planner.give_up_after else None), name
