@@ -118,9 +118,10 @@ def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_patie
     (`Hand.give_up_after`) of each hand that asks for more than the build's planner config, so a
     shipped hand changed without its grasps built again is noticed here (and by `build --add`)."""
     from cgdb_mj import hands
+    from cgdb_mj.integrity import hand_step
 
     db = Database(DEFAULT_DATABASE)
     for name in db.hands:
         patience = hands.load(name).give_up_after
-        recorded = db.steps[f"grasps:{name}"].get("give_up_after")
+        recorded = db.steps[hand_step("grasps", name)].get("give_up_after")
         assert recorded == (patience if patience > db.config.planner.give_up_after else None), name
