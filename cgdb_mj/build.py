@@ -258,6 +258,7 @@ def run_step(
     progress: bool = True,
     model_timeout: float | None = None,
     unit: str = "model",
+    settings: dict | None = None,
 ) -> list[dict]:
     """Compute ``task(*args)`` for every ``(key, args)`` not yet staged under ``step``, writing each
     result as it arrives; returns every item's record, in ``items`` order.
@@ -268,7 +269,10 @@ def run_step(
     back to a new pool. A task that raises is rejected with its error. On a local pool, a task
     that runs past ``model_timeout`` seconds is killed with its worker (`_timed_task`) and
     rejected with that reason; the others go back to a new pool. ``unit`` names an item in the
-    progress bar."""
+    progress bar. ``settings`` (JSON values) are what the items' results depend on beyond the
+    store's configuration (a hand's): a step resumed under other settings is an error, not a mix."""
+    if settings is not None:
+        _check_staged_settings(store, step, settings)
     staged = [k for k, _ in items if _stage_path(store, step, k).exists()]
     _log_unlogged(store, step, staged)
     done = set(staged)
@@ -294,6 +298,21 @@ def run_step(
         finally:
             bar.close()
     return [_read_stage(_stage_path(store, step, k)) for k, _ in items]
+
+
+def _check_staged_settings(store: Path, step: str, settings: dict) -> None:
+    """Record ``settings`` beside ``step``'s staged results, or check them against those recorded."""
+    path = work_dir(store) / "staging" / step / "settings.json"
+    settings = json.loads(json.dumps(settings))
+    if path.exists():
+        staged = json.loads(path.read_text())
+        if staged != settings:
+            differ = ", ".join(f"{k} {staged.get(k)!r} then, {v!r} now" for k, v in settings.items() if staged.get(k) != v)
+            raise CgdbInputError(f"{store}'s unfinished {step} step was started with another hand ({differ}): "
+                                 f"restore it, or delete {path.parent} to start the step again")
+    else:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(settings))
 
 
 def _run_batch(store: Path, step: str, batch: list[tuple[str, tuple]], task: Callable, workers: int,
@@ -528,6 +547,10 @@ def build(
         from cgdb_mj.hands.files import description_digest
 
         described = {"hand_file": hand, "hand_sha1": description_digest(hand)}
+    # What the hand's steps depend on besides the store's configuration: a half-done step resumed
+    # with an edited description, or a shipped hand changed since, would mix two hands' results.
+    hand_run = {**run, "settings": {"hand_sha1": described.get("hand_sha1"), "give_up_after": loaded.give_up_after,
+                                    "grasps_must_hold": loaded.grasps_must_hold}}
     recorded = root.attrs.get("steps", {}).get(hand_grasps, {}).get("hand_file")
     if recorded is not None and recorded != described.get("hand_file"):
         raise CgdbInputError(f"{path} keeps grasps of a hand named {hand_name!r} built from {recorded}, not {hand}: "
@@ -551,12 +574,12 @@ def build(
         _build_codebook(root, Database(path), config)
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
     if "grasps" in wanted and pending(hand_grasps):
-        summary = grasps_step(root, path, names, config, hand, hand_name, n_dofs, run, loaded.grasps_must_hold)
+        summary = grasps_step(root, path, names, config, hand, hand_name, n_dofs, hand_run, loaded.grasps_must_hold)
         if loaded.give_up_after > config.planner.give_up_after:  # the planner's patience was the hand's
             summary["give_up_after"] = loaded.give_up_after
         finish(hand_grasps, {**summary, **described})
     if "dynamics" in wanted and pending(hand_dynamics):
-        finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, run), **described})
+        finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, hand_run), **described})
     return path
 
 

@@ -489,6 +489,42 @@ def test_a_missing_description_file_is_named(tmp_path):
         hands.load(tmp_path / "nothere.toml")
 
 
+def test_a_grasps_step_killed_and_resumed_with_an_edited_hand_is_refused(tmp_path):
+    """The staged grasps of a killed step are the hand's as it was: resumed after its description
+    changed, the step says so instead of storing two hands' grasps as one's."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from cgdb_mj.build import main as build_main
+    from cgdb_mj.build import work_dir
+    from cgdb_mj.database import Database
+
+    desc = _jaw(tmp_path)
+    out = tmp_path / "db.zarr"
+    args = ["--source", "primitives:2:2", "--out", str(out), "--workers", "1", "--quiet", "--planner-candidates", "150"]
+    assert build_main([*args, "--steps", "objects"]) == 0
+    cmd = [sys.executable, "-m", "cgdb_mj.build", *args, "--steps", "grasps", "--hand", str(desc)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    staging = work_dir(out) / "staging" / "grasps:jaw"
+    deadline = time.time() + 120
+    while not list(staging.glob("*.npz")) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the step finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    desc.write_text(JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 900'))
+    resumed = subprocess.run(cmd, capture_output=True, text=True)
+    assert resumed.returncode == 2
+    assert re.search(r"unfinished grasps:jaw step was started with another hand \(hand_sha1 '[0-9a-f]+' then, "
+                     r"'[0-9a-f]+' now, give_up_after 0 then, 900 now\)", resumed.stderr), resumed.stderr
+    desc.write_text(JAW)
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert "grasps:jaw" in Database(out).steps
+
+
 def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, capsys):
     """`build --hand FILE` stores the hand's grasps under its name with the file's path; the store
     then loads it by name (`database show --hand jaw` writes its page), and a moved file is named."""
