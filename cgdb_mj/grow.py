@@ -188,7 +188,9 @@ def merge_store(store: str | Path, other: str | Path, *, command: Sequence[str] 
                                  f"({', '.join(again[:5])}), built with other mesh settings: remove them from one store")
     _check_not_held(db, new)
     names = _unique(zip(new.names, sources), db.names, f"store {other_path}")
-    wrote_by = {**provenance(command, None), "from_store": str(other_path.resolve()), "own_settings": own}
+    # What built the merged models (and what grew their store before) goes with them.
+    wrote_by = {**provenance(command, None), "from_store": str(other_path.resolve()), "own_settings": own,
+                "from_store_provenance": new.provenance, "from_store_additions": new.root.attrs.get("additions", [])}
     return _append(root, db, new, new.source_names, wrote_by, names=names)
 
 

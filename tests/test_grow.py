@@ -306,7 +306,8 @@ def test_a_store_built_apart_merges_as_its_models_added(stores, tmp_path, capsys
     db = Database(store)
     assert db.verify() and db.source_names == ["primitives:old", "primitives:new"]
     assert db.steps["grasps:panda"] == Database(grown).steps["grasps:panda"]
-    assert db.root.attrs["additions"][-1]["from_store"] == str(alone.resolve())
+    added = db.root.attrs["additions"][-1]
+    assert added["from_store"] == str(alone.resolve()) and added["from_store_provenance"] == Database(alone).provenance
 
 
 def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
