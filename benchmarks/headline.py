@@ -56,13 +56,13 @@ def headline(results: Path = RESULTS) -> dict:
 
 def _cell(rows: dict, who: str, bold_if: str | None) -> str:
     """'a / b' for top 1 and 4 of ``who`` ("a" or "b" of a comparison), bold where ``bold_if``
-    says the interval excludes 0 ("above": b above a; "below": b below a)."""
+    says the interval excludes 0 ("above": b above a; "below": b below a; "either")."""
     cells = []
     for n in NS:
         r = rows[f"top {n}"]
         lo, hi = r["95% interval"]
         text = f"{r[who]:.2f}"
-        if (bold_if == "above" and lo > 0) or (bold_if == "below" and hi < 0):
+        if (bold_if in ("above", "either") and lo > 0) or (bold_if in ("below", "either") and hi < 0):
             text = f"**{text}**"
         cells.append(text)
     return " / ".join(cells)

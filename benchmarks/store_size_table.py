@@ -19,6 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from compare_sweeps import compare  # noqa: E402
+from headline import _cell  # noqa: E402
 
 from cgdb_mj.database import Database  # noqa: E402
 
@@ -29,9 +30,10 @@ ANALYSES = (("static", "static"), ("squeeze + disturbances", "disturbance_squeez
 NS = [1, 4]
 
 
-def store_models(folder: Path) -> int | None:
-    """The number of models in the store a sweep folder was planned against (None: not on this machine)."""
-    store = Path(json.loads((folder / "evaluate.json").read_text())["configuration"]["store"])
+def store_models(report: dict) -> int | None:
+    """The number of models in the store a sweep (its ``evaluate.json``) was planned against
+    (None: not on this machine)."""
+    store = Path(report["configuration"]["store"])
     return len(Database(store)) if store.exists() else None
 
 
@@ -49,7 +51,7 @@ def table(results: Path = RESULTS) -> dict:
             rep = json.loads((folder / "evaluate.json").read_text())
             t = rep["seconds_per_query"]
             first = first or folder
-            rows[store_name] = {"label": store_label, "models": store_models(folder), "queries": rep["queries"],
+            rows[store_name] = {"label": store_label, "models": store_models(rep), "queries": rep["queries"],
                                 "against_first": compare(first, folder, NS)["success"],
                                 "plan_seconds": t["plan_median"],
                                 "neighbours_seconds_per_query": t["stages_total"]["neighbours"] / max(1, rep["queries"]),
@@ -67,14 +69,8 @@ def _markdown(out: dict) -> str:
             if "missing" in r:
                 lines.append(f"| {label} | {r['label']} | not swept ({r['missing']}) | | | | |")
             else:
-                cells = []
-                for _, analysis in ANALYSES:
-                    rows = r["against_first"][analysis]
-                    # Bold: a difference from the first store whose interval excludes 0.
-                    parts = [(f"**{rows[f'top {n}']['b']:.2f}**" if rows[f"top {n}"]["b - a"] and
-                              (min(rows[f"top {n}"]["95% interval"]) > 0 or max(rows[f"top {n}"]["95% interval"]) < 0)
-                              else f"{rows[f'top {n}']['b']:.2f}") for n in NS]
-                    cells.append(" / ".join(parts))
+                # Bold: a difference from the first store whose interval excludes 0.
+                cells = [_cell(r["against_first"][analysis], "b", "either") for _, analysis in ANALYSES]
                 lines.append(f"| {label} | {r['label']} | {r['models']} | {cells[0]} | {cells[1]} | "
                              f"{r['plan_seconds']:.2f} | {r['neighbours_seconds_per_query'] * 1000:.0f} ms |")
             label = ""

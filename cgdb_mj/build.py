@@ -58,7 +58,7 @@ from cgdb_mj.grasping import GraspResult
 from cgdb_mj.hands.base import Hand
 from cgdb_mj.objects import ObjectModel, repair_mesh
 from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
-from cgdb_mj.planner import PlannerConfig
+from cgdb_mj.planner import PlannerConfig, patience
 from cgdb_mj.scales import approximate_radius, unit_scale
 
 log = logging.getLogger(__name__)
@@ -575,8 +575,8 @@ def build(
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
     if "grasps" in wanted and pending(hand_grasps):
         summary = grasps_step(root, path, names, config, hand, hand_name, n_dofs, hand_run, loaded.grasps_must_hold)
-        if loaded.give_up_after > config.planner.give_up_after:  # the planner's patience was the hand's
-            summary["give_up_after"] = loaded.give_up_after
+        if patience(loaded, config.planner) != config.planner.give_up_after:  # the planner's patience was the hand's
+            summary["give_up_after"] = patience(loaded, config.planner)
         finish(hand_grasps, {**summary, **described})
     if "dynamics" in wanted and pending(hand_dynamics):
         finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, hand_run), **described})

@@ -176,18 +176,17 @@ def merge_store(store: str | Path, other: str | Path, *, command: Sequence[str] 
             if not new.steps.get(key, {}).get("complete"):
                 raise CgdbInputError(f"{other_path} has no finished {key} step, which {path} holds: "
                                      f"build it with --hand {hand} --steps {step}, or remove the hand from {path}")
-    sources = [str(x) for x in new.root["models/source"][:]]
     own = {k: v for k, v in theirs.items() if k in _OWN_SETTINGS and v != ours[k]}
     if "max_faces" in own or "coacd" in own:
         # Mesh hashes cover the mesh as made simulable: with other settings the same model hashes
         # apart, so its name and kind of source are what tell it.
-        held = set(zip(db.names, (str(x) for x in db.root["models/source"][:])))
-        again = [n for n, src in zip(new.names, sources) if (n, src) in held]
+        held = set(zip(db.names, db.sources))
+        again = [n for n, src in zip(new.names, new.sources) if (n, src) in held]
         if again:
             raise CgdbInputError(f"{path} already holds {len(again)} models of {other_path} by name and source "
                                  f"({', '.join(again[:5])}), built with other mesh settings: remove them from one store")
     _check_not_held(db, new)
-    names = _unique(zip(new.names, sources), db.names, f"store {other_path}")
+    names = _unique(zip(new.names, new.sources), db.names, f"store {other_path}")
     # What built the merged models (and what grew their store before) goes with them.
     wrote_by = {**provenance(command, None), "from_store": str(other_path.resolve()), "own_settings": own,
                 "from_store_provenance": new.provenance, "from_store_additions": new.root.attrs.get("additions", [])}

@@ -231,6 +231,12 @@ def touch_positions(T_object_palm: np.ndarray, standoff: np.ndarray) -> np.ndarr
     return T_object_palm[:, :3, 3] + standoff[:, None] * T_object_palm[:, :3, 2]
 
 
+def patience(hand: Hand, config: PlannerConfig) -> int:
+    """Candidates without any form closure after which the planner gives up on an object with
+    ``hand``: ``config.give_up_after``, or the hand's `Hand.give_up_after` when more."""
+    return max(config.give_up_after, hand.give_up_after)
+
+
 def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerConfig(),
                 keep: Callable[[GraspResult], bool] | None = None, max_checks: int = 60) -> PlannedGrasps:
     """Search ``obj`` for up to ``config.max_grasps`` distinct form-closure grasps with ``hand``.
@@ -256,7 +262,7 @@ def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerCon
     candidates = last_change = n_at_change = 0
     score_at_change = 0.0
     stopped_by = "max_candidates"
-    give_up_after = max(config.give_up_after, hand.give_up_after)
+    give_up_after = patience(hand, config)
     while candidates < config.max_candidates:
         if config.max_seconds is not None and time.perf_counter() - t0 >= config.max_seconds:
             stopped_by = "max_seconds"

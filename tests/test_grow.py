@@ -353,6 +353,9 @@ def test_a_merged_model_whose_name_the_store_has_takes_its_sources_prefix(stores
     before = stores[0]
     cone_as_box = Collection("primitives:x", (replace(MODELS.models[3], name=MODELS.models[0].name),))
     other = make_store(cone_as_box, tmp_path / "x.zarr", steps=("objects", "views", "grasps", "dynamics"))
+    root = zarr.open_group(str(other), mode="r+")
+    steps = dict(root.attrs["steps"])  # as if its views had failed: the record follows the new name
+    root.attrs["steps"] = {**steps, "views": {**steps["views"], "failed": {MODELS.models[0].name: "no features"}}}
     store = tmp_path / "s.zarr"
     shutil.copytree(before, store)
     merge_store(store, other)
@@ -360,4 +363,5 @@ def test_a_merged_model_whose_name_the_store_has_takes_its_sources_prefix(stores
     renamed = f"primitives-{MODELS.models[0].name}"
     assert db.names == Database(before).names + (renamed,)
     np.testing.assert_array_equal(db.mesh(renamed).vertices, Database(other).mesh(0).vertices)
+    assert db.steps["views"]["failed"] == {renamed: "no features"}
     assert db.verify()

@@ -484,6 +484,23 @@ def test_a_description_may_make_the_planner_more_patient(tmp_path):
     assert hands.load("inspire").give_up_after == 1000
 
 
+def test_a_store_records_the_patience_its_hands_grasps_were_planned_with(tmp_path):
+    """The grasps step records a hand's patience where it is more than the planner's own, so that
+    adding or merging grasps planned with another is refused."""
+    from cgdb_mj.build import main as build_main
+    from cgdb_mj.database import Database
+
+    desc = _jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 500'))
+    out = tmp_path / "db.zarr"
+    args = ["--source", "primitives:1:5", "--limit", "1", "--out", str(out), "--workers", "1", "--quiet",
+            "--planner-candidates", "20"]
+    assert build_main([*args, "--steps", "objects"]) == 0
+    assert build_main([*args, "--steps", "grasps", "--hand", str(desc)]) == 0
+    assert build_main([*args, "--steps", "grasps"]) == 0
+    steps = Database(out).steps
+    assert steps["grasps:jaw"]["give_up_after"] == 500 and "give_up_after" not in steps["grasps"]
+
+
 def test_a_missing_description_file_is_named(tmp_path):
     with pytest.raises(CgdbInputError, match="hand description .*nothere.toml does not exist"):
         hands.load(tmp_path / "nothere.toml")
