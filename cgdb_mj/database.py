@@ -638,6 +638,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hand", default=None, help="show: whose stored grasps (a hand the store holds grasps of, "
                     "or a hand description .toml file; default barrett); remove: the hand whose grasps and dynamics "
                     "to take out")
+    ap.add_argument("--dynamics-only", action="store_true",
+                    help="remove --hand NAME: only that hand's dynamics (an optional step; the Barrett's too), "
+                         "e.g. before merging a store built without them")
     ap.add_argument("--grasps", type=int, default=None, metavar="N", help="show: at most the N best grasps (default all)")
     ap.add_argument("--dynamic", choices=("paper", "squeeze"), default=None,
                     help="show: instead, simulate grasp row --grasp under this protocol with the disturbance test "
@@ -654,7 +657,9 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.hand is not None and args.model:
                 raise CgdbInputError("remove takes models or --hand NAME, not both")
-            print(json.dumps(remove_hand(args.store, args.hand) if args.hand is not None
+            if args.dynamics_only and args.hand is None:
+                raise CgdbInputError("--dynamics-only needs --hand NAME")
+            print(json.dumps(remove_hand(args.store, args.hand, args.dynamics_only) if args.hand is not None
                              else remove_models(args.store, args.model)))
             return 0
         if args.command == "merge":

@@ -15,7 +15,8 @@ built on another machine) the same way, its per-model arrays taken as they are: 
 again but the bags of its views under the store's codebook.
 
 `remove_models` writes the store again without some models, aside, then puts it in place;
-`remove_hand` takes one hand's grasps and dynamics out (to build them again, after the hand changed).
+`remove_hand` takes one hand's grasps and dynamics out (to build them again, after the hand changed),
+or only its dynamics.
 
 Names stay unique: a new model whose name the store (or an earlier source of the same build)
 already has takes its source's prefix (``folder-mug``); one that still collides is an error, and
@@ -407,22 +408,27 @@ def remove_models(store: str | Path, names: Sequence[str]) -> dict:
     return {"store": str(path), "removed": sorted(drop), "models": int(keep.sum())}
 
 
-def remove_hand(store: str | Path, hand: str) -> dict:
+def remove_hand(store: str | Path, hand: str, dynamics_only: bool = False) -> dict:
     """The store ``store`` without the grasps and dynamics of ``hand`` (a stored hand's name, not
     the Barrett's: its grasps are the store's own), so that ``build --hand NAME --steps
-    grasps,dynamics`` builds them again; every other array unchanged. The steps' records go first,
-    so that a kill in between leaves a store that no longer claims the hand."""
+    grasps,dynamics`` builds them again; every other array unchanged. With ``dynamics_only``, only
+    ``hand``'s dynamics (an optional step, the Barrett's too: e.g. to merge a store built without
+    them). The steps' records go first, so that a kill in between leaves a store that no longer
+    claims them."""
     path = Path(store)
     db = Database(path)
-    if hand == DEFAULT_HAND:
-        raise CgdbInputError(f"the Barrett's grasps are {path}'s own and cannot be removed: build another store")
     if hand not in db.hands:
         raise CgdbInputError(f"{path} holds no grasps of a hand {hand!r} (it holds {', '.join(db.hands)})")
+    if dynamics_only and not db.has(hand_step("dynamics", hand)):
+        raise CgdbInputError(f"{path} holds no dynamics of {hand}")
+    if hand == DEFAULT_HAND and not dynamics_only:
+        raise CgdbInputError(f"the Barrett's grasps are {path}'s own and cannot be removed: build another store")
     root = zarr.open_group(str(path), mode="a")
-    steps = (hand_step("grasps", hand), hand_step("dynamics", hand))
+    names = ("dynamics",) if dynamics_only else ("grasps", "dynamics")
+    steps = tuple(hand_step(step, hand) for step in names)
     for key in ("steps", "provenance"):
         root.attrs[key] = {k: v for k, v in root.attrs.get(key, {}).items() if k not in steps}
-    for step in ("grasps", "dynamics"):
+    for step in names:
         group = hand_group(step, hand)
         if group in root:
             del root[group]

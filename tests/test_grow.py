@@ -310,6 +310,33 @@ def test_a_store_built_apart_merges_as_its_models_added(stores, tmp_path, capsys
     assert added["from_store"] == str(alone.resolve()) and added["from_store_provenance"] == Database(alone).provenance
 
 
+def test_a_store_without_dynamics_merges_once_they_are_taken_out(stores, tmp_path, capsys):
+    """Dynamics are optional: a store built without them merges into one whose dynamics
+    `remove --hand NAME --dynamics-only` took out (the Barrett's too), every grasp kept."""
+    before, grown, alone, _ = stores
+    store, other = tmp_path / "s.zarr", tmp_path / "o.zarr"
+    shutil.copytree(before, store)
+    shutil.copytree(alone, other)
+    for hand in ("barrett", "panda"):
+        assert database_main(["remove", str(other), "--hand", hand, "--dynamics-only"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["hands"] == ["barrett", "panda"]
+    with pytest.raises(CgdbInputError, match="has no finished dynamics step, which .* holds"):
+        merge_store(store, other)
+    grasps = {k: v for k, v in arrays(store).items() if "dynamics" not in k}
+    for hand in ("barrett", "panda"):
+        remove_hand(store, hand, dynamics_only=True)
+    assert arrays(store).keys() == grasps.keys()
+    assert not Database(store).has("dynamics") and Database(store).has("grasps")
+    with pytest.raises(CgdbInputError, match="holds no dynamics of barrett"):
+        remove_hand(store, "barrett", dynamics_only=True)
+    merge_store(store, other)
+    merged, full = arrays(store), arrays(grown)
+    for name in merged:
+        if name.startswith(("grasps/", "hands/panda/grasps/")):
+            np.testing.assert_array_equal(merged[name], full[name], err_msg=name)
+    assert Database(store).verify()
+
+
 def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
     before, _, alone, _ = stores
     store = tmp_path / "s.zarr"
