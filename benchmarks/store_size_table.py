@@ -31,8 +31,10 @@ NS = [1, 4]
 
 
 def store_models(report: dict) -> int | None:
-    """The number of models in the store a sweep (its ``evaluate.json``) was planned against
-    (None: not on this machine)."""
+    """The number of models in the store a sweep (its ``evaluate.json``) was planned against: as
+    the report records it, else from the store where this machine has it (None: neither)."""
+    if "store_models" in report["configuration"]:
+        return report["configuration"]["store_models"]
     store = Path(report["configuration"]["store"])
     return len(Database(store)) if store.exists() else None
 

@@ -727,7 +727,8 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
     rep = report(records, config)
-    rep["configuration"] = {**settings, "models": names}
+    # The store's size travels with the figures (its path may not exist where they are read).
+    rep["configuration"] = {**settings, "models": names, "store_models": len(db)}
     rep["versions"] = versions()
     rep["runs"] = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []
     (out / "evaluate.json").write_text(json.dumps(rep, indent=1))

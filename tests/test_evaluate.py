@@ -307,6 +307,9 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, stat
         json.loads((static_sweep / "evaluate.json").read_text())["success"]
     rep = json.loads((out / "evaluate.json").read_text())
     assert rep["models"] == 2 and rep["configuration"]["models"] == MODELS
+    from cgdb_mj.database import Database
+
+    assert rep["configuration"]["store_models"] == len(Database(store))  # the store's size, with the figures
     # Each run that computed models is on record with its wall time and speed reference.
     assert [(r["models_computed"], r["models_reused"]) for r in rep["runs"]] == [(1, 0), (1, 1)]
     assert all(r["wall_seconds"] > 0 and r["reference_mj_collision_us"] > 0 and r["workers"] == 1 for r in rep["runs"])
