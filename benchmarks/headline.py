@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from compare_sweeps import compare  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "evaluate"
-SETS = (("9 YCB objects left out of the store", "robot_ycb_left_out"),
+SETS = (("every 2nd model of the PSB train split, 322 (held out)", "robot_psb_train"),
+        ("9 YCB objects left out of the store", "robot_ycb_left_out"),
         ("14 primitives", "robot_primitives"),
         ("the default database's 69 (tuning set)", "robot_default_db"))
 ANALYSES = (("static", "static"), ("squeeze + disturbances", "disturbance_squeeze"),
