@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, held_shares, provenance, work_dir
+from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, HAND_SEARCH, build, held_shares, provenance, work_dir
 from cgdb_mj.collections import Collection, ModelSpec
 from cgdb_mj.database import DEFAULT_HAND, Database
 from cgdb_mj.errors import CgdbInputError
@@ -247,7 +247,7 @@ def _append(root: zarr.Group, db: Database, new: Database, sources: list[str], w
             raise CgdbInputError(f"the new models' {name} differ from the store's: they were built with another "
                                  "configuration")
     for hand in db.hands:
-        for setting in ("hand_sha1", "give_up_after"):
+        for setting in ("hand_sha1", *HAND_SEARCH):
             a, b = (d.steps[hand_step("grasps", hand)].get(setting) for d in (db, new))
             if a != b:
                 raise CgdbInputError(f"the new models' grasps of {hand!r} were planned with another hand than the "

@@ -41,7 +41,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -231,25 +231,37 @@ def touch_positions(T_object_palm: np.ndarray, standoff: np.ndarray) -> np.ndarr
     return T_object_palm[:, :3, 3] + standoff[:, None] * T_object_palm[:, :3, 2]
 
 
-def patience(hand: Hand, config: PlannerConfig) -> int:
-    """Candidates without any form closure after which the planner gives up on an object with
-    ``hand``: ``config.give_up_after``, or the hand's `Hand.give_up_after` when more."""
-    return max(config.give_up_after, hand.give_up_after)
+# Grasps a ``keep`` check is asked about per object, unless the hand asks for more (`Hand.held_checks`).
+HELD_CHECKS = 60
+
+
+def for_hand(hand: Hand, config: PlannerConfig) -> PlannerConfig:
+    """``config`` as the planner runs it with ``hand``: its candidate budget and its patience
+    raised to the hand's own (`Hand.max_candidates`, `Hand.give_up_after`) where those are more."""
+    return replace(config, max_candidates=max(config.max_candidates, hand.max_candidates),
+                   give_up_after=max(config.give_up_after, hand.give_up_after))
+
+
+def held_checks(hand: Hand, max_checks: int = HELD_CHECKS) -> int:
+    """The ``keep`` checks per object with ``hand``: ``max_checks``, or `Hand.held_checks` when more."""
+    return max(max_checks, hand.held_checks)
 
 
 def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerConfig(),
-                keep: Callable[[GraspResult], bool] | None = None, max_checks: int = 60) -> PlannedGrasps:
-    """Search ``obj`` for up to ``config.max_grasps`` distinct form-closure grasps with ``hand``.
+                keep: Callable[[GraspResult], bool] | None = None, max_checks: int = HELD_CHECKS) -> PlannedGrasps:
+    """Search ``obj`` for up to ``config.max_grasps`` distinct form-closure grasps with ``hand``,
+    with the hand's budget and patience where they exceed ``config``'s (`for_hand`).
 
     ``keep``, when given, is a further check of a closed grasp (the build's dynamic check,
     `build.held_check`): the final selection takes, in its own order, only grasps it passes,
-    asking it about at most ``max_checks`` of them, so that an object with many closures and
+    asking it about at most ``max_checks`` of them (`held_checks`: the hand's, when more), so that an object with many closures and
     few that pass costs a bounded number of checks. The search itself, and so its end, does not
     depend on ``keep``. Never raises for an object the hand cannot grasp: the result then holds
     fewer grasps (maybe none) and says why in ``reason``. Deterministic for a config and a
     deterministic ``keep`` (see the module docstring).
     """
     t0 = time.perf_counter()
+    config = for_hand(hand, config)
     too = _size_problem(hand, obj, config)
     if too:
         log.info("%s: not searched: %s", obj.name, too)
@@ -262,12 +274,11 @@ def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerCon
     candidates = last_change = n_at_change = 0
     score_at_change = 0.0
     stopped_by = "max_candidates"
-    give_up_after = patience(hand, config)
     while candidates < config.max_candidates:
         if config.max_seconds is not None and time.perf_counter() - t0 >= config.max_seconds:
             stopped_by = "max_seconds"
             break
-        if archive.n == 0 and candidates >= give_up_after:
+        if archive.n == 0 and candidates >= config.give_up_after:
             stopped_by = "no_closure"
             break
         if len(selected) == config.max_grasps and candidates - last_change >= config.plateau:
@@ -288,7 +299,7 @@ def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerCon
             last_change, n_at_change, score_at_change = candidates, len(selected), score
     refused = 0
     if keep is not None:
-        selected, refused = archive.select_kept(config.max_grasps, keep, max_checks)
+        selected, refused = archive.select_kept(config.max_grasps, keep, held_checks(hand, max_checks))
     reason = _shortfall_reason(len(selected), archive.n, candidates, stopped_by, config, refused)
     seconds = time.perf_counter() - t0
     log.info("%s: %d grasps from %d candidates (%d closures, %d refused) in %.1f s, stopped by %s",

@@ -113,15 +113,18 @@ def test_the_default_databases_inspire_grasps_all_hold_where_its_build_checked_t
     assert db.steps["grasps:inspire"]["refused_by_held_check"] > 0
 
 
-def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_patience():
-    """A hand's stored grasps are those its planner finds today: the store records the patience
-    (`Hand.give_up_after`) of each hand that asks for more than the build's planner config, so a
-    shipped hand changed without its grasps built again is noticed here (and by `build --add`)."""
+def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_search():
+    """A hand's stored grasps are those its planner finds today: the store records the search
+    settings (`Hand.give_up_after`, `.max_candidates`, `.held_checks`) of each hand that asks for
+    more than the build's planner config, so a shipped hand changed without its grasps built again
+    is noticed here (and by `build --add`)."""
     from cgdb_mj import hands
+    from cgdb_mj.build import HAND_SEARCH, searched_as
     from cgdb_mj.integrity import hand_step
 
     db = Database(DEFAULT_DATABASE)
     for name in db.hands:
-        patience = hands.load(name).give_up_after
-        recorded = db.steps[hand_step("grasps", name)].get("give_up_after")
-        assert recorded == (patience if patience > db.config.planner.give_up_after else None), name
+        step = db.steps[hand_step("grasps", name)]
+        recorded = {k: step[k] for k in HAND_SEARCH if k in step}
+        assert recorded == searched_as(hands.load(name), db.config.planner), name
+    assert db.steps["grasps:inspire"]["give_up_after"] == 1000

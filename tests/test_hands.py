@@ -471,6 +471,8 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
      "grasps_must_hold must be true or false, got 'yes'"),
     (lambda t: t.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 2.5'),
      "give_up_after must be a whole number >= 0, got 2.5"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\nmax_candidates = -1'),
+     "max_candidates must be a whole number >= 0, got -1"),
 ])
 def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
     with pytest.raises(CgdbInputError, match=message) as err:
@@ -482,6 +484,9 @@ def test_a_description_may_make_the_planner_more_patient(tmp_path):
     patient = hands.load(_jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 900')))
     assert patient.give_up_after == 900 and hands.load("panda").give_up_after == 0
     assert hands.load("inspire").give_up_after == 1000
+    tireless = hands.load(_jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\nmax_candidates = 3000\n'
+                                                     'held_checks = 120')))
+    assert (tireless.max_candidates, tireless.held_checks) == (3000, 120)
 
 
 def test_a_store_records_the_patience_its_hands_grasps_were_planned_with(tmp_path):
@@ -490,7 +495,7 @@ def test_a_store_records_the_patience_its_hands_grasps_were_planned_with(tmp_pat
     from cgdb_mj.build import main as build_main
     from cgdb_mj.database import Database
 
-    desc = _jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 500'))
+    desc = _jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 500\nheld_checks = 80'))
     out = tmp_path / "db.zarr"
     args = ["--source", "primitives:1:5", "--limit", "1", "--out", str(out), "--workers", "1", "--quiet",
             "--planner-candidates", "20"]
@@ -499,6 +504,7 @@ def test_a_store_records_the_patience_its_hands_grasps_were_planned_with(tmp_pat
     assert build_main([*args, "--steps", "grasps"]) == 0
     steps = Database(out).steps
     assert steps["grasps:jaw"]["give_up_after"] == 500 and "give_up_after" not in steps["grasps"]
+    assert steps["grasps:jaw"]["held_checks"] == 80 and "max_candidates" not in steps["grasps:jaw"]
 
 
 def test_a_missing_description_file_is_named(tmp_path):

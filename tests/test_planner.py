@@ -122,6 +122,17 @@ def test_a_hand_may_make_the_planner_more_patient_not_less(hand_give_up, candida
     assert r.stopped_by == "no_closure" and r.candidates == candidates
 
 
+@pytest.mark.parametrize("hand_budget, candidates", [(240, 240), (50, 120)])
+def test_a_hand_may_give_the_planner_a_larger_budget_not_a_smaller(hand_budget, candidates):
+    from cgdb_mj import hands
+
+    tireless = hands.load("barrett")
+    tireless.max_candidates = hand_budget
+    bead = make_object(trimesh.creation.icosphere(subdivisions=2, radius=0.005), "sphere_10mm")
+    r = plan_grasps(tireless, bead, PlannerConfig(max_candidates=120, give_up_after=1000, seed=0))
+    assert r.stopped_by == "max_candidates" and r.candidates == candidates
+
+
 def test_a_one_metre_box_is_too_large(hand):
     big = make_object(trimesh.creation.box((1.0, 1.0, 1.0)), "box_1m")
     r = plan_grasps(hand, big, CONFIG)
@@ -179,3 +190,13 @@ def test_a_keep_check_that_refuses_all_is_bounded_and_said(hand, box):
     none = plan_grasps(hand, box, CONFIG, keep=lambda r: calls.append(r) and False, max_checks=7)
     assert none.n_grasps == 0 and none.refused == 7 == len(calls)
     assert "7 refused by the check" in none.reason
+
+
+@pytest.mark.parametrize("hand_checks, checks", [(11, 11), (3, 7)])
+def test_a_hand_may_ask_for_more_held_checks_not_fewer(box, hand_checks, checks):
+    from cgdb_mj import hands
+
+    thorough = hands.load("barrett")
+    thorough.held_checks = hand_checks
+    none = plan_grasps(thorough, box, CONFIG, keep=lambda r: False, max_checks=7)
+    assert none.n_grasps == 0 and none.refused == checks

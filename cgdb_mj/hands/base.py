@@ -158,6 +158,11 @@ class Hand(ABC):
     # candidates or `planner.PlannerConfig.give_up_after`, whichever is more, for a hand whose
     # closures are rare (the Inspire's five fingers must all settle).
     give_up_after: int = 0
+    # The planner's candidate budget per object (`planner.PlannerConfig.max_candidates`, or this
+    # when more), and the build's held checks per model-scale (`planner.HELD_CHECKS`, or this when
+    # more), for a hand whose closures rarely hold (the Inspire's).
+    max_candidates: int = 0
+    held_checks: int = 0
     # Clutches the dynamic controller may disengage (the Barrett's breakaway, one per finger).
     n_clutches: int = 0
 

@@ -119,7 +119,8 @@ class HandDescription:
     visual mesh is decimated to about this many faces. ``grasps_must_hold``: the build stores only
     grasps the dynamic analysis holds (`Hand.grasps_must_hold`). ``give_up_after``: candidates
     without a form closure before the planner gives up on an object, when more than the planner's
-    own (`Hand.give_up_after`).
+    own (`Hand.give_up_after`); ``max_candidates`` and ``held_checks`` likewise raise the planner's
+    budget and the build's held checks (`Hand.max_candidates`, `Hand.held_checks`).
     """
 
     name: str
@@ -144,6 +145,8 @@ class HandDescription:
     max_mesh_faces: int | None = None
     grasps_must_hold: bool = False
     give_up_after: int = 0
+    max_candidates: int = 0
+    held_checks: int = 0
 
 
 class MjcfHand(Hand):
@@ -177,9 +180,11 @@ class MjcfHand(Hand):
         if not isinstance(desc.grasps_must_hold, bool):
             raise CgdbInputError(f"hand {desc.name!r}: grasps_must_hold must be true or false, got {desc.grasps_must_hold!r}")
         self.grasps_must_hold = desc.grasps_must_hold
-        if not (type(desc.give_up_after) is int and desc.give_up_after >= 0):
-            raise CgdbInputError(f"hand {desc.name!r}: give_up_after must be a whole number >= 0, got {desc.give_up_after!r}")
-        self.give_up_after = desc.give_up_after
+        for key in ("give_up_after", "max_candidates", "held_checks"):
+            value = getattr(desc, key)
+            if not (type(value) is int and value >= 0):
+                raise CgdbInputError(f"hand {desc.name!r}: {key} must be a whole number >= 0, got {value!r}")
+            setattr(self, key, value)
         # joint = offset + gain * dof, as one (n_joints, n_dofs) matrix and an offset vector.
         self._gain = np.zeros((len(self.joint_names), len(desc.dofs)))
         self._offset = np.zeros(len(self.joint_names))
