@@ -55,10 +55,10 @@ from cgdb_mj.database import (
 )
 from cgdb_mj.errors import CgdbInputError
 from cgdb_mj.grasping import GraspResult
-from cgdb_mj.hands.base import Hand
+from cgdb_mj.hands.base import SEARCH_SETTINGS, Hand
 from cgdb_mj.objects import ObjectModel, repair_mesh
 from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
-from cgdb_mj.planner import HELD_CHECKS, PlannerConfig, for_hand, held_checks
+from cgdb_mj.planner import PlannerConfig, raised_search
 from cgdb_mj.scales import approximate_radius, unit_scale
 
 log = logging.getLogger(__name__)
@@ -178,25 +178,6 @@ def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: s
     for key in ("T_object_palm", "pregrasp_dofs", "dofs", "standoff", "epsilon", "volume", "n_contacts"):
         record[key] = np.asarray(getattr(planned, key))
     return record
-
-
-# A hand's own search settings: what its grasps depend on besides the store's configuration.
-HAND_SEARCH = ("give_up_after", "max_candidates", "held_checks")
-
-
-def hand_search(hand: Hand) -> dict:
-    """``hand``'s own search settings (`Hand.give_up_after`, `.max_candidates`, `.held_checks`)."""
-    return {key: getattr(hand, key) for key in HAND_SEARCH}
-
-
-def searched_as(hand: Hand, planner: PlannerConfig) -> dict:
-    """Those of ``hand``'s search settings that took the place of the store's (``planner``'s, and
-    the planner's `HELD_CHECKS`), as the hand's grasps step records them: the planner's run values
-    (`planner.for_hand`, `planner.held_checks`); empty when the store's configuration decided."""
-    run = {**{k: getattr(for_hand(hand, planner), k) for k in ("give_up_after", "max_candidates")},
-           "held_checks": held_checks(hand)}
-    own = {"give_up_after": planner.give_up_after, "max_candidates": planner.max_candidates, "held_checks": HELD_CHECKS}
-    return {k: v for k, v in run.items() if v != own[k]}
 
 
 def held_check(hand: Hand, obj: ObjectModel, mu: float) -> Callable[[GraspResult], bool]:
@@ -325,8 +306,10 @@ def _check_staged_settings(store: Path, step: str, settings: dict) -> None:
     settings = json.loads(json.dumps(settings))
     if path.exists():
         staged = json.loads(path.read_text())
-        if staged != settings:
-            differ = ", ".join(f"{k} {staged.get(k)!r} then, {v!r} now" for k, v in settings.items() if staged.get(k) != v)
+        # A setting newer than the staging was off then: missing, 0, False and None all read as off.
+        differ = ", ".join(f"{k} {staged.get(k)!r} then, {settings.get(k)!r} now" for k in {**staged, **settings}
+                           if (staged.get(k) or None) != (settings.get(k) or None))
+        if differ:
             raise CgdbInputError(f"{store}'s unfinished {step} step was started with another hand ({differ}): "
                                  f"restore it, or delete {path.parent} to start the step again")
     else:
@@ -568,7 +551,8 @@ def build(
         described = {"hand_file": hand, "hand_sha1": description_digest(hand)}
     # What the hand's steps depend on besides the store's configuration: a half-done step resumed
     # with an edited description, or a shipped hand changed since, would mix two hands' results.
-    hand_run = {**run, "settings": {"hand_sha1": described.get("hand_sha1"), **hand_search(loaded),
+    hand_run = {**run, "settings": {"hand_sha1": described.get("hand_sha1"),
+                                    **{k: getattr(loaded, k) for k in SEARCH_SETTINGS},
                                     "grasps_must_hold": loaded.grasps_must_hold}}
     recorded = root.attrs.get("steps", {}).get(hand_grasps, {}).get("hand_file")
     if recorded is not None and recorded != described.get("hand_file"):
@@ -594,7 +578,7 @@ def build(
         finish("codebook", {"words": int(root["codebook/words"].shape[0])})
     if "grasps" in wanted and pending(hand_grasps):
         summary = grasps_step(root, path, names, config, hand, hand_name, n_dofs, hand_run, loaded.grasps_must_hold)
-        summary.update(searched_as(loaded, config.planner))
+        summary.update(raised_search(loaded, config.planner))
         finish(hand_grasps, {**summary, **described})
     if "dynamics" in wanted and pending(hand_dynamics):
         finish(hand_dynamics, {**dynamics_step(root, path, names, config, hand, hand_name, hand_run), **described})

@@ -375,7 +375,8 @@ def judge(hand, obj, heavy, poses: list[np.ndarray], dofs: list[np.ndarray], ord
 
 def hull_baseline(db, hand, obj, heavy, scan, back: np.ndarray, config: EvaluateConfig, seed: int) -> dict:
     """The model-free baseline a user would try instead of the database: the build's grasp planner
-    (`planner.plan_grasps`, ``config.hull_baseline`` candidates, seeded) searching the convex hull
+    (`planner.plan_grasps`, ``config.hull_baseline`` candidates or the hand's own budget when more,
+    `Hand.max_candidates`, as the store's grasps were planned; seeded) searching the convex hull
     of the scan's points (`plan.scan_hull`, sensor frame), its grasps best ε first, mapped to the
     object by ``back`` (T_object_sensor) and judged like the planner's. Its record: the grasps'
     ε on the hull, their outcomes (`judge`), ``reason`` (the planner's, "" when it found its
@@ -727,7 +728,8 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
     rep = report(records, config)
-    # The store's size travels with the figures (its path may not exist where they are read).
+    # The store's size travels with the figures (its path may not exist where they are read); a
+    # store grown in place since some records were made is reported at its size now.
     rep["configuration"] = {**settings, "models": names, "store_models": len(db)}
     rep["versions"] = versions()
     rep["runs"] = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []

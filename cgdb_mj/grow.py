@@ -36,10 +36,11 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, HAND_SEARCH, build, held_shares, provenance, work_dir
+from cgdb_mj.build import DEFAULT_MODEL_TIMEOUT, build, held_shares, provenance, work_dir
 from cgdb_mj.collections import Collection, ModelSpec
 from cgdb_mj.database import DEFAULT_HAND, Database
 from cgdb_mj.errors import CgdbInputError
+from cgdb_mj.hands.base import SEARCH_SETTINGS
 from cgdb_mj.integrity import ARRAY_CONFIG, DYNAMIC_PROTOCOLS, csr_layout, hand_group, hand_step, walk, write_array
 
 # Arrays every model shares, equal in a store and in its side store.
@@ -247,7 +248,7 @@ def _append(root: zarr.Group, db: Database, new: Database, sources: list[str], w
             raise CgdbInputError(f"the new models' {name} differ from the store's: they were built with another "
                                  "configuration")
     for hand in db.hands:
-        for setting in ("hand_sha1", *HAND_SEARCH):
+        for setting in ("hand_sha1", *SEARCH_SETTINGS):
             a, b = (d.steps[hand_step("grasps", hand)].get(setting) for d in (db, new))
             if a != b:
                 raise CgdbInputError(f"the new models' grasps of {hand!r} were planned with another hand than the "
@@ -433,4 +434,4 @@ def remove_hand(store: str | Path, hand: str, dynamics_only: bool = False) -> di
         if group in root:
             del root[group]
         shutil.rmtree(work_dir(path) / "staging" / hand_step(step, hand), ignore_errors=True)
-    return {"store": str(path), "removed_hand": hand, "hands": list(Database(path).hands)}
+    return {"store": str(path), "removed_hand": hand, "removed_steps": list(steps), "hands": list(Database(path).hands)}

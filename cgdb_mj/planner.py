@@ -69,7 +69,8 @@ class PlannerConfig:
     machine's speed, so it is off by default). The search ends sooner once ``max_grasps`` distinct
     grasps are kept and the last ``plateau`` candidates have neither added a grasp nor raised the
     kept grasps' total ε by more than ``plateau_gain`` (relative), or when ``give_up_after``
-    candidates (or the hand's `Hand.give_up_after`, when more) gave no form closure at all.
+    candidates gave no form closure at all. A hand may raise ``max_candidates`` and
+    ``give_up_after`` (`for_hand`: `Hand.max_candidates`, `Hand.give_up_after`).
 
     Result: up to ``max_grasps`` grasps; fewer than ``min_wanted`` is reported in ``reason``.
     Distinctness (``min_position_distance``, ``min_angle_distance``) and spread
@@ -182,7 +183,8 @@ class PlannedGrasps:
     ``stopped_by`` is what ended the search: "size", "plateau", "no_closure", "max_candidates" or
     "max_seconds". ``candidates`` counts the candidates tried (approaches that met nothing
     included), ``closures`` those that gave form closure, ``grasps_tried`` the ``static_grasp`` calls,
-    ``refused`` the closures that `plan_grasps`'s ``keep`` check turned down.
+    ``refused`` the closures that `plan_grasps`'s ``keep`` check turned down. ``config`` is the
+    one the search ran: the caller's with the hand's raises (`for_hand`).
     """
 
     object_name: str
@@ -245,6 +247,18 @@ def for_hand(hand: Hand, config: PlannerConfig) -> PlannerConfig:
 def held_checks(hand: Hand, max_checks: int = HELD_CHECKS) -> int:
     """The ``keep`` checks per object with ``hand``: ``max_checks``, or `Hand.held_checks` when more."""
     return max(max_checks, hand.held_checks)
+
+
+def raised_search(hand: Hand, config: PlannerConfig) -> dict:
+    """The search settings (`hands.base.SEARCH_SETTINGS`) in which ``hand`` took the place of
+    ``config`` (and of `HELD_CHECKS`), with the values the planner ran: what a store records beside
+    the hand's grasps; empty when ``config`` decided. Held checks count only for a hand whose
+    grasps must hold (`Hand.grasps_must_hold`): no other is checked."""
+    run = for_hand(hand, config)
+    raised = {k: getattr(run, k) for k in ("give_up_after", "max_candidates") if getattr(run, k) != getattr(config, k)}
+    if hand.grasps_must_hold and held_checks(hand) != HELD_CHECKS:
+        raised["held_checks"] = held_checks(hand)
+    return raised
 
 
 def plan_grasps(hand: Hand, obj: ObjectModel, config: PlannerConfig = PlannerConfig(),

@@ -119,12 +119,13 @@ def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_searc
     more than the build's planner config, so a shipped hand changed without its grasps built again
     is noticed here (and by `build --add`)."""
     from cgdb_mj import hands
-    from cgdb_mj.build import HAND_SEARCH, searched_as
+    from cgdb_mj.hands.base import SEARCH_SETTINGS
+    from cgdb_mj.planner import raised_search
     from cgdb_mj.integrity import hand_step
 
     db = Database(DEFAULT_DATABASE)
     for name in db.hands:
         step = db.steps[hand_step("grasps", name)]
-        recorded = {k: step[k] for k in HAND_SEARCH if k in step}
-        assert recorded == searched_as(hands.load(name), db.config.planner), name
+        recorded = {k: step[k] for k in SEARCH_SETTINGS if k in step}
+        assert recorded == raised_search(hands.load(name), db.config.planner), name
     assert db.steps["grasps:inspire"]["give_up_after"] == 1000

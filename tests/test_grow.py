@@ -359,9 +359,10 @@ def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
     root.attrs["steps"] = {**steps, "grasps:panda": {**steps["grasps:panda"], "give_up_after": 1000}}
     with pytest.raises(CgdbInputError, match="grasps of 'panda' were planned with another hand .*give_up_after: None"):
         merge_store(store, other)
-    root.attrs["steps"] = {**steps, "grasps:panda": {**steps["grasps:panda"], "held_checks": 120}}
-    with pytest.raises(CgdbInputError, match="grasps of 'panda' were planned with another hand .*held_checks: None"):
-        merge_store(store, other)
+    for setting in ("max_candidates", "held_checks"):
+        root.attrs["steps"] = {**steps, "grasps:panda": {**steps["grasps:panda"], setting: 3000}}
+        with pytest.raises(CgdbInputError, match=f"grasps of 'panda' were planned with another hand .*{setting}: None"):
+            merge_store(store, other)
     root.attrs["steps"] = steps
     remove_hand(other, "panda")
     with pytest.raises(CgdbInputError, match=r"has no finished grasps:panda step, which .* holds"):

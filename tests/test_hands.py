@@ -489,13 +489,15 @@ def test_a_description_may_make_the_planner_more_patient(tmp_path):
     assert (tireless.max_candidates, tireless.held_checks) == (3000, 120)
 
 
-def test_a_store_records_the_patience_its_hands_grasps_were_planned_with(tmp_path):
-    """The grasps step records a hand's patience where it is more than the planner's own, so that
-    adding or merging grasps planned with another is refused."""
+def test_a_store_records_the_search_its_hands_grasps_were_planned_with(tmp_path):
+    """The grasps step records a hand's search settings where they are more than the planner's
+    own, so that adding or merging grasps planned with others is refused; held checks only for a
+    hand whose grasps must hold (no other is checked)."""
     from cgdb_mj.build import main as build_main
     from cgdb_mj.database import Database
 
-    desc = _jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 500\nheld_checks = 80'))
+    desc = _jaw(tmp_path, JAW.replace('root_body = "world"', 'root_body = "world"\ngive_up_after = 500\n'
+                                                  'max_candidates = 30\nheld_checks = 80'))
     out = tmp_path / "db.zarr"
     args = ["--source", "primitives:1:5", "--limit", "1", "--out", str(out), "--workers", "1", "--quiet",
             "--planner-candidates", "20"]
@@ -504,7 +506,8 @@ def test_a_store_records_the_patience_its_hands_grasps_were_planned_with(tmp_pat
     assert build_main([*args, "--steps", "grasps"]) == 0
     steps = Database(out).steps
     assert steps["grasps:jaw"]["give_up_after"] == 500 and "give_up_after" not in steps["grasps"]
-    assert steps["grasps:jaw"]["held_checks"] == 80 and "max_candidates" not in steps["grasps:jaw"]
+    assert steps["grasps:jaw"]["max_candidates"] == 30 and "max_candidates" not in steps["grasps"]
+    assert "held_checks" not in steps["grasps:jaw"]
 
 
 def test_a_missing_description_file_is_named(tmp_path):
@@ -546,6 +549,23 @@ def test_a_grasps_step_killed_and_resumed_with_an_edited_hand_is_refused(tmp_pat
     desc.write_text(JAW)
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     assert "grasps:jaw" in Database(out).steps
+
+
+def test_a_hand_step_staged_before_a_setting_existed_resumes_while_it_is_off(tmp_path):
+    """Staging from before a hand setting existed resumes when the setting is off now, and is
+    refused when it is on (the staged grasps were planned without it)."""
+    from cgdb_mj.build import _check_staged_settings, work_dir
+
+    store = tmp_path / "s.zarr"
+    staged = work_dir(store) / "staging" / "grasps:jaw" / "settings.json"
+    staged.parent.mkdir(parents=True)
+    staged.write_text(json.dumps({"hand_sha1": "ab", "give_up_after": 0, "grasps_must_hold": False}))
+    now = {"hand_sha1": "ab", "give_up_after": 0, "max_candidates": 0, "held_checks": 0, "grasps_must_hold": False}
+    _check_staged_settings(store, "grasps:jaw", now)
+    with pytest.raises(CgdbInputError, match=r"another hand \(max_candidates None then, 3000 now\)"):
+        _check_staged_settings(store, "grasps:jaw", {**now, "max_candidates": 3000})
+    with pytest.raises(CgdbInputError, match=r"another hand \(give_up_after 0 then, 900 now\)"):
+        _check_staged_settings(store, "grasps:jaw", {**now, "give_up_after": 900})
 
 
 def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, capsys):

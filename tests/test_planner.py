@@ -192,6 +192,20 @@ def test_a_keep_check_that_refuses_all_is_bounded_and_said(hand, box):
     assert "7 refused by the check" in none.reason
 
 
+def test_a_store_records_only_the_search_settings_a_hand_raised():
+    from cgdb_mj import hands
+    from cgdb_mj.planner import raised_search
+
+    h = hands.load("barrett")
+    assert raised_search(h, PlannerConfig()) == {}
+    h.give_up_after, h.max_candidates, h.held_checks, h.grasps_must_hold = 1000, 500, 120, True
+    assert raised_search(h, PlannerConfig()) == {"give_up_after": 1000, "held_checks": 120}  # 500 < 1000
+    assert raised_search(h, PlannerConfig(max_candidates=400)) == {"give_up_after": 1000, "max_candidates": 500,
+                                                                   "held_checks": 120}
+    h.grasps_must_hold = False
+    assert raised_search(h, PlannerConfig()) == {"give_up_after": 1000}
+
+
 @pytest.mark.parametrize("hand_checks, checks", [(11, 11), (3, 7)])
 def test_a_hand_may_ask_for_more_held_checks_not_fewer(box, hand_checks, checks):
     from cgdb_mj import hands

@@ -39,6 +39,11 @@ if TYPE_CHECKING:
 
 PALM_BODY = "palm"
 
+# A hand's own search settings (`Hand.give_up_after`, `.max_candidates`, `.held_checks`), each
+# raising the planner's where it is more (`planner.for_hand`): what a hand's stored grasps depend
+# on besides the store's configuration.
+SEARCH_SETTINGS = ("give_up_after", "max_candidates", "held_checks")
+
 _EYE3 = np.eye(3)
 _ORTHO_TOL = 1e-6 + 1e-5 * _EYE3
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])

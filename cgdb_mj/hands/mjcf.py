@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.hands.base import PALM_BODY, Controller, Hand, pose_to_mocap
+from cgdb_mj.hands.base import PALM_BODY, SEARCH_SETTINGS, Controller, Hand, pose_to_mocap
 
 if TYPE_CHECKING:
     from cgdb_mj.scene import GraspScene, PhysicsOptions
@@ -180,7 +180,7 @@ class MjcfHand(Hand):
         if not isinstance(desc.grasps_must_hold, bool):
             raise CgdbInputError(f"hand {desc.name!r}: grasps_must_hold must be true or false, got {desc.grasps_must_hold!r}")
         self.grasps_must_hold = desc.grasps_must_hold
-        for key in ("give_up_after", "max_candidates", "held_checks"):
+        for key in SEARCH_SETTINGS:
             value = getattr(desc, key)
             if not (type(value) is int and value >= 0):
                 raise CgdbInputError(f"hand {desc.name!r}: {key} must be a whole number >= 0, got {value!r}")
