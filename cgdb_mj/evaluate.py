@@ -799,6 +799,12 @@ def claim_out_dir(out: Path, settings: dict) -> Path:
     return out
 
 
+# Models a local worker evaluates before the next go to a fresh pool: a worker grew by about
+# 140 MB per PSB model (its model cache and more), and two of them exhausted 24 GB after 85 models
+# each; 40 keeps one under about 6 GB and runs the default database's 69 models in one pool.
+MODELS_PER_WORKER = 40
+
+
 def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objects: str | None, *,
           workers: int | None, scheduler: str | None, progress: bool, retry_failed: bool) -> list[dict]:
     """Every record of ``names`` in ``out/records.jsonl``: those on record read back (`_read_records`;
@@ -829,7 +835,8 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
 
             def run_batch(batch: list[str], n: int) -> list[str]:
                 broken = run_tasks([(name, evaluate_model, (store, name, config, objects)) for name in batch], n,
-                                   scheduler, write, lambda name, exc: write(name, failed(name, f"{type(exc).__name__}: {exc}")))
+                                   scheduler, write, lambda name, exc: write(name, failed(name, f"{type(exc).__name__}: {exc}")),
+                                   tasks_per_worker=MODELS_PER_WORKER)
                 return [name for name in batch if name in broken]
 
             isolate_crashes(pending, run_batch, workers, lambda name: write(name, failed(

@@ -164,10 +164,23 @@ def _check_address(scheduler: str) -> None:
 
 
 def run_tasks(calls: Iterable[tuple[Hashable, Callable, tuple]], workers: int, scheduler: str | None,
-              done: Callable[[Hashable, object], None], failed: Callable[[Hashable, Exception], None]) -> set:
+              done: Callable[[Hashable, object], None], failed: Callable[[Hashable, Exception], None],
+              tasks_per_worker: int | None = None) -> set:
     """Run each ``(key, fn, args)`` on a new `executor`, calling ``done(key, result)`` or
     ``failed(key, exception)`` as each finishes; returns the keys a dying local pool failed instead
-    of computing (nothing of theirs was handed on), for `isolate_crashes`."""
+    of computing (nothing of theirs was handed on), for `isolate_crashes`. ``tasks_per_worker``:
+    a local pool runs at most this many tasks per worker and the next ones go to a new pool, so
+    that whatever a worker process accumulates (caches, fragmented memory) ends with it; CPython's
+    own ``max_tasks_per_child`` deadlocks with a backlog (gh-115634, Python 3.11 to 3.14)."""
+    calls = list(calls)
+    step = len(calls) if scheduler or not tasks_per_worker else tasks_per_worker * workers
+    broken: set = set()
+    for start in range(0, len(calls), max(1, step)):
+        broken |= _run_on_executor(calls[start:start + step], workers, scheduler, done, failed)
+    return broken
+
+
+def _run_on_executor(calls: list, workers: int, scheduler: str | None, done: Callable, failed: Callable) -> set:
     submit, as_completed, close = executor(workers, scheduler)
     broken = set()
     try:

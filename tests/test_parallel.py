@@ -120,3 +120,18 @@ def test_a_crash_no_model_repeats_alone_does_not_run_the_sweep_one_model_at_a_ti
     parallel.isolate_crashes(list("abcdefghij"), run_batch, 2, died.append)
     assert died == [] and sorted(log["done"]) == list("abcdefghij")
     assert log["alone"] == 3 and log["pools"] == 2
+
+
+def test_a_local_pool_hands_its_tasks_on_to_a_fresh_pool_after_so_many_per_worker():
+    """``tasks_per_worker``: whatever a worker accumulates ends with it; every task still runs once."""
+    import os
+
+    results: dict[int, int] = {}
+    broken = parallel.run_tasks([(i, os.getpid, ()) for i in range(5)], 1, None, results.__setitem__,
+                                lambda key, exc: pytest.fail(str(exc)), tasks_per_worker=2)
+    assert broken == set() and sorted(results) == list(range(5))
+    pids = [results[i] for i in range(5)]
+    assert pids[0] == pids[1] != pids[2] == pids[3] != pids[4]
+    results.clear()
+    parallel.run_tasks([(i, os.getpid, ()) for i in range(3)], 1, None, results.__setitem__, lambda key, exc: None)
+    assert len(set(results.values())) == 1  # without a bound, one pool
