@@ -111,26 +111,22 @@ def test_an_object_the_fingers_cannot_close_on_is_given_up(hand):
     assert r.stopped_by == "no_closure" and r.candidates == 150
 
 
-@pytest.mark.parametrize("hand_give_up, candidates", [(300, 300), (100, 150)])
-def test_a_hand_may_make_the_planner_more_patient_not_less(hand_give_up, candidates):
+# A hand's search settings raise the planner's, never lower them: (setting, the hand's value, the
+# config, how the search on a bead that never closes ends, after how many candidates).
+@pytest.mark.parametrize("setting, value, config, stopped_by, candidates", [
+    ("give_up_after", 300, PlannerConfig(max_candidates=1000, give_up_after=150, seed=0), "no_closure", 300),
+    ("give_up_after", 100, PlannerConfig(max_candidates=1000, give_up_after=150, seed=0), "no_closure", 150),
+    ("max_candidates", 240, PlannerConfig(max_candidates=120, give_up_after=1000, seed=0), "max_candidates", 240),
+    ("max_candidates", 50, PlannerConfig(max_candidates=120, give_up_after=1000, seed=0), "max_candidates", 120),
+])
+def test_a_hand_may_search_longer_than_the_planner_not_shorter(setting, value, config, stopped_by, candidates):
     from cgdb_mj import hands
 
-    patient = hands.load("barrett")
-    patient.give_up_after = hand_give_up
+    hand = hands.load("barrett")
+    setattr(hand, setting, value)
     bead = make_object(trimesh.creation.icosphere(subdivisions=2, radius=0.005), "sphere_10mm")
-    r = plan_grasps(patient, bead, PlannerConfig(max_candidates=1000, give_up_after=150, seed=0))
-    assert r.stopped_by == "no_closure" and r.candidates == candidates
-
-
-@pytest.mark.parametrize("hand_budget, candidates", [(240, 240), (50, 120)])
-def test_a_hand_may_give_the_planner_a_larger_budget_not_a_smaller(hand_budget, candidates):
-    from cgdb_mj import hands
-
-    tireless = hands.load("barrett")
-    tireless.max_candidates = hand_budget
-    bead = make_object(trimesh.creation.icosphere(subdivisions=2, radius=0.005), "sphere_10mm")
-    r = plan_grasps(tireless, bead, PlannerConfig(max_candidates=120, give_up_after=1000, seed=0))
-    assert r.stopped_by == "max_candidates" and r.candidates == candidates
+    r = plan_grasps(hand, bead, config)
+    assert r.stopped_by == stopped_by and r.candidates == candidates
 
 
 def test_a_one_metre_box_is_too_large(hand):
