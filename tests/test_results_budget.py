@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
-BUDGET = 40 * 2**20  # bytes
+BUDGET = 25 * 2**20  # bytes
 
 
 def test_benchmark_results_stay_within_their_budget():
