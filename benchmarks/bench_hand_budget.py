@@ -22,10 +22,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from multiprocessing import get_context
 
-import numpy as np
-
 from cgdb_mj import Database, hands
 from cgdb_mj.grasping import collision_seconds
+from cgdb_mj.integrity import hand_group
 
 
 def replan(store: str, hand_name: str, name: str, scale: float, candidates: int, checks: int) -> dict:
@@ -45,10 +44,10 @@ def replan(store: str, hand_name: str, name: str, scale: float, candidates: int,
 def short_model_scales(db: Database, hand: str) -> tuple[list[tuple[str, float]], int, int]:
     """The model-scales with closures but fewer than 5 stored grasps of ``hand``; the number the
     hand spans (its planner searched them) and of those with 5."""
-    g = db.root[f"hands/{hand}/grasps"] if hand != "barrett" else db.root["grasps"]
-    n = np.diff(g["offsets"][:])
+    g = db.root[hand_group("grasps", hand)]
+    n = db.grasp_counts(hand).ravel()
     closures, candidates = g["closures"][:].ravel(), g["candidates"][:].ravel()
-    scales = db.config.scales
+    scales = db.scales
     spanned = candidates > 0
     short = [(db.names[i // len(scales)], float(scales[i % len(scales)])) for i in range(len(n))
              if n[i] < 5 and closures[i] > 0]
