@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
+import lzma
 import os
 import sys
 import threading
@@ -638,15 +639,30 @@ def _parse_records(text: str) -> tuple[list[dict], bool]:
     return good, bad
 
 
+# A finished sweep's records may be archived beside it: ``records.jsonl.xz`` (xz -9e, what the
+# committed sweeps use: 40% smaller than gzip -9 on a sweep's records) or ``records.jsonl.gz``.
+ARCHIVES = ((".xz", lzma.decompress), (".gz", gzip.decompress))
+
+
+def _archive(path: Path) -> tuple[Path, Callable[[bytes], bytes]] | None:
+    """The archive of ``records.jsonl`` at ``path`` and its decompressor, or None."""
+    for suffix, unpack in ARCHIVES:
+        packed = path.with_name(path.name + suffix)
+        if packed.is_file():
+            return packed, unpack
+    return None
+
+
 def _records_text(path: Path) -> tuple[str, bool]:
-    """The text of ``records.jsonl`` at ``path``, or of its archive ``records.jsonl.gz`` (a
-    committed sweep) when the file is absent ("" when neither is there), and whether it came from
-    the archive."""
-    packed = path.with_name(path.name + ".gz")
+    """The text of ``records.jsonl`` at ``path``, or of its archive (`ARCHIVES`: a committed
+    sweep) when the file is absent ("" when neither is there), and whether it came from the
+    archive."""
     if path.is_file():
         return path.read_text(), False
-    if packed.is_file():
-        return gzip.decompress(packed.read_bytes()).decode(), True
+    archive = _archive(path)
+    if archive is not None:
+        packed, unpack = archive
+        return unpack(packed.read_bytes()).decode(), True
     return "", False
 
 
@@ -655,7 +671,7 @@ def _read_records(path: Path, retry: Iterable[str] = ()) -> list[dict]:
     computed again: a line a kill cut short is dropped, and so are the lines of a model with a
     query missing (a write cut short at a line's end) and of the models in ``retry`` that have a
     failed query; the file is rewritten without them, so nothing is on record twice. An archived
-    ``records.jsonl.gz`` is unpacked in its place, so a sweep of more models extends it."""
+    ``records.jsonl.xz`` or ``.gz`` is unpacked in its place, so a sweep of more models extends it."""
     text, archived = _records_text(path)
     good, bad = _parse_records(text)
     views: dict[str, set] = {}
@@ -670,7 +686,7 @@ def _read_records(path: Path, retry: Iterable[str] = ()) -> list[dict]:
         tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
         os.replace(tmp, path)
     if archived:
-        path.with_name(path.name + ".gz").unlink()
+        _archive(path)[0].unlink()
     return good
 
 
@@ -685,7 +701,7 @@ def _append(f, entries: list[dict]) -> None:
 def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[list[dict], EvaluateConfig]:
     """A sweep folder's records and configuration: what `report`, `record_cross_test` and another
     ranking rule need to recompute or extend its statistics. The records are every whole line of
-    ``records.jsonl`` in the order written (or of ``records.jsonl.gz``, a finished sweep archived),
+    ``records.jsonl`` in the order written (or of its archive, ``records.jsonl.xz`` or ``.gz``),
     of every model evaluated in the folder; ``models`` keeps only those (the ones a report covered:
     its ``configuration.models``). The folder is not changed."""
     out = Path(out)

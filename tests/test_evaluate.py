@@ -4,6 +4,7 @@ the report recomputed from records.jsonl, resume after SIGKILL, bad input."""
 from __future__ import annotations
 
 import gzip
+import lzma
 import json
 import os
 import shutil
@@ -105,9 +106,12 @@ def test_a_sweep_writes_records_and_a_report_recomputable_from_them(store, tmp_p
     path.write_text(text + text[:50])  # the start of a line, no newline
     assert load_sweep(tmp_path / "run") == (lines, config) and path.read_text() != text
     path.write_text(text)
-    (tmp_path / "run" / "records.jsonl.gz").write_bytes(gzip.compress(text.encode()))
     path.unlink()
-    assert load_sweep(tmp_path / "run") == (lines, config)
+    for suffix, pack in ((".xz", lzma.compress), (".gz", gzip.compress)):
+        archive = tmp_path / "run" / f"records.jsonl{suffix}"
+        archive.write_bytes(pack(text.encode()))
+        assert load_sweep(tmp_path / "run") == (lines, config), suffix
+        archive.unlink()
     with pytest.raises(CgdbInputError, match="not a sweep's folder"):
         load_sweep(tmp_path)
 
@@ -334,11 +338,12 @@ def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, stat
     marker.write_text(json.dumps(held))
     assert load_sweep(out)[1].reach == 0 and main(sweep_args(store, out)) == 2
     marker.write_text(json.dumps({**held, "config": {**held["config"], "reach": 3}}))
-    # An archived (gzipped) sweep is extended the same way: nothing is computed again.
-    (out / "records.jsonl.gz").write_bytes(gzip.compress(both.encode()))
-    (out / "records.jsonl").unlink()
-    assert main(sweep_args(store, out, MODELS[:1])) == 0
-    assert (out / "records.jsonl").read_text() == both and not (out / "records.jsonl.gz").exists()
+    # An archived sweep (xz or gzip) is extended the same way: nothing is computed again.
+    for suffix, pack in ((".xz", lzma.compress), (".gz", gzip.compress)):
+        (out / f"records.jsonl{suffix}").write_bytes(pack(both.encode()))
+        (out / "records.jsonl").unlink()
+        assert main(sweep_args(store, out, MODELS[:1])) == 0
+        assert (out / "records.jsonl").read_text() == both and not (out / f"records.jsonl{suffix}").exists()
 
 
 def test_a_model_with_a_query_missing_is_evaluated_again_and_a_failed_one_when_asked(store, static_sweep, tmp_path):
