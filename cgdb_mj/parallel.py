@@ -119,6 +119,29 @@ def _raise_mmap_threshold(nbytes: int = 32 << 20) -> None:
     mallopt(-3, nbytes)  # -3: M_MMAP_THRESHOLD in glibc's malloc.h
 
 
+def release_freed_memory() -> bool:
+    """Hand the heap's free pages back to the system (glibc's ``malloc_trim(0)``); False where libc
+    is not glibc. A worker that frees most of what a task allocated keeps it resident otherwise:
+    an evaluate worker on the PSB train split held 60-70 MB more per model that way, on top of the
+    planner's bounded model cache (docs/reliability.md)."""
+    import ctypes
+
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError, TypeError):
+        return False
+    trim(0)
+    return True
+
+
+def _then_release(fn: Callable, *args):
+    """``fn(*args)`` in a local pool's worker, then its freed memory handed back (`release_freed_memory`)."""
+    try:
+        return fn(*args)
+    finally:
+        release_freed_memory()
+
+
 def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Callable, Callable]:
     """``(submit, as_completed, close)`` over a local pool of ``workers`` processes, or over the
     Dask distributed cluster whose scheduler is at ``scheduler`` (e.g. ``tcp://host:8786``)."""
@@ -144,7 +167,7 @@ def executor(workers: int, scheduler: str | None = None) -> tuple[Callable, Call
     # Each worker's threads get its share of the cores, so that the pool does not oversubscribe them.
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_share_cores,
                                initargs=(max(1, available_cores() // workers), os.getpid()))
-    return pool.submit, pool_as_completed, lambda: pool.shutdown(cancel_futures=True)
+    return (lambda fn, *a: pool.submit(_then_release, fn, *a)), pool_as_completed, lambda: pool.shutdown(cancel_futures=True)
 
 
 def _check_address(scheduler: str) -> None:

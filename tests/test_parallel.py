@@ -135,3 +135,20 @@ def test_a_local_pool_hands_its_tasks_on_to_a_fresh_pool_after_so_many_per_worke
     results.clear()
     parallel.run_tasks([(i, os.getpid, ()) for i in range(3)], 1, None, results.__setitem__, lambda key, exc: None)
     assert len(set(results.values())) == 1  # without a bound, one pool
+
+
+def test_a_local_pools_worker_hands_back_the_memory_a_task_freed():
+    """A task that frees most of its many small allocations leaves holes glibc keeps resident;
+    the pool trims after each task, so the next task starts from what the worker still holds."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("reads /proc/self/statm and trims glibc's heap")
+    rss = "int(open('/proc/self/statm').read().split()[1]) * 4096"
+    # 200 MB of 2 KB blocks, every 50th kept alive in the worker after the task: holes everywhere.
+    fragment = "setattr(__import__('sys'), 'kept', [bytearray(2000) for _ in range(100_000)][::50])"
+    results = {}
+    parallel.run_tasks([(0, eval, (rss,)), (1, eval, (fragment,)), (2, eval, (rss,))], 1, None,
+                       results.__setitem__, lambda key, exc: results.__setitem__(key, exc))
+    assert results[1] is None
+    assert results[2] - results[0] < 50 * 2**20, f"the worker kept {(results[2] - results[0]) / 2**20:.0f} MB freed"
