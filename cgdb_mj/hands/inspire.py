@@ -69,6 +69,10 @@ DESCRIPTION = HandDescription(
     # A five-finger closure is rare: on 12 of 14 objects where 300 candidates found none, 1000 found
     # 15 grasps (benchmarks/bench_give_up.py, docs/hands.md).
     give_up_after=1000,
+    # Of the 23 default-database model-scales where 1000 candidates and 60 held checks kept fewer
+    # than 5 grasps, 16 reach 5 with 3000 and 120 (benchmarks/bench_hand_budget.py, docs/hands.md).
+    max_candidates=3000,
+    held_checks=120,
 )
 
 
