@@ -17,28 +17,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from multiprocessing import get_context
 
 from cgdb_mj import Database, hands
+from cgdb_mj.build import plan_model
 from cgdb_mj.grasping import collision_seconds
 from cgdb_mj.integrity import hand_group
 
 
 def replan(store: str, hand_name: str, name: str, scale: float, candidates: int, checks: int) -> dict:
-    """One model-scale planned again with the longer search (runs in a worker)."""
-    from cgdb_mj.build import _with_dynamic_mass, held_check
-    from cgdb_mj.planner import plan_grasps
-
-    db, hand = Database(store), hands.load(hand_name)
-    obj = db.object_model(name, scale)
-    keep = held_check(hand, _with_dynamic_mass(obj, name, scale)[0], db.config.planner.mu) if hand.grasps_must_hold else None
-    t = time.perf_counter()
-    p = plan_grasps(hand, obj, replace(db.config.planner, max_candidates=candidates), keep=keep, max_checks=checks)
-    return {"model": name, "scale": scale, "grasps": p.n_grasps, "candidates": p.candidates, "closures": p.closures,
-            "refused": p.refused, "reason": p.reason, "seconds": round(time.perf_counter() - t, 1)}
+    """One model-scale planned again as the build plans it (`build.plan_model`), with the longer
+    search (runs in a worker)."""
+    config = Database(store).config
+    config = replace(config, planner=replace(config.planner, max_candidates=candidates))
+    r = plan_model(store, name, scale, config, hand_name, max_checks=checks)
+    return {"model": name, "scale": scale, "grasps": len(r["epsilon"]), "candidates": r["candidates"],
+            "closures": r["closures"], "refused": r["refused"], "reason": r["reason"],
+            "seconds": round(r["seconds"]["plan"], 1)}
 
 
 def short_model_scales(db: Database, hand: str) -> tuple[list[tuple[str, float]], int, int]:

@@ -38,19 +38,17 @@ def headline(results: Path = RESULTS) -> dict:
     out = {}
     for label, name in SETS:
         shipped, paper = results / name, results / f"{name}_paper"
-        if not (shipped / "evaluate.json").is_file():
-            out[name] = {"label": label, "missing": f"no {shipped}"}
+        if not (shipped / "evaluate.json").is_file() or not (paper / "evaluate.json").is_file():
+            out[name] = {"label": label, "missing": f"no {shipped} or {paper}"}
             continue
         rep = json.loads((shipped / "evaluate.json").read_text())
-        # Without the paper's planner's sweep (not yet run) the set still gives the shipped and hull rows.
-        has_paper = (paper / "evaluate.json").is_file()
-        vs_paper = compare(paper, shipped, NS) if has_paper else None
+        rep_paper = json.loads((paper / "evaluate.json").read_text())
+        vs_paper = compare(paper, shipped, NS)
         vs_hull = compare(shipped, shipped, NS, order_a="cross_test", order_b="scan_hull")
-        t = rep["seconds_per_query"]
-        tp = json.loads((paper / "evaluate.json").read_text())["seconds_per_query"] if has_paper else {"plan_median": None}
+        t, tp = rep["seconds_per_query"], rep_paper["seconds_per_query"]
         out[name] = {"label": label, "models": rep["models"], "queries": rep["queries"], "failed": rep["queries_failed"],
                      "oracle": {a: rep["success"][a]["oracle"]["mean"][0] for _, a in ANALYSES},
-                     "vs_paper": vs_paper and vs_paper["success"], "vs_hull": vs_hull["success"],
+                     "vs_paper": vs_paper["success"], "vs_hull": vs_hull["success"],
                      "plan_seconds": {"shipped": t["plan_median"], "paper": tp["plan_median"],
                                       "scan_hull": t["scan_hull_median"]},
                      "reference_mj_collision_us": t["reference_mj_collision_us"]}
@@ -81,13 +79,10 @@ def markdown(table: dict) -> str:
             continue
         p, h = s["vs_paper"], s["vs_hull"]
         sec = s["plan_seconds"]
-        shipped = [_cell(p[a], "b", "above") if p else _cell(h[a], "a", None) for _, a in ANALYSES]
-        lines.append(f"| {s['label']} (`{name}`) | shipped | " + " | ".join(shipped) + f" | {sec['shipped']:.2f} |")
-        if p:
-            lines.append("| | paper's planner | "
-                         + " | ".join(_cell(p[a], "a", None) for _, a in ANALYSES) + f" | {sec['paper']:.2f} |")
-        else:
-            lines.append("| | paper's planner | not run yet |" + " |" * len(ANALYSES))
+        lines.append(f"| {s['label']} (`{name}`) | shipped | "
+                     + " | ".join(_cell(p[a], "b", "above") for _, a in ANALYSES) + f" | {sec['shipped']:.2f} |")
+        lines.append("| | paper's planner | "
+                     + " | ".join(_cell(p[a], "a", None) for _, a in ANALYSES) + f" | {sec['paper']:.2f} |")
         lines.append("| | scan's hull, no database | "
                      + " | ".join(_cell(h[a], "b", "above") for _, a in ANALYSES) + f" | {sec['scan_hull']:.2f} |")
         lines.append("| | oracle | " + " | ".join(f"{s['oracle'][a]:.2f}" for _, a in ANALYSES) + " | |")

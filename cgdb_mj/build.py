@@ -58,7 +58,7 @@ from cgdb_mj.grasping import GraspResult
 from cgdb_mj.hands.base import SEARCH_SETTINGS, Hand
 from cgdb_mj.objects import ObjectModel, repair_mesh
 from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
-from cgdb_mj.planner import PlannerConfig, raised_search
+from cgdb_mj.planner import HELD_CHECKS, PlannerConfig, raised_search
 from cgdb_mj.scales import approximate_radius, unit_scale
 
 log = logging.getLogger(__name__)
@@ -161,9 +161,11 @@ def view_features(store: str, name: str, config: BuildConfig) -> dict:
             "face_offsets": np.asarray(face_offsets)}
 
 
-def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND) -> dict:
+def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: str = DEFAULT_HAND,
+               max_checks: int = HELD_CHECKS) -> dict:
     """The planner's grasps of ``hand`` for one model at one scale (runs in a worker); for a hand
-    whose grasps must hold (`Hand.grasps_must_hold`), only those `held_check` passes."""
+    whose grasps must hold (`Hand.grasps_must_hold`), only those `held_check` passes, at most
+    ``max_checks`` of them checked (or the hand's `Hand.held_checks`, where more)."""
     from cgdb_mj.hands import load as load_hand
     from cgdb_mj.planner import plan_grasps
 
@@ -171,7 +173,7 @@ def plan_model(store: str, name: str, scale: float, config: BuildConfig, hand: s
     hand = load_hand(hand)
     obj = Database(store).object_model(name, scale)
     keep = held_check(hand, _with_dynamic_mass(obj, name, scale)[0], config.planner.mu) if hand.grasps_must_hold else None
-    planned = plan_grasps(hand, obj, config.planner, keep=keep)
+    planned = plan_grasps(hand, obj, config.planner, keep=keep, max_checks=max_checks)
     record = {"name": name, "status": "ok", "seconds": {"plan": time.perf_counter() - t},
               "reason": planned.reason, "candidates": planned.candidates,
               "grasps_tried": planned.grasps_tried, "closures": planned.closures, "refused": planned.refused}

@@ -653,17 +653,16 @@ def _archive(path: Path) -> tuple[Path, Callable[[bytes], bytes]] | None:
     return None
 
 
-def _records_text(path: Path) -> tuple[str, bool]:
+def _records_text(path: Path) -> tuple[str, Path | None]:
     """The text of ``records.jsonl`` at ``path``, or of its archive (`ARCHIVES`: a committed
-    sweep) when the file is absent ("" when neither is there), and whether it came from the
-    archive."""
+    sweep) when the file is absent ("" when neither is there), and the archive it came from."""
     if path.is_file():
-        return path.read_text(), False
+        return path.read_text(), None
     archive = _archive(path)
-    if archive is not None:
-        packed, unpack = archive
-        return unpack(packed.read_bytes()).decode(), True
-    return "", False
+    if archive is None:
+        return "", None
+    packed, unpack = archive
+    return unpack(packed.read_bytes()).decode(), packed
 
 
 def _read_records(path: Path, retry: Iterable[str] = ()) -> list[dict]:
@@ -681,12 +680,12 @@ def _read_records(path: Path, retry: Iterable[str] = ()) -> list[dict]:
     redo = {n for n, v in views.items() if v != set(range(VIEW_SETS))}
     redo |= {r["model"] for r in good if r["status"] != "ok" and r["model"] in retry}
     good = [r for r in good if r["model"] not in redo]
-    if bad or archived or redo:
+    if bad or archived is not None or redo:
         tmp = path.with_suffix(".tmp")
         tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
         os.replace(tmp, path)
-    if archived:
-        _archive(path)[0].unlink()
+    if archived is not None:
+        archived.unlink()
     return good
 
 
@@ -816,8 +815,9 @@ def claim_out_dir(out: Path, settings: dict) -> Path:
 
 
 # Models a local worker evaluates before the next go to a fresh pool: a worker grew by about
-# 140 MB per PSB model (its model cache and more), and two of them exhausted 24 GB after 85 models
-# each; 40 keeps one under about 6 GB and runs the default database's 69 models in one pool.
+# 140 MB per PSB model (its model cache, up to its bound, and freed memory the heap kept; see
+# `parallel.release_freed_memory`), and two of them exhausted 24 GB after 85 models each; 40
+# keeps one under about 6 GB and runs the default database's 69 models in one pool.
 MODELS_PER_WORKER = 40
 
 

@@ -108,15 +108,22 @@ def _check_saturation(client) -> None:
                     saturation)
 
 
-def _raise_mmap_threshold(nbytes: int = 32 << 20) -> None:
-    """Set glibc's M_MMAP_THRESHOLD (see `_worker_settings`); nothing where libc is not glibc."""
+def _glibc(symbol: str) -> Callable | None:
+    """glibc's malloc function ``symbol`` from the process's own symbols (libc's, without a library
+    search), or None where libc is not glibc."""
     import ctypes
 
     try:
-        mallopt = ctypes.CDLL(None).mallopt  # the process's own symbols: libc's, without a library search
+        return getattr(ctypes.CDLL(None), symbol)
     except (OSError, AttributeError, TypeError):
-        return
-    mallopt(-3, nbytes)  # -3: M_MMAP_THRESHOLD in glibc's malloc.h
+        return None
+
+
+def _raise_mmap_threshold(nbytes: int = 32 << 20) -> None:
+    """Set glibc's M_MMAP_THRESHOLD (see `_worker_settings`); nothing where libc is not glibc."""
+    mallopt = _glibc("mallopt")
+    if mallopt is not None:
+        mallopt(-3, nbytes)  # -3: M_MMAP_THRESHOLD in glibc's malloc.h
 
 
 def release_freed_memory() -> bool:
@@ -124,11 +131,8 @@ def release_freed_memory() -> bool:
     is not glibc. A worker that frees most of what a task allocated keeps it resident otherwise:
     an evaluate worker on the PSB train split held 60-70 MB more per model that way, on top of the
     planner's bounded model cache (docs/reliability.md)."""
-    import ctypes
-
-    try:
-        trim = ctypes.CDLL(None).malloc_trim
-    except (OSError, AttributeError, TypeError):
+    trim = _glibc("malloc_trim")
+    if trim is None:
         return False
     trim(0)
     return True

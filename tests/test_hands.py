@@ -645,3 +645,11 @@ def test_a_hand_whose_grasps_must_hold_stores_only_grasps_that_hold(tmp_path):
                 np.testing.assert_array_equal(a["T_object_palm"], b["T_object_palm"])
                 same += len(a["epsilon"]) > 0
     assert same >= 3
+    # The build's held checks per model-scale are a bound (`build.plan_model(max_checks=)`).
+    from cgdb_mj.build import plan_model
+
+    i, j = np.unravel_index(np.argmax(db.grasp_counts("jaw_held")), db.grasp_counts("jaw_held").shape)
+    checked = {n: plan_model(str(out), db.names[i], float(db.scales[j]), db.config, str(held), max_checks=n)
+               for n in (1, 60)}
+    checked = {n: len(r["epsilon"]) + r["refused"] for n, r in checked.items()}
+    assert checked[1] == 1 and checked[60] > 1, checked
