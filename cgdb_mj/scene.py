@@ -20,6 +20,7 @@ Barrett's clutch and velocity servos, a gripper's force-limited servos).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -152,6 +153,8 @@ class GraspScene:
         self.geom_link = np.array([body_link.get(int(b), -1) for b in m.geom_bodyid])
         self.object_body = m.body(OBJECT_BODY).id
         self.is_object_geom = m.geom_bodyid == self.object_body
+        self._compiled_bits = m.geom_contype.copy(), m.geom_conaffinity.copy()
+        self._narrowed: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}  # colliding_links' bits
         # One contact per convex pair while searching (fast); patches only when asked for. A
         # dynamic scene keeps its PhysicsOptions.multiccd choice.
         self._multiccd_off = int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
@@ -253,6 +256,33 @@ class GraspScene:
         g = con.geom[dist < 0]
         mixed = self.is_object_geom[g[:, 0]] != self.is_object_geom[g[:, 1]]
         return set(self.geom_link[g[mixed]].max(axis=1).tolist())
+
+    @contextlib.contextmanager
+    def only_links(self):
+        """A context in which `colliding_links` may narrow the collision queries to some hand links;
+        every geom collides as compiled again when it ends.
+
+        A closing asks only whether its moving links penetrate: the palm, the knuckles and the
+        fingers that stopped do not move, yet their pairs with the object took about half of each
+        ``mj_collision`` call (`benchmarks/bench_closure.py`: its share of a Barrett static grasp
+        21% → 12%; 6% off a closing in a plan's cross-test). A query narrowed to the moving links
+        gives the same answer for them, so every closing is as before."""
+        try:
+            yield self
+        finally:
+            self.model.geom_contype[:], self.model.geom_conaffinity[:] = self._compiled_bits
+
+    def colliding_links(self, links) -> None:
+        """Within `only_links`: only the geoms of these hand ``links`` (``hand.link_names``
+        indices) and the object's collide in the queries that follow."""
+        key = tuple(sorted(links))
+        bits = self._narrowed.get(key)
+        if bits is None:
+            # Kept per set of links: a closing narrows its query a few times, thousands of closings a plan.
+            keep = self.is_object_geom | np.isin(self.geom_link, key)
+            bits = self._narrowed[key] = tuple(np.where(keep, b, 0) for b in self._compiled_bits)
+        m = self.model
+        m.geom_contype[:], m.geom_conaffinity[:] = bits
 
     def close(self) -> None:
         """Release the model and data."""

@@ -177,3 +177,22 @@ def test_a_free_object_scene_carries_the_objects_mass_properties(hand):
         np.testing.assert_allclose(m.body_ipos[b], obj.center_of_mass, atol=1e-12)
         np.testing.assert_allclose(np.sort(m.body_inertia[b]), np.linalg.eigvalsh(obj.inertia), rtol=1e-6)
         assert m.nv == 8 + 6  # the hand's joints and the object's free joint
+
+
+def test_a_closing_narrows_its_collision_queries_and_restores_them(hand, box):
+    from cgdb_mj.grasping import static_scene
+
+    scene = static_scene(hand, box)
+    palm, f1_distal = hand.link_names.index("palm"), hand.link_names.index("f1_distal")
+    scene.set_palm_pose(palm_above(0.04))  # the palm 10 mm inside the box's top
+    scene.set_joint_angles(hand.joint_angles(np.zeros(4)))
+    assert palm in scene.penetrating_links()
+    with scene.only_links():
+        scene.colliding_links([f1_distal])
+        assert palm not in scene.penetrating_links() and scene.link_distances()[palm] == np.inf
+    # Closings narrow their queries to the moving fingers; whatever comes after sees every link.
+    r = static_grasp(hand, box, palm_above(0.051), np.zeros(4))
+    assert palm in r.contact_links
+    scene.set_palm_pose(palm_above(0.04))
+    scene.set_joint_angles(hand.joint_angles(np.zeros(4)))
+    assert palm in scene.penetrating_links() and scene.link_distances()[palm] < 0

@@ -251,40 +251,47 @@ class BarrettHand(Hand):
         qp = qd[:]  # where each proximal joint is (it stops at breakaway)
         breakaway = [False] * 3
         moving = [qd[i] < upper[i] for i in fingers]
-        while any(moving):
-            new_qd = [min(qd[i] + step, upper[i]) if moving[i] else qd[i] for i in fingers]
-            new_qp = [new_qd[i] if moving[i] and not breakaway[i] else qp[i] for i in fingers]
-            prox_pen, dist_pen = penetration(new_qd, new_qp)
-            blocked = [moving[i] and (prox_pen[i] or dist_pen[i]) for i in fingers]
-            for i in fingers:
-                if moving[i] and not blocked[i]:
-                    qd[i], qp[i] = new_qd[i], new_qp[i]
-            if any(blocked):
-                # Bisect the blocked fingers' last step: lo is free, hi penetrates.
-                lo_d, lo_p, hi_d, hi_p = qd[:], qp[:], new_qd, new_qp
-                hit_distal = dist_pen
-                while any(blocked[i] and hi_d[i] - lo_d[i] > tolerance for i in fingers):
-                    mid_d = [(lo_d[i] + hi_d[i]) / 2 if blocked[i] else qd[i] for i in fingers]
-                    mid_p = [(lo_p[i] + hi_p[i]) / 2 if blocked[i] else qp[i] for i in fingers]
-                    pp, dp = penetration(mid_d, mid_p)
-                    for i in fingers:
-                        if not blocked[i]:
-                            continue
-                        if pp[i] or dp[i]:
-                            hi_d[i], hi_p[i], hit_distal[i] = mid_d[i], mid_p[i], dp[i]
-                        else:
-                            lo_d[i], lo_p[i] = mid_d[i], mid_p[i]
+        queried = None
+        with scene.only_links():
+            while any(moving):
+                if moving != queried:
+                    # Only the moving fingers' links can newly penetrate: the others leave the query.
+                    queried = moving[:]
+                    scene.colliding_links([link for i in fingers if moving[i]
+                                           for link in (_PROXIMAL_LINKS[i], _DISTAL_LINKS[i])])
+                new_qd = [min(qd[i] + step, upper[i]) if moving[i] else qd[i] for i in fingers]
+                new_qp = [new_qd[i] if moving[i] and not breakaway[i] else qp[i] for i in fingers]
+                prox_pen, dist_pen = penetration(new_qd, new_qp)
+                blocked = [moving[i] and (prox_pen[i] or dist_pen[i]) for i in fingers]
                 for i in fingers:
-                    if blocked[i]:
-                        qd[i], qp[i] = lo_d[i], lo_p[i]
-                        # The link that touched first decides: the distal link stops its finger, the
-                        # proximal link alone triggers breakaway (and after breakaway only the distal
-                        # link moves).
-                        if hit_distal[i] or breakaway[i]:
-                            moving[i] = False
-                        else:
-                            breakaway[i] = True
-            moving = [moving[i] and qd[i] < upper[i] - 1e-12 for i in fingers]
+                    if moving[i] and not blocked[i]:
+                        qd[i], qp[i] = new_qd[i], new_qp[i]
+                if any(blocked):
+                    # Bisect the blocked fingers' last step: lo is free, hi penetrates.
+                    lo_d, lo_p, hi_d, hi_p = qd[:], qp[:], new_qd, new_qp
+                    hit_distal = dist_pen
+                    while any(blocked[i] and hi_d[i] - lo_d[i] > tolerance for i in fingers):
+                        mid_d = [(lo_d[i] + hi_d[i]) / 2 if blocked[i] else qd[i] for i in fingers]
+                        mid_p = [(lo_p[i] + hi_p[i]) / 2 if blocked[i] else qp[i] for i in fingers]
+                        pp, dp = penetration(mid_d, mid_p)
+                        for i in fingers:
+                            if not blocked[i]:
+                                continue
+                            if pp[i] or dp[i]:
+                                hi_d[i], hi_p[i], hit_distal[i] = mid_d[i], mid_p[i], dp[i]
+                            else:
+                                lo_d[i], lo_p[i] = mid_d[i], mid_p[i]
+                    for i in fingers:
+                        if blocked[i]:
+                            qd[i], qp[i] = lo_d[i], lo_p[i]
+                            # The link that touched first decides: the distal link stops its finger, the
+                            # proximal link alone triggers breakaway (and after breakaway only the distal
+                            # link moves).
+                            if hit_distal[i] or breakaway[i]:
+                                moving[i] = False
+                            else:
+                                breakaway[i] = True
+                moving = [moving[i] and qd[i] < upper[i] - 1e-12 for i in fingers]
         final = np.concatenate([[dofs[0]], qd])
         return final, joint_angles(final, np.array(qp))
 

@@ -420,20 +420,26 @@ class MjcfHand(Hand):
                 links.update(pair)
             return np.array([bool(which[k] and self._dof_links[k] & links) for k in range(len(qd))])
 
-        while moving.any():
-            new = np.where(moving, np.minimum(q + step, upper), q)
-            blocked = blocked_by(new, moving)
-            q = np.where(moving & ~blocked, new, q)
-            if blocked.any():
-                lo, hi = q.copy(), new.copy()  # lo free, hi penetrates, for the blocked DOFs
-                while (blocked & (hi - lo > tolerance)).any():
-                    mid = np.where(blocked, (lo + hi) / 2, q)
-                    pen = blocked_by(mid, blocked)
-                    hi = np.where(blocked & pen, mid, hi)
-                    lo = np.where(blocked & ~pen, mid, lo)
-                q = np.where(blocked, lo, q)
-                moving &= ~blocked
-            moving &= q < upper - 1e-12
+        queried = None
+        with scene.only_links():
+            while moving.any():
+                if queried is None or (moving != queried).any():
+                    # Only the moving DOFs' links can newly penetrate: the others leave the query.
+                    queried = moving.copy()
+                    scene.colliding_links(set().union(*(self._dof_links[k] for k in np.flatnonzero(moving))))
+                new = np.where(moving, np.minimum(q + step, upper), q)
+                blocked = blocked_by(new, moving)
+                q = np.where(moving & ~blocked, new, q)
+                if blocked.any():
+                    lo, hi = q.copy(), new.copy()  # lo free, hi penetrates, for the blocked DOFs
+                    while (blocked & (hi - lo > tolerance)).any():
+                        mid = np.where(blocked, (lo + hi) / 2, q)
+                        pen = blocked_by(mid, blocked)
+                        hi = np.where(blocked & pen, mid, hi)
+                        lo = np.where(blocked & ~pen, mid, lo)
+                    q = np.where(blocked, lo, q)
+                    moving &= ~blocked
+                moving &= q < upper - 1e-12
         return q, self.joint_angles(q)
 
     # --- dynamic analysis ---
