@@ -1,7 +1,7 @@
 """Build a database store from a model collection, in parallel and resumably.
 
     python -m cgdb_mj.build --source psb:PATH[:split] | ycb[:graspable] | folder:PATH | primitives[:N[:SEED]]
-                            [--source ...] --out STORE.zarr [--workers N | --scheduler ADDRESS] [--limit N]
+                            [--source ...] --out STORE.zarr [--workers N | --scheduler ADDRESS] [--every K] [--limit N]
     python -m cgdb_mj.build --add SOURCE --out STORE.zarr       (models added to a finished store: cgdb_mj.grow)
 
 Workers (a local process pool, or a Dask distributed cluster with ``--scheduler``) compute one
@@ -766,6 +766,9 @@ def main(argv: Iterable[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: every core)")
     ap.add_argument("--scheduler", default=None, help="a Dask distributed scheduler address, instead of local processes")
     ap.add_argument("--limit", type=int, default=None, help="only the first N models of the source")
+    ap.add_argument("--every", type=int, default=None, metavar="K",
+                    help="only every K-th model of the source, from its first (before --limit): a sample spread "
+                         "over the source's classes where the first N would be a few of them")
     ap.add_argument("--steps", default=",".join(STEPS),
                     help=f"comma-separated, from {','.join(STEPS + OPTIONAL_STEPS)}; each needs the ones before it")
     ap.add_argument("--max-faces", type=int, default=None, help="decimate meshes with more faces to this many (default: keep them whole)")
@@ -796,12 +799,13 @@ def main(argv: Iterable[str] | None = None) -> int:
         from cgdb_mj.grow import add_models, combine
 
         coll = combine([parse_source(text) for text in args.source or args.add])
-        if (args.limit is not None and args.limit < 1) or (args.workers is not None and args.workers < 1):
-            raise CgdbInputError(f"--limit {args.limit} / --workers {args.workers}: give at least 1")
+        for flag in ("limit", "every", "workers"):
+            if getattr(args, flag) is not None and getattr(args, flag) < 1:
+                raise CgdbInputError(f"--{flag} {getattr(args, flag)}: give at least 1")
         if not (args.model_timeout >= 0 and np.isfinite(args.model_timeout)):
             raise CgdbInputError(f"--model-timeout {args.model_timeout}: give seconds > 0, or 0 for no limit")
-        if args.limit is not None:
-            coll = Collection(coll.name, coll.models[: args.limit], coll.missing)
+        if args.every is not None or args.limit is not None:
+            coll = Collection(coll.name, coll.models[:: args.every or 1][: args.limit], coll.missing)
         if args.add:
             summary = add_models(args.out, coll, workers=args.workers, scheduler=args.scheduler,
                                  progress=not args.quiet, model_timeout=args.model_timeout or None,
