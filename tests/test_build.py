@@ -363,6 +363,16 @@ def test_dynamics_step_records_every_stored_grasps_dynamic_result(tmp_path):
     assert str(db.root["dynamics/mass_source"][0]) == "density"
 
 
+def test_every_kth_model_of_a_source_is_built_before_the_limit_applies(tmp_path):
+    from cgdb_mj.collections import parse_source
+
+    names = [m.name for m in parse_source("primitives:1:0").models]
+    out = tmp_path / "every.zarr"
+    args = ["--source", "primitives:1:0", "--quiet", "--steps", "objects", "--every", "3", "--limit", "2"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert Database(out).names == (names[0], names[3])
+
+
 def test_the_command_lines_default_codebook_follows_the_source_size(tmp_path):
     from cgdb_mj.build import LARGE_STORE, default_codebook
 

@@ -219,7 +219,7 @@ cli_values = st.one_of(st.sampled_from(["0", "-1", "-5", "nan", "inf", "1e309", 
                                         "tcp://", "::::", "2"]), st.text(max_size=6))
 
 
-@given(flag=st.sampled_from(["--workers", "--limit", "--words", "--model-timeout", "--planner-candidates",
+@given(flag=st.sampled_from(["--workers", "--limit", "--every", "--words", "--model-timeout", "--planner-candidates",
                              "--max-faces", "--steps", "--source", "--scheduler"]),
        value=cli_values)
 @fuzz(FUZZ_EXAMPLES["cli"])
