@@ -19,7 +19,6 @@ kiss-icp registration of 600 points against a 3000-point map, 20 iterations.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -37,6 +36,7 @@ from cgdb_mj.database import Database  # noqa: E402
 from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
 from cgdb_mj.descriptors import best_view  # noqa: E402
 from cgdb_mj.neighbours import matching_omega, nearest_models, sensed_cap, sensed_omega  # noqa: E402
+from cgdb_mj.provenance import write_result  # noqa: E402
 from cgdb_mj.sensor import nearby_directions, simulated_scan, transform_scan  # noqa: E402
 
 
@@ -147,7 +147,7 @@ def main() -> None:
           f"{report['seconds_per_model_surface']:.3f}; reference: one kiss-icp registration {ref * 1000:.1f} ms")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=1))
+        write_result(args.out, report)
 
 
 if __name__ == "__main__":

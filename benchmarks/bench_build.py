@@ -72,11 +72,12 @@ def main() -> None:
     if args.json:
         stages = {stage: float(np.median([r["seconds"].get(stage, 0.0) for r in sample]))
                   for stage in ("load", "repair", "coacd", "mass", "write")}
-        Path(args.json).write_text(json.dumps({
+        from cgdb_mj.provenance import write_result
+        write_result(args.json, {
             "models": len(rows), "workers": args.workers, "limit": args.limit, "wall_seconds": wall,
             "sample": len(sample), "median_seconds_per_model": float(np.median(total)), "median_stage_seconds": stages,
             "mean_parts": float(parts.mean()), "rejected": len(db.rejected), "reasons": dict(reasons),
-            "missing": len(coll.missing)}, indent=1))
+            "missing": len(coll.missing)})
     print(f"store: {store} ({sum(f.stat().st_size for f in store.rglob('*') if f.is_file()) / 1e6:.1f} MB)")
 
 

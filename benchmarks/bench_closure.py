@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import pstats
 import time
 
@@ -21,6 +20,7 @@ import numpy as np
 from cgdb_mj import ObjectModel, hands, static_grasp
 from cgdb_mj.collections import ycb
 from cgdb_mj.grasping import collision_seconds, sample_pregrasps
+from cgdb_mj.provenance import write_result
 
 
 def main() -> None:
@@ -41,8 +41,7 @@ def main() -> None:
         print(f"--- {name}")
         out["hands"][name] = bench(hands.load(name), obj, args, reference)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_result(args.json, out)
 
 
 def bench(hand, obj, args, reference: float) -> dict:

@@ -37,6 +37,7 @@ from cgdb_mj.grasping import collision_seconds, static_scene
 from cgdb_mj.hands.barrett import PROXIMAL_OFFSET, distal_angle
 from cgdb_mj.masses import dynamic_object
 from cgdb_mj.scene import PhysicsOptions
+from cgdb_mj.provenance import write_result
 
 DEFAULT_STORE = "assets/cgdb_models/ycb.zarr"
 
@@ -213,8 +214,7 @@ def main() -> None:
         if args.study:
             break
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(report, f, indent=1)
+        write_result(args.out, report)
 
 
 def bench_hand(hand, db: Database, n: int, args) -> dict:

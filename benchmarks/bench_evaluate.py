@@ -13,7 +13,6 @@ DIR/bench_evaluate.json.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from cgdb_mj.demo import DEFAULT_DATABASE
 from cgdb_mj.evaluate import EvaluateConfig, run
 from cgdb_mj.grasping import collision_seconds
 from cgdb_mj.hands.barrett import BarrettHand
+from cgdb_mj.provenance import write_result
 
 
 def main() -> None:
@@ -58,7 +58,7 @@ def main() -> None:
         "worker_seconds": {"pool": pool["seconds_per_query"]["total"], "dask": dask["seconds_per_query"]["total"]},
         "mj_collision_us_before_after": [ref_before * 1e6, ref_after * 1e6],
     }
-    (args.out / "bench_evaluate.json").write_text(json.dumps(result, indent=1))
+    write_result(args.out / "bench_evaluate.json", result)
     print(f"{pool['models']} models on {args.workers} workers: pool {pool_s:.1f} s, Dask {dask_s:.1f} s "
           f"({dask_s / pool_s:.2f}×); reports identical: {same}")
     print(f"reference: one mj_collision on the reference box {ref_before * 1e6:.1f} / {ref_after * 1e6:.1f} µs "

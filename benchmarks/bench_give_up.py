@@ -11,12 +11,12 @@ Prints, per model-scale, the grasps, closures and candidates of the new search a
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 from cgdb_mj import Database, hands
 from cgdb_mj.grasping import collision_seconds
 from cgdb_mj.planner import PlannerConfig, plan_grasps
+from cgdb_mj.provenance import write_result
 
 CASES = ("050_medium_clamp@1.0", "077_rubiks_cube@0.75", "004_sugar_box@1.25", "003_cracker_box@0.75",
          "010_potted_meat_can@0.75", "009_gelatin_box@0.75", "008_pudding_box@0.75", "038_padlock@1.5",
@@ -48,9 +48,8 @@ def main() -> None:
     with5 = sum(r["grasps"] >= 5 for r in rows)
     print(f"{with5} of {len(rows)} with >= 5 grasps at give_up_after={args.give_up}; mj_collision {ref:.1f} µs")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"store": args.store, "hand": hand.name, "give_up_after": args.give_up, "rows": rows,
-                       "with_5": with5, "reference_mj_collision_us": ref}, f, indent=1)
+        write_result(args.json, {"store": args.store, "hand": hand.name, "give_up_after": args.give_up, "rows": rows,
+                                 "with_5": with5, "reference_mj_collision_us": ref})
 
 
 if __name__ == "__main__":

@@ -85,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.move(str(grown), args.keep / "grown.zarr")
     shutil.rmtree(tmp, ignore_errors=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1, default=str) + "\n")
+    from cgdb_mj.provenance import write_result
+    write_result(args.out, out, default=str)
     print(f"wrote {args.out}")
     return 0
 

@@ -16,7 +16,6 @@ mj_collision reference.
 from __future__ import annotations
 
 import argparse
-import json
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from multiprocessing import get_context
@@ -25,6 +24,7 @@ from cgdb_mj import Database, hands
 from cgdb_mj.build import plan_model
 from cgdb_mj.grasping import collision_seconds
 from cgdb_mj.integrity import hand_group
+from cgdb_mj.provenance import write_result
 
 
 def replan(store: str, hand_name: str, name: str, scale: float, candidates: int, checks: int) -> dict:
@@ -77,10 +77,10 @@ def main() -> None:
     print(f"{reached} of {len(rows)} reach 5 with {args.candidates} candidates and {args.checks} checks: coverage "
           f"{with5} → {with5 + reached} of {spanned} ({(with5 + reached) / spanned:.3f}); mj_collision {ref:.1f} µs")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"store": args.store, "hand": args.hand, "candidates": args.candidates, "checks": args.checks,
-                       "spanned": spanned, "with_5_stored": with5, "rows": rows, "reached_5": reached,
-                       "coverage_after": (with5 + reached) / spanned, "reference_mj_collision_us": ref}, f, indent=1)
+        write_result(args.json, {"store": args.store, "hand": args.hand, "candidates": args.candidates,
+                                 "checks": args.checks, "spanned": spanned, "with_5_stored": with5, "rows": rows,
+                                 "reached_5": reached, "coverage_after": (with5 + reached) / spanned,
+                                 "reference_mj_collision_us": ref})
 
 
 if __name__ == "__main__":

@@ -12,13 +12,13 @@ grasps held under each dynamic protocol and holding all 6 disturbance directions
 from __future__ import annotations
 
 import argparse
-import json
 from collections import Counter
 
 import numpy as np
 
 from cgdb_mj import Database
 from cgdb_mj.database import DYNAMIC_PROTOCOLS, hand_step
+from cgdb_mj.provenance import write_result
 
 DEFAULT_STORE = "assets/cgdb_models/ycb.zarr"
 MIN_GRASPS = 5
@@ -78,9 +78,7 @@ def main() -> None:
         print(f"{r['hand']:8s} {r['grasps']:7d} {r['share_with_5']:6.3f} {r['share_with_5_of_spanned']:12.3f} "
               f"{r.get('paper_held', float('nan')):11.3f} {r.get('squeeze_held', float('nan')):13.3f}  {r['reasons']}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"store": args.store, "hands": rows}, f, indent=1)
-            f.write("\n")
+        write_result(args.json, {"store": args.store, "hands": rows})
 
 
 if __name__ == "__main__":

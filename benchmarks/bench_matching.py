@@ -35,7 +35,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import logging  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -44,6 +43,7 @@ import numpy as np  # noqa: E402
 
 from cgdb_mj.codebook import build_codebook_ap, build_codebook_kmeans, knn_graph  # noqa: E402
 from cgdb_mj.descriptors import CapIndex, cardinality, match, n_packed_words, pack_bags  # noqa: E402
+from cgdb_mj.provenance import write_result  # noqa: E402
 
 
 def synthetic_features(n: int, n_centres: int, seed: int = 0) -> np.ndarray:
@@ -216,7 +216,7 @@ def main() -> None:
         )
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "bench_matching.json").write_text(json.dumps(report, indent=2, default=float))
+        write_result(args.out / "bench_matching.json", report, default=float)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ how well a scan of an unseen object finds models of its kind. ``--limit N`` scan
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cgdb_mj.database import Database  # noqa: E402
 from cgdb_mj.demo import DEFAULT_DATABASE  # noqa: E402
 from cgdb_mj.neighbours import matching_omega, sensed_cap, sensed_omega  # noqa: E402
+from cgdb_mj.provenance import write_result  # noqa: E402
 from cgdb_mj.sensor import nearby_directions, simulated_scan  # noqa: E402
 
 
@@ -101,7 +101,7 @@ def main() -> None:
     print("median seconds per scan: " + ", ".join(f"{k} {v:.4f}" for k, v in report["seconds_per_scan"].items()))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2))
+        write_result(args.out, report)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ dynamic check's simulations on the scan's hull and on the neighbours, held or no
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import sys
 import time
@@ -37,6 +36,7 @@ from cgdb_mj.hands.barrett import BarrettHand  # noqa: E402
 from cgdb_mj.plan import SCAN, plan_from_scan  # noqa: E402
 from cgdb_mj.ranking import dynamic_simulate, own_epsilon_order, random_order  # noqa: E402
 from cgdb_mj.sensor import nearby_directions, simulated_scan, transform_scan  # noqa: E402
+from cgdb_mj.provenance import write_result  # noqa: E402
 
 TOP = 5
 
@@ -149,7 +149,6 @@ def main() -> None:
         "orders_changed_between_passes": changed,
         "simulation_workers": args.workers,
         "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # this process, not a pool's workers
-        "command": "python " + " ".join(sys.argv),
         "verify_simulation_seconds_median": {k: float(np.median(v)) for k, v in sims.items()},
         "verify_simulations": {k: len(v) for k, v in sims.items()},
         "mj_collision_seconds": ref,
@@ -168,7 +167,7 @@ def main() -> None:
     print(f"reference: one mj_collision call on the mug scene {ref * 1e6:.1f} µs")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2))
+        write_result(args.out, report)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ CPU seconds are both given, since other jobs on a shared machine inflate the wal
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import time
 from dataclasses import asdict
@@ -28,6 +27,7 @@ import trimesh
 from cgdb_mj import BarrettHand, ObjectModel
 from cgdb_mj.collections import Collection, psb, ycb
 from cgdb_mj.planner import PlannerConfig, plan_grasps
+from cgdb_mj.provenance import write_result
 
 # A spread of the YCB set, used unless --ycb all: cans, boxes, bottles, fruit, kitchenware, tools,
 # balls, toys and the smallest objects (dice, marbles), and the chain.
@@ -168,7 +168,7 @@ def main() -> None:
     for name, r in rows.items():
         summarise(name, r, config)
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(config=asdict(config), rows=rows), indent=1))
+        write_result(args.json, dict(config=asdict(config), rows=rows))
 
 
 if __name__ == "__main__":

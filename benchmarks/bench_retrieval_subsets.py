@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cgdb_mj.provenance import write_result
 from cgdb_mj.retrieval import psb_statistics
 
 
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{d['precision_at_first_recall_by_class']:.3f}   " + "   ".join(
                   f"keep {k:g}: {c}" for k, c in zip(args.keep, cells)))
     if args.out is not None:
-        args.out.write_text(json.dumps({"run": str(args.run), "seeds": args.seeds, "descriptors": result}, indent=1))
+        write_result(args.out, {"run": str(args.run), "seeds": args.seeds, "descriptors": result})
     return 0
 
 

@@ -11,7 +11,6 @@ differ up to 3x per MuJoCo call).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import sys
@@ -76,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"python -m cgdb_mj.database show ... --hand {name}: {out['hands'][name]['show_command_s']:.2f} s "
                   "(the whole command: Python, imports, the store, the hand, the page)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1) + "\n")
+    from cgdb_mj.provenance import write_result
+    write_result(args.out, out)
     print(f"wrote {args.out}")
     return 0
 

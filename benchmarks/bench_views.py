@@ -32,6 +32,7 @@ from cgdb_mj import ObjectModel
 from cgdb_mj.features import OPENCV_DESCRIPTORS, SiftParams, object_features, views_features
 from cgdb_mj.parallel import THREADS_ENV, model_threads
 from cgdb_mj.views import DepthRenderer, ViewParams, depth_range, depth_to_gray
+from cgdb_mj.provenance import write_result
 
 DEFAULT_YCB = ("025_mug", "035_power_drill", "006_mustard_bottle", "011_banana", "003_cracker_box")
 DEFAULT_PSB = Path(__file__).resolve().parents[2] / "shared" / "psb"
@@ -163,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
         config = {"views": asdict(view_params), "sift": asdict(sift_params), "psb": str(args.psb),
                   "n_psb": args.n_psb, "ycb": args.ycb, "seed": args.seed,
                   "threads": model_threads()}
-        (args.out / "bench_views.json").write_text(json.dumps({"config": config, **result}, indent=1))
+        write_result(args.out / "bench_views.json", {"config": config, **result})
 
 
 if __name__ == "__main__":

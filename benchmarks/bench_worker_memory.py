@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -23,7 +22,7 @@ from cgdb_mj.database import Database
 from cgdb_mj.evaluate import EvaluateConfig, evaluate_model
 from cgdb_mj.parallel import release_freed_memory
 from cgdb_mj.plan import _CACHES
-from cgdb_mj.provenance import versions
+from cgdb_mj.provenance import write_result
 
 
 def resident_mb() -> float:
@@ -56,7 +55,7 @@ def main() -> None:
                      "resident_mb_after_trim": round(resident_mb()), "seconds": round(time.perf_counter() - t0)})
         print(json.dumps(rows[-1]), flush=True)
     if args.json:
-        args.json.write_text(json.dumps({"command": ["python", *sys.argv], "versions": versions(), "rows": rows}, indent=1))
+        write_result(args.json, {"rows": rows})
 
 
 if __name__ == "__main__":

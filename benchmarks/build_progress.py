@@ -18,6 +18,7 @@ import numpy as np
 import zarr
 
 from cgdb_mj.build import OPTIONAL_STEPS, STEPS, work_dir
+from cgdb_mj.provenance import write_result
 
 
 def progress(store: Path) -> dict:
@@ -67,7 +68,7 @@ def main() -> None:
                   f"slowest {s['slowest']}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=1))
+        write_result(args.out, result)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from cgdb_mj.evaluate import _outcomes, load_sweep
 from cgdb_mj.plan import SCAN
+from cgdb_mj.provenance import write_result
 
 
 def _verdict(gated: bool, row: list) -> str:
@@ -65,7 +66,7 @@ def main() -> None:
     out = {str(d): study(d, args.analysis) for d in args.dirs}
     print(json.dumps(out, indent=1))
     if args.out:
-        args.out.write_text(json.dumps(out, indent=1))
+        write_result(args.out, out)
 
 
 if __name__ == "__main__":

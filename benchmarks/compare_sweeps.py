@@ -18,6 +18,7 @@ import numpy as np
 
 from cgdb_mj.database import Database
 from cgdb_mj.evaluate import ANALYSES, MARKER, _outcomes, load_sweep
+from cgdb_mj.provenance import write_result
 
 BOOTSTRAP = 2000
 
@@ -106,7 +107,7 @@ def main() -> None:
     for k in ("nearest_same_class_a", "nearest_same_class_b"):
         print(f"  {k}: {res[k]}")
     if args.out:
-        args.out.write_text(json.dumps(res, indent=1))
+        write_result(args.out, res)
 
 
 if __name__ == "__main__":

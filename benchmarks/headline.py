@@ -22,6 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from compare_sweeps import compare  # noqa: E402
 
+from cgdb_mj.provenance import write_result  # noqa: E402
+
 RESULTS = Path(__file__).resolve().parent / "results" / "evaluate"
 SETS = (("every 2nd model of the PSB train split, 322 (held out)", "robot_psb_train"),
         ("9 YCB objects left out of the store", "robot_ycb_left_out"),
@@ -94,7 +96,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=RESULTS / "robot_headline.json")
     args = ap.parse_args()
     table = headline()
-    args.out.write_text(json.dumps(table, indent=1))
+    write_result(args.out, table)
     print(markdown(table))
     for name, s in table.items():
         if "reference_mj_collision_us" in s:

@@ -16,7 +16,6 @@ n = 1..top candidates of each rule (each view set weighs the same, as in evaluat
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cgdb_mj.evaluate import load_sweep, record_cross_test
+from cgdb_mj.provenance import write_result
 from cgdb_mj.ranking import cross_test_scores
 
 
@@ -134,7 +134,7 @@ def main() -> None:
         for name, row in result[str(d)].items():
             print(f"  {name:40s} " + " ".join(x if isinstance(x, str) else f"{x:.3f}" for x in row))
     if args.out:
-        args.out.write_text(json.dumps(result, indent=1))
+        write_result(args.out, result)
 
 
 if __name__ == "__main__":

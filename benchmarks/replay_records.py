@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from cgdb_mj.evaluate import _records_text
+from cgdb_mj.provenance import write_result
 
 
 def records(folder: Path) -> dict[tuple, dict]:
@@ -52,7 +53,7 @@ def main() -> None:
     for k, v in list(diff.items())[:10]:
         print(f"  {k}: {', '.join(v[:5])}")
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+        write_result(args.json, out)
 
 
 if __name__ == "__main__":

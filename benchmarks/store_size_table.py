@@ -22,6 +22,7 @@ from compare_sweeps import compare  # noqa: E402
 from headline import _cell  # noqa: E402
 
 from cgdb_mj.database import Database  # noqa: E402
+from cgdb_mj.provenance import write_result  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "grow"
 SETS = (("9 YCB objects left out of the default database", "ycb_left_out"), ("14 primitives", "primitives"))
@@ -87,7 +88,7 @@ def main() -> None:
     out = table(args.results)
     print(_markdown(out))
     if args.json:
-        args.json.write_text(json.dumps(out, indent=1))
+        write_result(args.json, out)
 
 
 if __name__ == "__main__":

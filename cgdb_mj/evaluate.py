@@ -55,7 +55,7 @@ import threading
 import time
 import zlib
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -64,7 +64,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cgdb_mj.errors import CgdbInputError
-from cgdb_mj.provenance import versions
+from cgdb_mj.provenance import source_commit, versions
 
 if TYPE_CHECKING:
     from cgdb_mj.dynamics import DynamicResult
@@ -721,7 +721,7 @@ def load_sweep(out: str | Path, models: Iterable[str] | None = None) -> tuple[li
 
 def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | None = None, limit: int | None = None,
         workers: int | None = None, scheduler: str | None = None, progress: bool = True,
-        objects: str | None = None, retry_failed: bool = False) -> dict:
+        objects: str | None = None, retry_failed: bool = False, command: Sequence[str] | None = None) -> dict:
     """Evaluate ``models`` (default: every model, or every (len / limit)-th) of ``store`` into
     ``out``, resuming what a killed run left and reusing the models an earlier sweep with the
     same settings evaluated there; the report covers ``models`` only. Returns the report (also
@@ -729,7 +729,9 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     (`collections.parse_source`) whose models are evaluated against the whole store instead
     (a store model of the same name is left out of matching). A model counts as done when all
     its 6 queries are on record; ``retry_failed`` evaluates again the models with a failed query
-    (a worker lost to memory, a cluster's hiccup), their old records dropped."""
+    (a worker lost to memory, a cluster's hiccup), their old records dropped. ``command``: the
+    command line recorded with the run (``out/runs.jsonl``, beside the commit), None when called
+    as a function."""
     db = _database(store)
     names = sweep_models(db, config, objects, models, limit)
     # The models are not part of the marker: a model's records depend only on the store, the
@@ -739,7 +741,7 @@ def run(store: str, out: Path, config: EvaluateConfig, *, models: list[str] | No
     settings = {"store": store, "objects": objects, "config": asdict(config)}
     out = claim_out_dir(Path(out), settings)
     records = sweep(out, names, store, config, objects, workers=workers, scheduler=scheduler, progress=progress,
-                    retry_failed=retry_failed)
+                    retry_failed=retry_failed, command=command)
     order = {n: i for i, n in enumerate(names)}
     records = sorted((r for r in records if r["model"] in order), key=lambda r: (order[r["model"]], r["view_set"]))
     rep = report(records, config)
@@ -822,12 +824,13 @@ MODELS_PER_WORKER = 40
 
 
 def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objects: str | None, *,
-          workers: int | None, scheduler: str | None, progress: bool, retry_failed: bool) -> list[dict]:
+          workers: int | None, scheduler: str | None, progress: bool, retry_failed: bool,
+          command: Sequence[str] | None = None) -> list[dict]:
     """Every record of ``names`` in ``out/records.jsonl``: those on record read back (`_read_records`;
     with ``retry_failed``, a model with a failed query evaluated again), the others computed by
     ``workers`` local processes or the cluster at ``scheduler`` (`evaluate_model`), each model's
     records appended as it finishes; a model whose worker died is recorded as failed. A run that
-    computed models appends its line to ``out/runs.jsonl``."""
+    computed models appends its line to ``out/runs.jsonl``, with ``command`` and the commit."""
     from tqdm import tqdm
 
     from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
@@ -861,7 +864,9 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
             _append(f, [{"started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
                          "models_computed": len(pending), "models_reused": len(names) - len(pending),
                          "workers": None if scheduler else workers, "scheduler": scheduler,
-                         "reference_mj_collision_us": _median_reference(records[n_before:])}])
+                         "reference_mj_collision_us": _median_reference(records[n_before:]),
+                         "command": list(command) if command is not None else None,
+                         "cgdb_mj_commit": source_commit()}])
     bar.close()
     return records
 
@@ -939,7 +944,8 @@ def main(argv: list[str] | None = None) -> int:
                                 hand=args.hand, views=args.views, frame=args.frame, keep_family=args.keep_family,
                                 hull_baseline=args.hull_baseline)
         rep = run(args.db, args.out, config, models=args.models, limit=args.limit, workers=args.workers, scheduler=args.scheduler,
-                  objects=args.objects, retry_failed=args.retry_failed)
+                  objects=args.objects, retry_failed=args.retry_failed,
+                  command=["python -m cgdb_mj.evaluate", *(sys.argv[1:] if argv is None else argv)])
     except CgdbInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -3,8 +3,10 @@ and the git commit of the source checkout the package runs from, when it runs fr
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+from collections.abc import Callable, Sequence
 from importlib import metadata
 from pathlib import Path
 
@@ -39,3 +41,17 @@ def source_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ("+dirty" if dirty.strip() else "")
+
+
+def stamp(command: Sequence[str] | None = None) -> dict:
+    """What a result file says made it: ``command`` (default: this process's, ``python`` and
+    its arguments) and `versions` (the commit among them)."""
+    return {"command": list(command) if command is not None else ["python", *sys.argv], **versions()}
+
+
+def write_result(path: str | Path, result: dict, *, command: Sequence[str] | None = None,
+                 default: Callable | None = None) -> None:
+    """Write a benchmark's ``result`` as JSON to ``path`` with its `stamp` under ``provenance``,
+    so that a committed figure names the command line and the commit that made it."""
+    text = json.dumps({**result, "provenance": stamp(command)}, indent=1, default=default)
+    Path(path).write_text(text + "\n")

@@ -220,8 +220,9 @@ def test_a_robot_scan_is_a_few_nearby_images_in_a_random_frame_and_its_grasps_ar
 
 def test_a_robot_sweep_with_the_scan_hull_baseline_records_and_reports_both(store, tmp_path):
     out = tmp_path / "robot"
-    assert main(["--db", str(store), "--out", str(out), "--models", MODELS[0], "--k", "2", "--top", "2", "--workers", "1",
-                 "--no-dynamic", "--verify", "0", "--sensor", "robot", "--hull-baseline", "60"]) == 0
+    args = ["--db", str(store), "--out", str(out), "--models", MODELS[0], "--k", "2", "--top", "2", "--workers", "1",
+            "--no-dynamic", "--verify", "0", "--sensor", "robot", "--hull-baseline", "60"]
+    assert main(args) == 0
     lines = [json.loads(x) for x in (out / "records.jsonl").read_text().splitlines()]
     ok = [r for r in lines if r["status"] == "ok"]
     assert len(lines) == 6 and ok
@@ -234,6 +235,9 @@ def test_a_robot_sweep_with_the_scan_hull_baseline_records_and_reports_both(stor
     rep = json.loads((out / "evaluate.json").read_text())
     assert set(rep["success"]["static"]) == {"cross_test", "own_epsilon", "random", "scan_hull", "oracle"}
     assert rep["seconds_per_query"]["scan_hull_median"] > 0 and rep["configuration"]["config"]["sensor"] == "robot"
+    # The report names the command line and the commit that made its figures.
+    assert rep["runs"][0]["command"] == ["python -m cgdb_mj.evaluate", *args]
+    assert rep["runs"][0]["cgdb_mj_commit"] == rep["versions"]["cgdb_mj_commit"]
     # A random frame judged back in the object's: the candidates close as often as in the object's frame.
     assert rep["success"]["static"]["oracle"]["mean"][0] > 0.5
 

@@ -1,0 +1,42 @@
+"""A result file names the command line and the commit that made it, so a committed figure can be
+traced without the docs (cgdb_mj.provenance)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from cgdb_mj.provenance import source_commit, stamp, write_result
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEPS = ROOT / "benchmarks" / "results" / "evaluate"
+
+
+def test_a_result_carries_its_command_and_commit(tmp_path):
+    path = tmp_path / "r.json"
+    write_result(path, {"figure": 0.5}, command=["python", "bench.py", "--n", "3"])
+    written = json.loads(path.read_text())
+    assert written["figure"] == 0.5
+    assert written["provenance"]["command"] == ["python", "bench.py", "--n", "3"]
+    assert written["provenance"]["cgdb_mj_commit"] == source_commit()
+    assert written["provenance"]["mujoco"] and written["provenance"]["numpy"]
+    assert stamp()["command"] == ["python", *sys.argv]  # by default this process's command line
+
+
+def test_a_benchmark_run_from_the_shell_records_its_command_line(tmp_path):
+    out = tmp_path / "cmp.json"
+    args = ["benchmarks/compare_sweeps.py", str(SWEEPS / "robot_primitives"), str(SWEEPS / "robot_primitives_paper"),
+            "--out", str(out)]
+    subprocess.run([sys.executable, *args], cwd=ROOT, check=True, capture_output=True, timeout=120)
+    prov = json.loads(out.read_text())["provenance"]
+    assert prov["command"] == ["python", *args] and prov["cgdb_mj_commit"] == source_commit()
+
+
+def test_every_benchmark_writes_its_json_through_write_result():
+    # A benchmark that writes JSON itself would leave its figures without a command or commit.
+    direct = re.compile(r"json\.dump\(|write_text\(json\.dumps")
+    offenders = [p.name for p in sorted((ROOT / "benchmarks").glob("*.py")) if direct.search(p.read_text())]
+    assert not offenders, f"write these benchmarks' results with cgdb_mj.provenance.write_result: {offenders}"
