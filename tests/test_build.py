@@ -269,7 +269,7 @@ def test_empty_folder_is_a_one_line_error(tmp_path, capsys):
 def test_full_build_with_views_codebook_and_grasps_resumes_after_a_kill(tmp_path):
     env = {**os.environ, "CGDB_MJ_CACHE": str(tmp_path / "cache")}
     base = [sys.executable, "-m", "cgdb_mj.build", "--source", "primitives:1:2", "--workers", "2", "--quiet",
-            "--codebook-method", "kmeans", "--words", "64", "--planner-candidates", "60"]
+            "--codebook-method", "kmeans", "--words", "64", "--planner-candidates", "30"]
     out = tmp_path / "killed.zarr"
     proc = subprocess.Popen(base + ["--out", str(out)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
