@@ -542,10 +542,11 @@ class Database:
         its minimum)."""
         group = self._need_hand("grasps", hand)
         row = self.index(model) * len(self.scales) + self.scale_index(scale)
-        g = self.root[group]
         a, b = self._offsets(f"{group}/offsets", f"{group}/epsilon")[row : row + 2]
-        out: dict[str, np.ndarray | str] = {k: g[k][a:b] for k in GRASP_ARRAYS}
-        out["reason"] = str(g["reason"][row])
+        # Whole arrays read once: one zarr read per slice cost more than the slice (a sweep over
+        # every model-scale of the default database read for 47 s, 0.9 s from memory).
+        out: dict[str, np.ndarray | str] = {k: self._stored_array(f"{group}/{k}")[a:b].copy() for k in GRASP_ARRAYS}
+        out["reason"] = str(self._stored_array(f"{group}/reason")[row])
         return out
 
     def dynamic_results(self, model: str | int, scale: float = 1.0, hand: str = DEFAULT_HAND) -> dict[str, np.ndarray]:
@@ -557,12 +558,11 @@ class Database:
         row = self.index(model) * len(self.scales) + self.scale_index(scale)
         gg = hand_group("grasps", hand)
         a, b = self._offsets(f"{gg}/offsets", f"{gg}/epsilon")[row : row + 2]
-        g = self.root[group]
         out = {}
         for protocol in DYNAMIC_PROTOCOLS:
             for key in DYNAMIC_ARRAYS:
-                values = g[f"{protocol}_{key}"][a:b]
-                out[f"{protocol}_{key}"] = np.array([str(v) for v in values]) if key == "reason" else values
+                values = self._stored_array(f"{group}/{protocol}_{key}")[a:b]
+                out[f"{protocol}_{key}"] = np.array([str(v) for v in values]) if key == "reason" else values.copy()
         return out
 
     def dynamic_mass(self, model: str | int, scale: float = 1.0) -> float | None:
