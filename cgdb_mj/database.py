@@ -360,8 +360,8 @@ class Database:
     def mesh(self, model: str | int, scale: float = 1.0) -> trimesh.Trimesh:
         """The model's repaired mesh at ``scale``, metres, object frame."""
         i, s = self.index(model), self.scales[self.scale_index(scale)]
-        v = self.root["mesh/vertices"][self._mesh_vo[i] : self._mesh_vo[i + 1]].astype(np.float64) * s
-        f = self.root["mesh/faces"][self._mesh_fo[i] : self._mesh_fo[i + 1]]
+        v = self._opened("mesh/vertices")[self._mesh_vo[i] : self._mesh_vo[i + 1]].astype(np.float64) * s
+        f = self._opened("mesh/faces")[self._mesh_fo[i] : self._mesh_fo[i + 1]]
         return trimesh.Trimesh(v, f, process=False)
 
     def object_model(self, model: str | int, scale: float = 1.0) -> ObjectModel:
@@ -370,14 +370,13 @@ class Database:
         s = self.scales[j]
         p0, p1 = self._part_mo[i], self._part_mo[i + 1]
         vo, fo = self._part_vo[p0 : p1 + 1], self._part_fo[p0 : p1 + 1]
-        verts = self.root["parts/vertices"][vo[0] : vo[-1]] * s
-        faces = self.root["parts/faces"][fo[0] : fo[-1]]
+        verts = self._opened("parts/vertices")[vo[0] : vo[-1]] * s
+        faces = self._opened("parts/faces")[fo[0] : fo[-1]]
         parts = tuple(zip(np.split(verts, vo[1:-1] - vo[0]), np.split(faces, fo[1:-1] - fo[0])))
-        m = self.root["models"]
-        repairs = str(m["repairs"][i])
+        repairs = str(self._stored_array("models/repairs")[i])
         return ObjectModel.from_parts(
             self.mesh(i, s), parts, self.names[i], density=self.config.density, scale=s,
-            mesh_hash=str(m["mesh_hash"][i]), repairs=tuple(repairs.split("; ")) if repairs else (),
+            mesh_hash=str(self._stored_array("models/mesh_hash")[i]), repairs=tuple(repairs.split("; ")) if repairs else (),
         )
 
     def has(self, step: str) -> bool:
@@ -472,6 +471,13 @@ class Database:
             a.flags.writeable = False
             self._memo[key] = a
         return self._memo[key]
+
+    def _opened(self, key: str):
+        """A stored array opened once (its metadata read), for the slices read from it."""
+        memo = f"opened:{key}"
+        if memo not in self._memo:
+            self._memo[memo] = self.root[key]
+        return self._memo[memo]
 
     def _stored_array(self, key: str) -> np.ndarray:
         """A stored array, read once and then kept (read-only) for the next call."""
@@ -570,7 +576,7 @@ class Database:
         dynamics step (cgdb_mj.masses then decides)."""
         if not self.has("dynamics"):
             return None
-        return float(self.root["dynamics/mass"][self.index(model), self.scale_index(scale)])
+        return float(self._stored_array("dynamics/mass")[self.index(model), self.scale_index(scale)])
 
     def grasp_counts(self, hand: str = DEFAULT_HAND) -> np.ndarray:
         """Number of stored grasps of ``hand`` per (model, scale), (N, S) int."""
