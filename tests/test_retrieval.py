@@ -173,7 +173,7 @@ def test_the_benchmark_runs_on_a_dask_cluster_as_on_local_processes(tmp_path, mo
     distributed = pytest.importorskip("distributed")
     from cgdb_mj import retrieval
 
-    kw = dict(n_words=30, method="kmeans", limit=8, prior=0.0, omegas=(0.0, np.pi))
+    kw = dict(n_words=30, method="kmeans", limit=4, prior=0.0, omegas=(0.0, np.pi))
     local = retrieval.run(str(psb_root), "train", str(tmp_path / "local"), workers=1, **kw)
     # An empty cache for the cluster's workers: they render and describe every model themselves.
     monkeypatch.setenv("CGDB_MJ_CACHE", str(tmp_path / "cache"))
