@@ -3,7 +3,7 @@
 
     python benchmarks/build_progress.py STORE [--out FILE.json]
 
-prints, per step, whether the store records it complete, how many models (or model-scales) the
+prints, per step (each hand's grasps and dynamics too), whether the store records it complete, how many models (or model-scales) the
 log has finished and with which status, and their worker seconds: total, median, slowest.
 """
 
@@ -36,13 +36,15 @@ def progress(store: Path) -> dict:
                 continue  # blank, or cut short by a kill (the build skips it too)
             by_step[r["step"]].append(r)
     out = {"store": str(store), "models": n_models, "steps": {}}
-    for step in STEPS + OPTIONAL_STEPS:
+    # Another hand's grasps and dynamics are steps of their own ("grasps:panda").
+    hands = sorted({k for k in list(steps) + list(by_step) if ":" in k})
+    for step in list(STEPS + OPTIONAL_STEPS) + hands:
         recs = by_step.get(step, [])
         seconds = np.array([sum(r.get("seconds", {}).values()) for r in recs])
         if step == "codebook":  # one computation for the store, not a task per model
             out["steps"][step] = {"complete": bool(steps.get(step, {}).get("complete")), "summary": steps.get(step)}
             continue
-        total = n_scales * n_models if step in ("grasps", "dynamics") and n_models else n_models
+        total = n_scales * n_models if step.split(":")[0] in ("grasps", "dynamics") and n_models else n_models
         out["steps"][step] = {
             "complete": bool(steps.get(step, {}).get("complete")), "summary": steps.get(step),
             "logged": len(recs), "of": total, "status": dict(Counter(r.get("status") for r in recs)),
@@ -63,7 +65,7 @@ def main() -> None:
         if step == "codebook":
             print(f"codebook  {'complete' if s['complete'] else 'not yet '} {s['summary'] or ''}")
         elif s["logged"] or s["complete"]:
-            print(f"{step:9s} {'complete' if s['complete'] else 'running '} {s['logged']}/{s['of']} logged "
+            print(f"{step:15s} {'complete' if s['complete'] else 'running '} {s['logged']}/{s['of']} logged "
                   f"{s['status']}, {s['worker_seconds'] / 3600:.2f} h of worker time, median {s['median_seconds']} s, "
                   f"slowest {s['slowest']}")
     if args.out:
