@@ -767,8 +767,8 @@ def main(argv: Iterable[str] | None = None) -> int:
     ap.add_argument("--scheduler", default=None, help="a Dask distributed scheduler address, instead of local processes")
     ap.add_argument("--limit", type=int, default=None, help="only the first N models of the source")
     ap.add_argument("--every", type=int, default=None, metavar="K",
-                    help="only every K-th model of the source, from its first (before --limit): a sample spread "
-                         "over the source's classes where the first N would be a few of them")
+                    help="only every K-th model of the sources (of them all, given several), from the first, before "
+                         "--limit: a sample spread over their classes where the first N would be a few of them")
     ap.add_argument("--steps", default=",".join(STEPS),
                     help=f"comma-separated, from {','.join(STEPS + OPTIONAL_STEPS)}; each needs the ones before it")
     ap.add_argument("--max-faces", type=int, default=None, help="decimate meshes with more faces to this many (default: keep them whole)")
@@ -805,7 +805,9 @@ def main(argv: Iterable[str] | None = None) -> int:
         if not (args.model_timeout >= 0 and np.isfinite(args.model_timeout)):
             raise CgdbInputError(f"--model-timeout {args.model_timeout}: give seconds > 0, or 0 for no limit")
         if args.every is not None or args.limit is not None:
-            coll = Collection(coll.name, coll.models[:: args.every or 1][: args.limit], coll.missing)
+            # The sample is part of the store's source: a resume without the same --every is refused by name.
+            name = coll.name if args.every in (None, 1) else f"{coll.name} (every {args.every}th)"
+            coll = Collection(name, coll.models[:: args.every or 1][: args.limit], coll.missing)
         if args.add:
             summary = add_models(args.out, coll, workers=args.workers, scheduler=args.scheduler,
                                  progress=not args.quiet, model_timeout=args.model_timeout or None,

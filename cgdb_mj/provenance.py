@@ -28,8 +28,9 @@ def versions() -> dict:
 
 
 def source_commit() -> str | None:
-    """The commit of the git checkout holding this package, with ``+dirty`` when the package's
-    tracked files differ from it; None for an installed copy or where git cannot tell."""
+    """The commit of the git checkout holding this package, with ``+dirty`` when the tracked files
+    of the package or of its benchmark scripts (not their results) differ from it; None for an
+    installed copy or where git cannot tell."""
     package = Path(__file__).resolve().parent
     if not (package.parent / ".git").exists():
         return None
@@ -37,7 +38,8 @@ def source_commit() -> str | None:
         head = subprocess.run(["git", "-C", str(package.parent), "rev-parse", "HEAD"],
                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
         dirty = subprocess.run(["git", "-C", str(package.parent), "status", "--porcelain", "--untracked-files=no",
-                                "--", package.name], capture_output=True, text=True, timeout=10, check=True).stdout
+                                "--", package.name, "benchmarks", ":(exclude)benchmarks/results"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ("+dirty" if dirty.strip() else "")

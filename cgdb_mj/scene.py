@@ -155,6 +155,7 @@ class GraspScene:
         self.is_object_geom = m.geom_bodyid == self.object_body
         self._compiled_bits = m.geom_contype.copy(), m.geom_conaffinity.copy()
         self._narrowed: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}  # colliding_links' bits
+        self._narrowing = 0  # open only_links contexts
         # One contact per convex pair while searching (fast); patches only when asked for. A
         # dynamic scene keeps its PhysicsOptions.multiccd choice.
         self._multiccd_off = int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
@@ -260,21 +261,28 @@ class GraspScene:
     @contextlib.contextmanager
     def only_links(self):
         """A context in which `colliding_links` may narrow the collision queries to some hand links;
-        every geom collides as compiled again when it ends.
+        every geom collides as it did on entry again when it ends.
 
         A closing asks only whether its moving links penetrate: the palm, the knuckles and the
         fingers that stopped do not move, yet their pairs with the object took about half of each
         ``mj_collision`` call (`benchmarks/bench_closure.py`: its share of a Barrett static grasp
         21% → 12%; 6% off a closing in a plan's cross-test). A query narrowed to the moving links
         gives the same answer for them, so every closing is as before."""
+        m = self.model
+        entry = m.geom_contype.copy(), m.geom_conaffinity.copy()
+        self._narrowing += 1
         try:
             yield self
         finally:
-            self.model.geom_contype[:], self.model.geom_conaffinity[:] = self._compiled_bits
+            self._narrowing -= 1
+            m.geom_contype[:], m.geom_conaffinity[:] = entry
 
     def colliding_links(self, links) -> None:
         """Within `only_links`: only the geoms of these hand ``links`` (``hand.link_names``
-        indices) and the object's collide in the queries that follow."""
+        indices) and the object's collide in the queries that follow. Outside `only_links` a
+        RuntimeError: nothing would put the scene's collisions back."""
+        if not self._narrowing:
+            raise RuntimeError("colliding_links narrows a scene only within its only_links() context")
         key = tuple(sorted(links))
         bits = self._narrowed.get(key)
         if bits is None:

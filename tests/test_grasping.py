@@ -196,3 +196,12 @@ def test_a_closing_narrows_its_collision_queries_and_restores_them(hand, box):
     scene.set_palm_pose(palm_above(0.04))
     scene.set_joint_angles(hand.joint_angles(np.zeros(4)))
     assert palm in scene.penetrating_links() and scene.link_distances()[palm] < 0
+    # Nested, the inner context gives back the outer one's narrowing; outside any, narrowing is refused.
+    with scene.only_links():
+        scene.colliding_links([f1_distal])
+        with scene.only_links():
+            scene.colliding_links([palm])
+        assert palm not in scene.penetrating_links()
+    assert palm in scene.penetrating_links()
+    with pytest.raises(RuntimeError, match="only within"):
+        scene.colliding_links([f1_distal])
