@@ -76,8 +76,7 @@ def main(argv: list[str] | None = None) -> int:
            "alone_seconds_by_command": {k: round(v, 1) for k, v in alone_s.items()},
            "add_over_alone": round(add_s / total_alone, 3),
            "verify": added.verify(), "addition": stages,
-           "collision_seconds_reference": ref,
-           "command": "python benchmarks/bench_grow.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+           "collision_seconds_reference": ref}
     print(f"add / alone = {out['add_over_alone']:.2f}; mj_collision {ref * 1e6:.1f} µs (same-run reference)")
     if args.keep:
         args.keep.mkdir(parents=True, exist_ok=True)
@@ -86,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     shutil.rmtree(tmp, ignore_errors=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from cgdb_mj.provenance import write_result
-    write_result(args.out, out, default=str)
+    write_result(args.out, out, default=str,
+                 command=["python", "benchmarks/bench_grow.py", *(argv if argv is not None else sys.argv[1:])])
     print(f"wrote {args.out}")
     return 0
 
