@@ -146,7 +146,6 @@ def main() -> None:
     print(f"(c) seconds per alignment: median {s['median']:.3f}, p90 {s['p90']:.3f}; model surface (once per model) "
           f"{report['seconds_per_model_surface']:.3f}; reference: one kiss-icp registration {ref * 1000:.1f} ms")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
         write_result(args.out, report)
 
 

@@ -83,7 +83,6 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(args.keep / "grown.zarr", ignore_errors=True)
         shutil.move(str(grown), args.keep / "grown.zarr")
     shutil.rmtree(tmp, ignore_errors=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     from cgdb_mj.provenance import write_result
     write_result(args.out, out, default=str,
                  command=["python", "benchmarks/bench_grow.py", *(argv if argv is not None else sys.argv[1:])])

@@ -100,7 +100,6 @@ def main() -> None:
         print(f"  {r:45s} first {first[r] / n:.3f}   top 3 {top3[r] / n:.3f}")
     print("median seconds per scan: " + ", ".join(f"{k} {v:.4f}" for k, v in report["seconds_per_scan"].items()))
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
         write_result(args.out, report)
 
 

@@ -166,7 +166,6 @@ def main() -> None:
         f"{k} {np.median(v):.3f} ({len(v)})" for k, v in sims.items()))
     print(f"reference: one mj_collision call on the mug scene {ref * 1e6:.1f} µs")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
         write_result(args.out, report)
 
 

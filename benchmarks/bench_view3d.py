@@ -74,7 +74,6 @@ def main(argv: list[str] | None = None) -> int:
             out["hands"][name]["show_command_s"] = round(time.perf_counter() - t, 2)
             print(f"python -m cgdb_mj.database show ... --hand {name}: {out['hands'][name]['show_command_s']:.2f} s "
                   "(the whole command: Python, imports, the store, the hand, the page)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     from cgdb_mj.provenance import write_result
     write_result(args.out, out)
     print(f"wrote {args.out}")

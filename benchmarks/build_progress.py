@@ -3,8 +3,9 @@
 
     python benchmarks/build_progress.py STORE [--out FILE.json]
 
-prints, per step (each hand's grasps and dynamics too), whether the store records it complete, how many models (or model-scales) the
-log has finished and with which status, and their worker seconds: total, median, slowest.
+prints, per step (each hand's grasps and dynamics too), whether the store records it complete,
+how many models (or model-scales) the log has finished and with which status, and their worker
+seconds: total, median, slowest.
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ def progress(store: Path) -> dict:
             by_step[r["step"]].append(r)
     out = {"store": str(store), "models": n_models, "steps": {}}
     # Another hand's grasps and dynamics are steps of their own ("grasps:panda").
-    hands = sorted({k for k in list(steps) + list(by_step) if ":" in k})
-    for step in list(STEPS + OPTIONAL_STEPS) + hands:
+    hand_steps = sorted({k for k in list(steps) + list(by_step) if ":" in k})
+    for step in list(STEPS + OPTIONAL_STEPS) + hand_steps:
         recs = by_step.get(step, [])
         seconds = np.array([sum(r.get("seconds", {}).values()) for r in recs])
         if step == "codebook":  # one computation for the store, not a task per model
@@ -69,7 +70,6 @@ def main() -> None:
                   f"{s['status']}, {s['worker_seconds'] / 3600:.2f} h of worker time, median {s['median_seconds']} s, "
                   f"slowest {s['slowest']}")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
         write_result(args.out, result)
 
 

@@ -806,7 +806,7 @@ def main(argv: Iterable[str] | None = None) -> int:
             raise CgdbInputError(f"--model-timeout {args.model_timeout}: give seconds > 0, or 0 for no limit")
         if args.every is not None or args.limit is not None:
             # The sample is part of the store's source: a resume without the same --every is refused by name.
-            name = coll.name if args.every in (None, 1) else f"{coll.name} (every {args.every}th)"
+            name = coll.name if args.every in (None, 1) else f"{coll.name} (1 in {args.every})"
             coll = Collection(name, coll.models[:: args.every or 1][: args.limit], coll.missing)
         if args.add:
             summary = add_models(args.out, coll, workers=args.workers, scheduler=args.scheduler,

@@ -54,6 +54,9 @@ def stamp(command: Sequence[str] | None = None) -> dict:
 def write_result(path: str | Path, result: dict, *, command: Sequence[str] | None = None,
                  default: Callable | None = None) -> None:
     """Write a benchmark's ``result`` as JSON to ``path`` with its `stamp` under ``provenance``,
-    so that a committed figure names the command line and the commit that made it."""
+    so that a committed figure names the command line and the commit that made it; the folder
+    is made if missing."""
     text = json.dumps({**result, "provenance": stamp(command)}, indent=1, default=default)
-    Path(path).write_text(text + "\n")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text + "\n")

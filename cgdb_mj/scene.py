@@ -156,6 +156,7 @@ class GraspScene:
         self._compiled_bits = m.geom_contype.copy(), m.geom_conaffinity.copy()
         self._narrowed: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}  # colliding_links' bits
         self._narrowing = 0  # open only_links contexts
+        self._narrowed_to: tuple[int, ...] | None = None  # the links colliding_links last set (None: all)
         # One contact per convex pair while searching (fast); patches only when asked for. A
         # dynamic scene keeps its PhysicsOptions.multiccd choice.
         self._multiccd_off = int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
@@ -269,21 +270,24 @@ class GraspScene:
         21% → 12%; 6% off a closing in a plan's cross-test). A query narrowed to the moving links
         gives the same answer for them, so every closing is as before."""
         m = self.model
-        entry = m.geom_contype.copy(), m.geom_conaffinity.copy()
+        entry = m.geom_contype.copy(), m.geom_conaffinity.copy(), self._narrowed_to
         self._narrowing += 1
         try:
             yield self
         finally:
             self._narrowing -= 1
-            m.geom_contype[:], m.geom_conaffinity[:] = entry
+            m.geom_contype[:], m.geom_conaffinity[:], self._narrowed_to = entry
 
     def colliding_links(self, links) -> None:
         """Within `only_links`: only the geoms of these hand ``links`` (``hand.link_names``
-        indices) and the object's collide in the queries that follow. Outside `only_links` a
-        RuntimeError: nothing would put the scene's collisions back."""
+        indices) and the object's collide in the queries that follow; a closing may ask each step,
+        as the same links cost nothing. Outside `only_links` a RuntimeError: nothing would put the
+        scene's collisions back."""
         if not self._narrowing:
             raise RuntimeError("colliding_links narrows a scene only within its only_links() context")
         key = tuple(sorted(links))
+        if key == self._narrowed_to:
+            return
         bits = self._narrowed.get(key)
         if bits is None:
             # Kept per set of links: a closing narrows its query a few times, thousands of closings a plan.
@@ -291,6 +295,7 @@ class GraspScene:
             bits = self._narrowed[key] = tuple(np.where(keep, b, 0) for b in self._compiled_bits)
         m = self.model
         m.geom_contype[:], m.geom_conaffinity[:] = bits
+        self._narrowed_to = key
 
     def close(self) -> None:
         """Release the model and data."""

@@ -251,14 +251,10 @@ class BarrettHand(Hand):
         qp = qd[:]  # where each proximal joint is (it stops at breakaway)
         breakaway = [False] * 3
         moving = [qd[i] < upper[i] for i in fingers]
-        queried = None
         with scene.only_links():
             while any(moving):
-                if moving != queried:
-                    # Only the moving fingers' links can newly penetrate: the others leave the query.
-                    queried = moving[:]
-                    scene.colliding_links([link for i in fingers if moving[i]
-                                           for link in (_PROXIMAL_LINKS[i], _DISTAL_LINKS[i])])
+                # Only the moving fingers' links can newly penetrate: the others leave the query.
+                scene.colliding_links([link for i in fingers if moving[i] for link in (_PROXIMAL_LINKS[i], _DISTAL_LINKS[i])])
                 new_qd = [min(qd[i] + step, upper[i]) if moving[i] else qd[i] for i in fingers]
                 new_qp = [new_qd[i] if moving[i] and not breakaway[i] else qp[i] for i in fingers]
                 prox_pen, dist_pen = penetration(new_qd, new_qp)

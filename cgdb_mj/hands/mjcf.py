@@ -420,13 +420,10 @@ class MjcfHand(Hand):
                 links.update(pair)
             return np.array([bool(which[k] and self._dof_links[k] & links) for k in range(len(qd))])
 
-        queried = None
         with scene.only_links():
             while moving.any():
-                if queried is None or (moving != queried).any():
-                    # Only the moving DOFs' links can newly penetrate: the others leave the query.
-                    queried = moving.copy()
-                    scene.colliding_links(set().union(*(self._dof_links[k] for k in np.flatnonzero(moving))))
+                # Only the moving DOFs' links can newly penetrate: the others leave the query.
+                scene.colliding_links(set().union(*(self._dof_links[k] for k in np.flatnonzero(moving))))
                 new = np.where(moving, np.minimum(q + step, upper), q)
                 blocked = blocked_by(new, moving)
                 q = np.where(moving & ~blocked, new, q)
