@@ -371,6 +371,7 @@ def test_every_kth_model_of_a_source_is_built_before_the_limit_applies(tmp_path)
     args = ["--source", "primitives:1:0", "--quiet", "--steps", "objects", "--every", "3", "--limit", "2"]
     assert main([*args, "--out", str(out)]) == 0
     assert Database(out).names == (names[0], names[3])
+    assert Database(out).source_names == ["primitives (1 in 3)"]
     # The store records the sample as its source, and a resume without the same --every is refused.
     assert main([*args[:-4], "--limit", "2", "--out", str(out)]) == 2
 

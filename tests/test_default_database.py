@@ -49,6 +49,11 @@ def test_the_default_database_is_ycb_graspable_decimated_to_4000_faces():
     assert set(ycb().names()) - set(db.names) == set(YCB_LEFT_OUT)
     assert db.config.max_faces == 4000
     assert all(len(db.mesh(name, 1.0).faces) <= 4000 for name in db.names[::5])
+    # Each model comes out with its own mesh's content key and its own repairs.
+    objects = [db.object_model(name, 1.0) for name in db.names[::7]]
+    assert len({o.mesh_hash for o in objects}) == len(objects) and all(o.mesh_hash for o in objects)
+    repairs = [str(db.root["models/repairs"][db.index(o.name)]) for o in objects]
+    assert [o.repairs for o in objects] == [tuple(r.split("; ")) if r else () for r in repairs]
     # And the store says so itself: one documented command wrote every step (docs/database.md).
     per_hand = {f"{step}:{hand}" for hand in ("panda", "inspire") for step in ("grasps", "dynamics")}
     assert set(db.provenance) == set(db.steps) == {"objects", "views", "codebook", "grasps", "dynamics"} | per_hand
@@ -96,6 +101,7 @@ def test_the_default_database_carries_every_stored_grasps_dynamic_quality():
     i = db.index("002_master_chef_can")
     np.testing.assert_allclose(g["mass"][i], [YCB_MASSES["002_master_chef_can"] * s**3 for s in db.scales])
     assert str(g["mass_source"][i]) == "ycb_published"
+    assert [db.dynamic_mass(i, s) for s in db.scales] == pytest.approx([YCB_MASSES["002_master_chef_can"] * s**3 for s in db.scales])
     assert sum(str(s) == "ycb_published" for s in g["mass_source"][:]) == sum(n in YCB_MASSES for n in db.names)
     r = db.dynamic_results("025_mug", 1.0)
     assert len(r["squeeze_held"]) == 15 and set(r) >= {"paper_reason", "squeeze_directions"}

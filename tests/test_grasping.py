@@ -205,3 +205,9 @@ def test_a_closing_narrows_its_collision_queries_and_restores_them(hand, box):
     assert palm in scene.penetrating_links()
     with pytest.raises(RuntimeError, match="only within"):
         scene.colliding_links([f1_distal])
+    # A context after one that ended narrowed to the same links narrows again.
+    for _ in range(2):
+        with scene.only_links():
+            scene.colliding_links([f1_distal])
+            assert palm not in scene.penetrating_links()
+        assert palm in scene.penetrating_links()

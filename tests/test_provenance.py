@@ -16,7 +16,7 @@ SWEEPS = ROOT / "benchmarks" / "results" / "evaluate"
 
 
 def test_a_result_carries_its_command_and_commit(tmp_path):
-    path = tmp_path / "r.json"
+    path = tmp_path / "results" / "r.json"  # its folder made
     write_result(path, {"figure": 0.5}, command=["python", "bench.py", "--n", "3"])
     written = json.loads(path.read_text())
     assert written["figure"] == 0.5
