@@ -117,15 +117,18 @@ class Alignment:
 class ModelSurface:
     """What alignment needs of a model, object frame, metres: seeded surface samples (n, 3) of its
     mesh and, per database viewpoint (``directions`` (60, 3)), the `partial_sphere` seen from it
-    (``centers`` (60, 3), ``radii`` (60,)) and its silhouette in polar form (``polar`` (60, a, r)
-    float32: rows are image angles, columns radii, in the normalised view geometry). The views are
+    (``centers`` (60, 3), ``radii`` (60,)) and its silhouette in polar form (`polar_silhouette`:
+    rows are image angles, columns radii, in the normalised view geometry), kept as what `align`
+    compares a scan's against: its spectrum over the angles (``spectrum`` (60, a // 2 + 1, r)
+    complex64, ``np.fft.rfft(polar, axis=1)``) and its area (``area`` (60,)). The views are
     scale-free, so a scaled model's surface (`scaled`) shares them."""
 
     samples: np.ndarray
     directions: np.ndarray
     centers: np.ndarray
     radii: np.ndarray
-    polar: np.ndarray
+    spectrum: np.ndarray
+    area: np.ndarray
 
     @classmethod
     def of(cls, obj: ObjectModel, directions: np.ndarray, params: AlignParams = AlignParams()) -> ModelSurface:
@@ -153,7 +156,10 @@ class ModelSurface:
             centers.append(c)
             radii.append(r)
             polar.append(polar_silhouette(points_silhouette(pts, T, params.silhouette), params.roll_step))
-        return cls(pts, dirs, np.array(centers), np.array(radii), np.stack(polar))
+        # The spectrum once per model, not once per alignment (each plan aligns a model at two
+        # scales, and the store's models again and again): the same IoUs, a fifth of a roll's cost.
+        polar = np.stack(polar)
+        return cls(pts, dirs, np.array(centers), np.array(radii), np.fft.rfft(polar, axis=1), polar.sum(axis=(1, 2)))
 
     def scaled(self, factor: float) -> ModelSurface:
         """The same surface scaled about the object frame's origin (as stored scales are)."""
@@ -255,14 +261,18 @@ def roll_iou(sensed: np.ndarray, models: np.ndarray) -> np.ndarray:
     ``models`` (m, a, r) turned by each of the a rolls: roll k turns a model's image by 2πk/a from
     +x towards +y, as a rotation about the camera's z axis does. One circular correlation per
     model (FFT), summed over radii before the inverse transform."""
+    return spectrum_iou(sensed, np.fft.rfft(models, axis=1), models.sum(axis=(1, 2)))
+
+
+def spectrum_iou(sensed: np.ndarray, spectrum: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """`roll_iou` of the ``sensed`` polar silhouette (a, r) against models given by their
+    spectra over the angles (m, a // 2 + 1, r) and areas (m,), as a `ModelSurface` keeps them."""
     n = sensed.shape[0]
     # Radius weights are in both polar images; the intersection needs them once.
     r = np.arange(sensed.shape[1], dtype=np.float32) + 0.5
     fs = np.fft.rfft(sensed / r, axis=0)
-    fm = np.fft.rfft(models, axis=1)
-    inter = np.fft.irfft((fs[None] * np.conj(fm)).sum(axis=2), n=n, axis=1)
-    area_s, area_m = sensed.sum(), models.sum(axis=(1, 2))
-    return inter / np.maximum(area_s + area_m[:, None] - inter, 1e-12)
+    inter = np.fft.irfft((fs[None] * np.conj(spectrum)).sum(axis=2), n=n, axis=1)
+    return inter / np.maximum(sensed.sum() + area[:, None] - inter, 1e-12)
 
 
 def _rot_z(phi: float) -> np.ndarray:
@@ -390,7 +400,7 @@ def align(
         raise CgdbInputError(f"best_view {best_view} is not one of the model's {len(surface.directions)} viewpoints")
     c_s, r_s, points, few, eyes, Ts, polar = _scan(sensor, params)
     geo = params.silhouette
-    iou = roll_iou(polar, surface.polar)
+    iou = spectrum_iou(polar, surface.spectrum, surface.area)
     n_roll = iou.shape[1]
 
     def pose(view: int, k: int) -> np.ndarray:

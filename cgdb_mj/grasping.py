@@ -49,7 +49,9 @@ class GraspResult:
     ``joint_angles`` the final joint values (``hand.joint_names`` order),
     ``contact_points``/``contact_normals`` (n, 3) with normals pointing into the object,
     ``contact_links`` (n,) indices into ``link_names``. ``valid`` is False when the pre-grasp
-    already penetrates the object (then nothing was closed and ε is -1).
+    already penetrates the object (then nothing was closed and ε is -1). ``epsilon`` is computed
+    from the contacts on first use: a squeeze starts from a closing's joint angles alone, and its
+    ε cost as much as the closing itself.
     """
 
     T_object_palm: np.ndarray = field(repr=False)
@@ -59,12 +61,19 @@ class GraspResult:
     contact_points: np.ndarray = field(repr=False)
     contact_normals: np.ndarray = field(repr=False)
     contact_links: np.ndarray = field(repr=False)
-    epsilon: float
     valid: bool
     mu: float
     center_of_mass: np.ndarray = field(repr=False)
     max_radius: float = field(repr=False)
     link_names: tuple[str, ...] = field(repr=False, default=())
+
+    @cached_property
+    def epsilon(self) -> float:
+        """Ferrari-Canny ε of the contacts (L1, 8-edge cones, friction ``mu``, torques over
+        ``max_radius``); ``NO_CLOSURE`` when the pre-grasp was invalid or nothing touches."""
+        if not self.valid or self.n_contacts == 0:
+            return float(NO_CLOSURE)
+        return float(epsilon(self.contact_points, self.contact_normals, self.center_of_mass, self.max_radius, self.mu))
 
     @cached_property
     def volume(self) -> float:
@@ -264,10 +273,9 @@ def _check_positive(**values: float) -> None:
 
 
 def _result(hand, T, d0, final, q, points, normals, links, *, valid: bool, mu: float, obj: ObjectModel) -> GraspResult:
-    eps = epsilon(points, normals, obj.center_of_mass, obj.max_radius, mu) if valid and len(points) else NO_CLOSURE
     return GraspResult(
         T_object_palm=T, pregrasp_dofs=d0, dofs=final, joint_angles=q,
         contact_points=points, contact_normals=normals, contact_links=links,
-        epsilon=float(eps), valid=valid, mu=mu, center_of_mass=obj.center_of_mass, max_radius=obj.max_radius,
+        valid=valid, mu=mu, center_of_mass=obj.center_of_mass, max_radius=obj.max_radius,
         link_names=hand.link_names,
     )

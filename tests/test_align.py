@@ -101,3 +101,21 @@ def test_an_alignment_below_the_fitness_bound_fails_and_says_so(db):
     # A model of another shape fits the mug's scan worse than the mug itself does.
     other = ModelSurface.of(db.object_model("011_banana", 1.0), db.root["views/directions"][:])
     assert align(scan, other, 0).fitness < a.fitness - 0.1
+
+
+def test_a_model_surface_keeps_the_spectra_of_its_own_silhouettes(db):
+    from cgdb_mj.align import AlignParams, points_silhouette, spectrum_iou
+    from cgdb_mj.views import look_at, view_distance
+
+    params = AlignParams()
+    surface = ModelSurface.of(db.object_model("048_hammer", 1.0), db.root["views/directions"][:], params)
+    geo = params.silhouette
+    for v in (0, 17, 42):
+        c = surface.centers[v]
+        T = look_at(c + view_distance(float(surface.radii[v]), geo) * surface.directions[v], c)
+        own = polar_silhouette(points_silhouette(surface.samples, T, geo), params.roll_step)
+        iou = spectrum_iou(own, surface.spectrum, surface.area)
+        # Its own view scores as the image against itself: best unturned.
+        assert int(np.argmax(iou[v])) == 0 and iou[v, 0] > 0.9
+        assert np.allclose(iou[v], roll_iou(own, own[None])[0], atol=1e-5)
+    assert surface.spectrum.shape[:2] == (60, round(2 * math.pi / params.roll_step) // 2 + 1)

@@ -107,6 +107,26 @@ def test_the_squeeze_protocol_reuses_a_static_closing_only_of_its_own_pregrasp(h
         dynamic_grasp(hand, cylinder, WRAP, np.zeros(4), protocol="squeeze", closed=closing)
 
 
+def test_a_squeeze_computes_the_epsilon_of_its_final_contacts_only(hand, cylinder, monkeypatch):
+    # A squeeze starts from a static closing's joint angles: that closing's ε, as costly as the
+    # closing itself, is never read (the planner's dynamic check runs a dozen squeezes a plan).
+    import cgdb_mj.dynamics
+    import cgdb_mj.grasping
+    from cgdb_mj.quality import epsilon
+
+    calls = []
+    for module in (cgdb_mj.grasping, cgdb_mj.dynamics):
+        monkeypatch.setattr(module, "epsilon", lambda *a, _m=module.__name__, **k: calls.append(_m) or epsilon(*a, **k))
+    pose, dofs = WRAP, np.zeros(4)
+    r = dynamic_grasp(hand, cylinder, pose, dofs, protocol="squeeze")
+    assert r.held and calls == ["cgdb_mj.dynamics"]
+    # A static closing's ε is its contacts' when read, and read once.
+    closing = static_grasp(hand, cylinder, pose, dofs)
+    assert closing.epsilon == epsilon(closing.contact_points, closing.contact_normals, cylinder.center_of_mass,
+                                      cylinder.max_radius, closing.mu) > 0
+    assert closing.epsilon == closing.epsilon and calls == ["cgdb_mj.dynamics", "cgdb_mj.grasping"]
+
+
 @pytest.mark.parametrize("protocol", ["paper", "squeeze"])
 def test_no_step_exceeds_the_penetration_bound(hand, cylinder, sphere, box, protocol):
     cases = [(cylinder, WRAP, np.zeros(4)), (box, palm_above(0.051), np.zeros(4)),
