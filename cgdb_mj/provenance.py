@@ -27,18 +27,18 @@ def versions() -> dict:
     return out
 
 
-def source_commit() -> str | None:
-    """The commit of the git checkout holding this package, with ``+dirty`` when the tracked files
-    of the package or of its benchmark scripts (not their results) differ from it; None for an
-    installed copy or where git cannot tell."""
-    package = Path(__file__).resolve().parent
-    if not (package.parent / ".git").exists():
+def source_commit(root: str | Path | None = None) -> str | None:
+    """The commit of the git checkout at ``root`` (default: the one holding this package), with
+    ``+dirty`` when the tracked files of the package or of its benchmark scripts (not their
+    results) differ from it; None for an installed copy or where git cannot tell."""
+    root = Path(__file__).resolve().parents[1] if root is None else Path(root)
+    if not (root / ".git").exists():
         return None
     try:
-        head = subprocess.run(["git", "-C", str(package.parent), "rev-parse", "HEAD"],
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(package.parent), "status", "--porcelain", "--untracked-files=no",
-                                "--", package.name, "benchmarks", ":(exclude)benchmarks/results"],
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
+                                "--", "cgdb_mj", "benchmarks", ":(exclude)benchmarks/results"],
                                capture_output=True, text=True, timeout=10, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None

@@ -40,3 +40,32 @@ def test_every_benchmark_writes_its_json_through_write_result():
     direct = re.compile(r"json\.dump\(|write_text\(json\.dumps")
     offenders = [p.name for p in sorted((ROOT / "benchmarks").glob("*.py")) if direct.search(p.read_text())]
     assert not offenders, f"write these benchmarks' results with cgdb_mj.provenance.write_result: {offenders}"
+
+
+def test_a_commit_reads_dirty_when_the_package_or_a_benchmark_script_changed_not_a_result(tmp_path):
+    # A checkout of the project's shape: the package, a benchmark script and a committed result.
+    files = {"cgdb_mj/core.py": "X = 1\n", "benchmarks/bench.py": "N = 1\n", "benchmarks/results/r.json": "{}\n",
+             "README.md": "readme\n"}
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                       check=True, capture_output=True, timeout=30)
+
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "start")
+    head = subprocess.run(["git", "-C", str(tmp_path), "rev-parse", "HEAD"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    assert source_commit(tmp_path) == head
+    (tmp_path / "benchmarks/results/r.json").write_text('{"figure": 1}\n')  # a result rewritten: still clean
+    (tmp_path / "README.md").write_text("edited\n")
+    assert source_commit(tmp_path) == head
+    (tmp_path / "benchmarks/bench.py").write_text("N = 2\n")  # a benchmark script edited
+    assert source_commit(tmp_path) == head + "+dirty"
+    git("checkout", "--", "benchmarks/bench.py")
+    (tmp_path / "cgdb_mj/core.py").write_text("X = 2\n")  # the package edited
+    assert source_commit(tmp_path) == head + "+dirty"
+    assert source_commit(tmp_path / "cgdb_mj") is None  # not a checkout's root
