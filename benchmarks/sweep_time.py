@@ -1,13 +1,16 @@
 """Where a sweep's worker time went, for its first N models (in the order written) and the rest:
-seconds per model, each stage's share, the dynamic simulations run against those of judging every
-candidate, the static closings made against those `evaluate.judge_static` needs (each order up to
-its first closure), and the same-run mj_collision reference. Reads a sweep folder
-(`evaluate.load_sweep`). For records that closed every candidate (a sweep with ``--judge-all``, or
-one from before the static judging stopped early), ``seconds_per_model_first_closure`` is the
-same time with the static judging scaled to the closings it would have made: a projection from
-the recorded outcomes, each closing costing that query's mean.
+seconds per model, each stage's share and seconds, the dynamic simulations run against those of
+judging every candidate, the static closings made against those `evaluate.judge_static` needs
+(each order up to its first closure), the sweep's wall time (its runs.jsonl), the planner's median
+per query, and the same-run mj_collision reference. Reads sweep folders (`evaluate.load_sweep`);
+given several (a before and an after), each is summarised beside the others. For records that
+closed every candidate (a sweep with ``--judge-all``, or one from before the static judging
+stopped early), ``seconds_per_model_first_closure`` is the same time with the static judging
+scaled to the closings it would have made: a projection from the recorded outcomes, each closing
+costing that query's mean.
 
     python benchmarks/sweep_time.py benchmarks/results/evaluate/psb_train_k8000 --first 215
+    python benchmarks/sweep_time.py BEFORE_DIR AFTER_DIR --out FILE
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from cgdb_mj.evaluate import PROTOCOLS, judge_static, load_sweep
+from cgdb_mj.provenance import write_result
 
 STAGES = ("judge_dynamic", "cross_test", "verify", "align", "judge_static", "scale")
 
@@ -44,8 +48,11 @@ def summary(records: list[dict], top: int) -> dict:
     sims = sum(x is not None for r in ok for p in PROTOCOLS for x in r[f"dynamic_{p}"])
     pairs = len(PROTOCOLS) * sum(len(r["evaluated"]) for r in ok)
     closed = sum(x is not None for r in ok for x in r["static"])
+    stage = {k: sum(r["seconds"].get(k, 0.0) for r in ok) for k in STAGES}
     out = {"models": models, "seconds_per_model": round(total / models, 2),
-           "stage_share": {k: round(sum(r["seconds"].get(k, 0.0) for r in ok) / total, 3) for k in STAGES},
+           "stage_share": {k: round(v / total, 3) for k, v in stage.items()},
+           "stage_seconds_per_model": {k: round(v / models, 2) for k, v in stage.items()},
+           "plan_median_seconds": round(float(np.median([r["seconds"]["total"] for r in ok])), 3) if ok else None,
            "dynamic_simulated": [sims, pairs], "static_closed": [closed, sum(len(r["static"]) for r in ok)],
            "mj_collision_us": float(np.median([r["mj_collision_us"] for r in ok]))}
     full = [r for r in ok if r["static"] and None not in r["static"]]
@@ -57,16 +64,29 @@ def summary(records: list[dict], top: int) -> dict:
     return out
 
 
+def sweep(folder: Path, first: int) -> dict:
+    """`summary` of a sweep folder's first ``first`` models and of the rest, and its wall time."""
+    records, config = load_sweep(folder)
+    order = list(dict.fromkeys(r["model"] for r in records))
+    head = set(order[:first])
+    parts = {"first": [r for r in records if r["model"] in head], "rest": [r for r in records if r["model"] not in head]}
+    out = {k: summary(v, config.top) for k, v in parts.items() if v}
+    runs = folder / "runs.jsonl"
+    if runs.is_file():
+        out["wall_seconds"] = round(sum(json.loads(line)["wall_seconds"] for line in runs.read_text().splitlines() if line), 1)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dir", type=Path)
+    ap.add_argument("dirs", type=Path, nargs="+", help="sweep folders, e.g. a before and an after")
     ap.add_argument("--first", type=int, default=0, help="models of the first part, in the order written")
+    ap.add_argument("--out", type=Path, help="write the summaries here (JSON), by folder")
     args = ap.parse_args()
-    records, config = load_sweep(args.dir)
-    order = list(dict.fromkeys(r["model"] for r in records))
-    first = set(order[: args.first])
-    parts = {"first": [r for r in records if r["model"] in first], "rest": [r for r in records if r["model"] not in first]}
-    print(json.dumps({k: summary(v, config.top) for k, v in parts.items() if v}, indent=1))
+    result = {str(d): sweep(d, args.first) for d in args.dirs}
+    print(json.dumps(result if len(args.dirs) > 1 else result[str(args.dirs[0])], indent=1))
+    if args.out:
+        write_result(args.out, result)
 
 
 if __name__ == "__main__":
