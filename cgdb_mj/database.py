@@ -50,7 +50,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -304,6 +304,8 @@ class Database:
         self._part_vo = offsets["parts/vertex_offsets"]
         self._part_fo = offsets["parts/face_offsets"]
         self._memo: dict[str, object] = {}  # codebook and stored CapSets, read once
+        self._chunks: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()  # `_rows`' cache, oldest first
+        self._chunk_bytes = 0
 
     def __len__(self) -> int:
         return len(self.names)
@@ -360,8 +362,8 @@ class Database:
     def mesh(self, model: str | int, scale: float = 1.0) -> trimesh.Trimesh:
         """The model's repaired mesh at ``scale``, metres, object frame."""
         i, s = self.index(model), self.scales[self.scale_index(scale)]
-        v = self._opened("mesh/vertices")[self._mesh_vo[i] : self._mesh_vo[i + 1]].astype(np.float64) * s
-        f = self._opened("mesh/faces")[self._mesh_fo[i] : self._mesh_fo[i + 1]]
+        v = self._rows("mesh/vertices", self._mesh_vo[i], self._mesh_vo[i + 1]).astype(np.float64) * s
+        f = self._rows("mesh/faces", self._mesh_fo[i], self._mesh_fo[i + 1]).copy()
         return trimesh.Trimesh(v, f, process=False)
 
     def object_model(self, model: str | int, scale: float = 1.0) -> ObjectModel:
@@ -370,8 +372,8 @@ class Database:
         s = self.scales[j]
         p0, p1 = self._part_mo[i], self._part_mo[i + 1]
         vo, fo = self._part_vo[p0 : p1 + 1], self._part_fo[p0 : p1 + 1]
-        verts = self._opened("parts/vertices")[vo[0] : vo[-1]] * s
-        faces = self._opened("parts/faces")[fo[0] : fo[-1]]
+        verts = self._rows("parts/vertices", vo[0], vo[-1]) * s
+        faces = self._rows("parts/faces", fo[0], fo[-1]).copy()
         parts = tuple(zip(np.split(verts, vo[1:-1] - vo[0]), np.split(faces, fo[1:-1] - fo[0])))
         repairs = str(self._stored_array("models/repairs")[i])
         return ObjectModel.from_parts(
@@ -478,6 +480,35 @@ class Database:
         if memo not in self._memo:
             self._memo[memo] = self.root[key]
         return self._memo[memo]
+
+    # What `_rows` keeps of decompressed chunks: the meshes and parts of the whole PSB train split
+    # are about 110 MB, the default database's 11 MB.
+    CHUNK_CACHE_BYTES = 128 * 2**20
+
+    def _rows(self, key: str, start: int, stop: int) -> np.ndarray:
+        """Rows ``start:stop`` of a stored array (read-only), from the chunks it holds, each read
+        once and kept while the cache has room (least recently used dropped first). A model's rows
+        are a sliver of a chunk of several MB; read through zarr, every model decompressed and
+        checksummed its chunks again (25 ms of an object model's 30)."""
+        a = self._opened(key)
+        step = int(a.chunks[0])
+        start, stop = int(start), int(stop)
+        if stop <= start:
+            return a[start:stop]
+        pieces = []
+        for k in range(start // step, (stop - 1) // step + 1):
+            chunk = self._chunks.get((key, k))
+            if chunk is None:
+                chunk = a[k * step : (k + 1) * step]
+                chunk.flags.writeable = False
+                self._chunks[(key, k)] = chunk
+                self._chunk_bytes += chunk.nbytes
+                while self._chunk_bytes > self.CHUNK_CACHE_BYTES and len(self._chunks) > 1:
+                    self._chunk_bytes -= self._chunks.popitem(last=False)[1].nbytes
+            else:
+                self._chunks.move_to_end((key, k))
+            pieces.append(chunk[max(start - k * step, 0) : stop - k * step])
+        return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
 
     def _stored_array(self, key: str) -> np.ndarray:
         """A stored array, read once and then kept (read-only) for the next call."""

@@ -135,3 +135,31 @@ def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_searc
         recorded = {k: step[k] for k in SEARCH_SETTINGS if k in step}
         assert recorded == raised_search(hands.load(name), db.config.planner), name
     assert db.steps["grasps:inspire"]["give_up_after"] == 1000
+
+
+def test_models_read_the_same_from_small_chunks_through_a_bounded_cache(tmp_path):
+    # A large store's meshes and parts span many chunks; a model's rows may straddle two.
+    import shutil
+
+    import zarr
+
+    from cgdb_mj.integrity import write_array
+
+    store = tmp_path / "ycb.zarr"
+    shutil.copytree(DEFAULT_DATABASE, store)
+    g = zarr.open_group(store, mode="r+")
+    for key in ("mesh/vertices", "mesh/faces", "parts/vertices", "parts/faces"):
+        group, name = key.split("/")
+        write_array(g[group], name, g[key][:], chunks=(997, 3))
+    small, whole = Database(store), Database(DEFAULT_DATABASE)
+    small.CHUNK_CACHE_BYTES = 200_000
+    for name in whole.names[::5]:
+        for scale in (1.0, 1.5):
+            a, b = small.object_model(name, scale), whole.object_model(name, scale)
+            assert np.array_equal(a.mesh.vertices, b.mesh.vertices) and np.array_equal(a.mesh.faces, b.mesh.faces)
+            assert len(a.parts) == len(b.parts)
+            assert all(np.array_equal(x, y) for p, q in zip(a.parts, b.parts) for x, y in zip(p, q))
+            assert a.mass == b.mass and np.array_equal(a.center_of_mass, b.center_of_mass)
+    # The cache kept many chunks, within its bound, and what it hands out cannot be written into it.
+    assert 1 < len(small._chunks) and small._chunk_bytes <= small.CHUNK_CACHE_BYTES
+    assert not next(iter(small._chunks.values())).flags.writeable
