@@ -6,8 +6,9 @@ was freed (handed back by `parallel.release_freed_memory`, glibc's malloc_trim).
 
 Each step evaluates one model's 6 queries as a sweep's worker does (`evaluate.evaluate_model`,
 ``--sensor robot --hull-baseline 300``), then prints the cache's entries per kind and the
-resident MB before and after the trim. ``--clear`` empties the cache after each model, so what
-is left growing is not the cache's.
+resident MB before and after the trim. ``--clear`` empties the planner's cache and the store's
+decompressed chunks (`Database.drop_chunks`) after each model, so what is left growing is
+neither's.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import time
 from pathlib import Path
 
 from cgdb_mj.database import Database
-from cgdb_mj.evaluate import EvaluateConfig, evaluate_model
+from cgdb_mj.evaluate import EvaluateConfig, _database, evaluate_model
 from cgdb_mj.parallel import release_freed_memory
 from cgdb_mj.plan import _CACHES
 from cgdb_mj.provenance import write_result
@@ -35,7 +36,7 @@ def main() -> None:
     ap.add_argument("--db", required=True)
     ap.add_argument("--models", type=int, default=14)
     ap.add_argument("--every", type=int, default=17, help="every Nth model of the store, from the 2nd")
-    ap.add_argument("--clear", action="store_true", help="empty the planner's cache after each model")
+    ap.add_argument("--clear", action="store_true", help="empty the planner's cache and the store's chunks after each model")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     names = Database(args.db).names[1::args.every][:args.models]
@@ -48,6 +49,7 @@ def main() -> None:
             for cache in _CACHES.values():
                 for items in cache._items.values():
                     items.clear()
+            _database(args.db).drop_chunks()  # the worker's store, as evaluate_model opened it
         gc.collect()
         before = resident_mb()
         release_freed_memory()

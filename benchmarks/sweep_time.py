@@ -3,7 +3,8 @@ seconds per model, each stage's share and seconds, the dynamic simulations run a
 judging every candidate, the static closings made against those `evaluate.judge_static` needs
 (each order up to its first closure), the sweep's wall time (its runs.jsonl), the planner's median
 per query, and the same-run mj_collision reference. Reads sweep folders (`evaluate.load_sweep`);
-given several (a before and an after), each is summarised beside the others. For records that
+given several (a before and an after), each is summarised beside the others, the first N being
+the models the first folder wrote first, in every folder. For records that
 closed every candidate (a sweep with ``--judge-all``, or one from before the static judging
 stopped early), ``seconds_per_model_first_closure`` is the same time with the static judging
 scaled to the closings it would have made: a projection from the recorded outcomes, each closing
@@ -50,7 +51,7 @@ def summary(records: list[dict], top: int) -> dict:
     closed = sum(x is not None for r in ok for x in r["static"])
     stage = {k: sum(r["seconds"].get(k, 0.0) for r in ok) for k in STAGES}
     out = {"models": models, "seconds_per_model": round(total / models, 2),
-           "stage_share": {k: round(v / total, 3) for k, v in stage.items()},
+           "stage_share": {k: round(v / total, 3) if total else None for k, v in stage.items()},
            "stage_seconds_per_model": {k: round(v / models, 2) for k, v in stage.items()},
            "plan_median_seconds": round(float(np.median([r["seconds"]["total"] for r in ok])), 3) if ok else None,
            "dynamic_simulated": [sims, pairs], "static_closed": [closed, sum(len(r["static"]) for r in ok)],
@@ -64,11 +65,13 @@ def summary(records: list[dict], top: int) -> dict:
     return out
 
 
-def sweep(folder: Path, first: int) -> dict:
-    """`summary` of a sweep folder's first ``first`` models and of the rest, and its wall time."""
-    records, config = load_sweep(folder)
-    order = list(dict.fromkeys(r["model"] for r in records))
-    head = set(order[:first])
+def written_first(records: list[dict], first: int) -> set[str]:
+    """The first ``first`` models a sweep wrote records for."""
+    return set(list(dict.fromkeys(r["model"] for r in records))[:first])
+
+
+def sweep(folder: Path, records: list[dict], config, head: set[str]) -> dict:
+    """`summary` of a sweep folder's records of the models in ``head`` and of the rest, and its wall time."""
     parts = {"first": [r for r in records if r["model"] in head], "rest": [r for r in records if r["model"] not in head]}
     out = {k: summary(v, config.top) for k, v in parts.items() if v}
     runs = folder / "runs.jsonl"
@@ -83,7 +86,10 @@ def main() -> None:
     ap.add_argument("--first", type=int, default=0, help="models of the first part, in the order written")
     ap.add_argument("--out", type=Path, help="write the summaries here (JSON), by folder")
     args = ap.parse_args()
-    result = {str(d): sweep(d, args.first) for d in args.dirs}
+    loaded = {d: load_sweep(d) for d in dict.fromkeys(args.dirs)}
+    # One set of models for every folder: each sweep writes its models in its own order.
+    head = written_first(loaded[args.dirs[0]][0], args.first)
+    result = {str(d): sweep(d, *loaded[d], head) for d in loaded}
     print(json.dumps(result if len(args.dirs) > 1 else result[str(args.dirs[0])], indent=1))
     if args.out:
         write_result(args.out, result)

@@ -269,6 +269,11 @@ class Database:
 
     >>> db = Database("cgdb.zarr")
     >>> obj = db.object_model("m1298", scale=1.25)
+
+    It keeps what it has read (offsets, tables, and up to ``CHUNK_CACHE_BYTES`` of decompressed
+    mesh and parts chunks) without locks: use a Database from one thread, and open one per thread
+    to read in several (each holds its own chunks). What it read of a store that changes after
+    it opened stays as it was read: open a new one to see a grown store.
     """
 
     def __init__(self, path: str | Path):
@@ -509,6 +514,11 @@ class Database:
                 self._chunks.move_to_end((key, k))
             pieces.append(chunk[max(start - k * step, 0) : stop - k * step])
         return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
+
+    def drop_chunks(self) -> None:
+        """Forget the decompressed chunks kept by reads (they are read again when next needed)."""
+        self._chunks.clear()
+        self._chunk_bytes = 0
 
     def _stored_array(self, key: str) -> np.ndarray:
         """A stored array, read once and then kept (read-only) for the next call."""

@@ -27,18 +27,25 @@ def versions() -> dict:
     return out
 
 
+# What a result depends on in a checkout (git pathspecs): a change here makes its commit "+dirty".
+SOURCE_PATHS = ("cgdb_mj", "benchmarks", ":(exclude)benchmarks/results", "assets", "pyproject.toml")
+
+
 def source_commit(root: str | Path | None = None) -> str | None:
     """The commit of the git checkout at ``root`` (default: the one holding this package), with
-    ``+dirty`` when the tracked files of the package or of its benchmark scripts (not their
-    results) differ from it; None for an installed copy or where git cannot tell."""
+    ``+dirty`` when what a result depends on differs from it: the package, the benchmark scripts
+    (not their results), the assets (hand models, the default store) or ``pyproject.toml``,
+    edited or added and not committed; None for an installed copy or where git cannot tell."""
     root = Path(__file__).resolve().parents[1] if root is None else Path(root)
     if not (root / ".git").exists():
         return None
     try:
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
-                                "--", "cgdb_mj", "benchmarks", ":(exclude)benchmarks/results"],
+        # A new script not yet added makes a result as uncommitted as an edited one; ignored files
+        # (caches, bytecode) are not the source.
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=all",
+                                "--", *SOURCE_PATHS],
                                capture_output=True, text=True, timeout=10, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 import pytest
@@ -137,8 +139,12 @@ def test_the_default_databases_grasps_were_planned_with_each_shipped_hands_searc
     assert db.steps["grasps:inspire"]["give_up_after"] == 1000
 
 
-def test_models_read_the_same_from_small_chunks_through_a_bounded_cache(tmp_path):
-    # A large store's meshes and parts span many chunks; a model's rows may straddle two.
+CHUNKED = ("mesh/vertices", "mesh/faces", "parts/vertices", "parts/faces")
+
+
+def _rechunked(tmp_path) -> Path:
+    """The default database with its meshes and parts in small chunks: a large store's span many,
+    and a model's rows may straddle two."""
     import shutil
 
     import zarr
@@ -148,10 +154,14 @@ def test_models_read_the_same_from_small_chunks_through_a_bounded_cache(tmp_path
     store = tmp_path / "ycb.zarr"
     shutil.copytree(DEFAULT_DATABASE, store)
     g = zarr.open_group(store, mode="r+")
-    for key in ("mesh/vertices", "mesh/faces", "parts/vertices", "parts/faces"):
+    for key in CHUNKED:
         group, name = key.split("/")
         write_array(g[group], name, g[key][:], chunks=(997, 3))
-    small, whole = Database(store), Database(DEFAULT_DATABASE)
+    return store
+
+
+def test_models_read_the_same_from_small_chunks_through_a_bounded_cache(tmp_path):
+    small, whole = Database(_rechunked(tmp_path)), Database(DEFAULT_DATABASE)
     small.CHUNK_CACHE_BYTES = 200_000
     for name in whole.names[::5]:
         for scale in (1.0, 1.5):
@@ -163,3 +173,41 @@ def test_models_read_the_same_from_small_chunks_through_a_bounded_cache(tmp_path
     # The cache kept many chunks, within its bound, and what it hands out cannot be written into it.
     assert 1 < len(small._chunks) and small._chunk_bytes <= small.CHUNK_CACHE_BYTES
     assert not next(iter(small._chunks.values())).flags.writeable
+
+
+def test_a_model_read_again_is_served_from_the_kept_chunks_the_oldest_dropped_first(tmp_path):
+    db = Database(_rechunked(tmp_path))
+    db.CHUNK_CACHE_BYTES = 1_500_000  # more than the largest model needs, less than the reads below
+    reads = []
+
+    class Counted:
+        """A stored array whose reads are counted (what `Database._rows` asks of zarr)."""
+
+        def __init__(self, array):
+            self.array, self.chunks = array, array.chunks
+
+        def __getitem__(self, rows):
+            reads.append(rows)
+            return self.array[rows]
+
+    for key in CHUNKED:
+        db._memo[f"opened:{key}"] = Counted(db.root[key])
+    for name in db.names[:-1]:
+        db.object_model(name, 1.0)
+    kept = sum(c.nbytes for c in db._chunks.values())
+    assert kept == db._chunk_bytes and db.CHUNK_CACHE_BYTES - 50_000 < kept <= db.CHUNK_CACHE_BYTES  # full
+    last = db.names[-1]
+    db.object_model(last, 1.0)  # its chunks go in, the oldest out
+    assert reads, "the cache must read a model it has not seen"
+    reads.clear()
+    db.object_model(last, 1.0)
+    assert not reads, "a model just read must come from the kept chunks, not from zarr again"
+    for name in db.names[:-2]:  # a model in use stays while all the others come and go
+        db.object_model(name, 1.0)
+        reads.clear()
+        db.object_model(last, 1.0)
+        assert not reads, "the least recently used chunks must go first, not a model read all along"
+    db.object_model(db.names[-2], 1.0)  # read long ago, and not since: dropped
+    assert reads
+    db.drop_chunks()
+    assert not db._chunks and db._chunk_bytes == 0

@@ -42,10 +42,10 @@ def test_every_benchmark_writes_its_json_through_write_result():
     assert not offenders, f"write these benchmarks' results with cgdb_mj.provenance.write_result: {offenders}"
 
 
-def test_a_commit_reads_dirty_when_the_package_or_a_benchmark_script_changed_not_a_result(tmp_path):
+def test_a_commit_reads_dirty_when_the_package_a_script_or_an_asset_changed_not_a_result(tmp_path):
     # A checkout of the project's shape: the package, a benchmark script and a committed result.
     files = {"cgdb_mj/core.py": "X = 1\n", "benchmarks/bench.py": "N = 1\n", "benchmarks/results/r.json": "{}\n",
-             "README.md": "readme\n"}
+             "README.md": "readme\n", "assets/hand/hand.xml": "<mujoco/>\n"}
     for name, text in files.items():
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
@@ -67,5 +67,13 @@ def test_a_commit_reads_dirty_when_the_package_or_a_benchmark_script_changed_not
     assert source_commit(tmp_path) == head + "+dirty"
     git("checkout", "--", "benchmarks/bench.py")
     (tmp_path / "cgdb_mj/core.py").write_text("X = 2\n")  # the package edited
+    assert source_commit(tmp_path) == head + "+dirty"
+    git("checkout", "--", "cgdb_mj/core.py")
+    (tmp_path / "benchmarks/new_study.py").write_text("N = 3\n")  # a script not yet added
+    assert source_commit(tmp_path) == head + "+dirty"
+    (tmp_path / "benchmarks/new_study.py").unlink()
+    (tmp_path / "benchmarks/results/new.json").write_text("{}\n")  # a new result: still clean
+    assert source_commit(tmp_path) == head
+    (tmp_path / "assets/hand/hand.xml").write_text("<mujoco model='h'/>\n")  # a hand model: the package loads it
     assert source_commit(tmp_path) == head + "+dirty"
     assert source_commit(tmp_path / "cgdb_mj") is None  # not a checkout's root
