@@ -5,7 +5,8 @@ rules measured on full plans (issue 34's first direction), neither applied by th
   convex hull of the sensed points, or comes within its 1 mm gap (`plan.CLEAR_GAP`);
 - *misses*: the approach axis (palm +z from the palm origin) meets no point of that hull.
 
-Each scan is planned as shipped (`plan_from_scan`, the scanned model left out of matching) and
+Each scan (3 noisy views of a scale-1.0 model, `sensor.simulated_scan`, in a random sensor frame,
+`sensor.random_frame`) is planned as shipped (`plan_from_scan`, the scanned model left out of matching) and
 every transferred candidate closed statically on the true object (`grasping.static_grasp`). For
 each rule: how many candidates it rejects, the share of the cross-test's closings they take,
 how often they close on the object, and how many the shipped order put first or in its top 5.
@@ -23,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import ConvexHull
-from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -34,7 +34,7 @@ from cgdb_mj.grasping import collision_seconds, static_grasp, static_scene  # no
 from cgdb_mj.hands.barrett import BarrettHand  # noqa: E402
 from cgdb_mj.plan import CLEAR_GAP, plan_from_scan, scan_hull  # noqa: E402
 from cgdb_mj.provenance import write_result  # noqa: E402
-from cgdb_mj.sensor import nearby_directions, simulated_scan, transform_scan  # noqa: E402
+from cgdb_mj.sensor import nearby_directions, random_frame, simulated_scan, transform_scan  # noqa: E402
 
 TOP = 5
 
@@ -70,9 +70,7 @@ def main() -> None:
         seed = args.seed * 100_000 + j
         obj = db.object_model(name, 1.0)
         scan = simulated_scan(obj, nearby_directions(3, 0.4, seed), seed=seed, params=db.config.views)
-        T = np.eye(4)
-        T[:3, :3] = Rotation.random(random_state=seed).as_matrix()
-        T[:3, 3] = np.random.default_rng(seed).normal(size=3)
+        T = random_frame(seed)
         sensed = transform_scan(scan, T)
         plan = plan_from_scan(sensed, db, hand, exclude=name)
         sc = static_scene(hand, scan_hull(sensed.points))
