@@ -46,7 +46,7 @@ def ray_meets_hull(equations: np.ndarray, origin: np.ndarray, direction: np.ndar
     gap, rate = -(A @ origin + b), A @ direction  # inside a facet while rate * t <= gap
     if np.any((np.abs(rate) < 1e-12) & (gap < 0)):
         return False
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # a facet parallel to the ray: masked below
         t = gap / rate
     enter = max(0.0, float(t[rate < -1e-12].max(initial=0.0)))
     leave = float(t[rate > 1e-12].min(initial=np.inf))

@@ -55,7 +55,7 @@ def summary(records: list[dict], top: int) -> dict:
            "stage_seconds_per_model": {k: round(v / models, 2) for k, v in stage.items()},
            "plan_median_seconds": round(float(np.median([r["seconds"]["total"] for r in ok])), 3) if ok else None,
            "dynamic_simulated": [sims, pairs], "static_closed": [closed, sum(len(r["static"]) for r in ok)],
-           "mj_collision_us": float(np.median([r["mj_collision_us"] for r in ok]))}
+           "mj_collision_us": float(np.median([r["mj_collision_us"] for r in ok])) if ok else None}
     full = [r for r in ok if r["static"] and None not in r["static"]]
     if full and len(full) == len([r for r in ok if r["static"]]):
         needed = [first_closure_closings(r, top) for r in full]
