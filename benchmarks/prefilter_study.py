@@ -23,7 +23,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import ConvexHull
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -41,7 +40,7 @@ TOP = 5
 
 def ray_meets_hull(equations: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> bool:
     """Whether the ray ``origin + t direction``, t >= 0, meets the convex set ``A x + b <= 0``
-    (``equations`` = [A | b], Qhull's facets); the slab method, one facet at a time."""
+    (``equations`` = [A | b], one row per face); the slab method, one face at a time."""
     A, b = equations[:, :3], equations[:, 3]
     gap, rate = -(A @ origin + b), A @ direction  # inside a facet while rate * t <= gap
     if np.any((np.abs(rate) < 1e-12) & (gap < 0)):
@@ -73,8 +72,10 @@ def main() -> None:
         T = random_frame(seed)
         sensed = transform_scan(scan, T)
         plan = plan_from_scan(sensed, db, hand, exclude=name)
-        sc = static_scene(hand, scan_hull(sensed.points))
-        facets = ConvexHull(sensed.points).equations
+        hull = scan_hull(sensed.points)
+        sc = static_scene(hand, hull)
+        normals = hull.mesh.face_normals  # outward: the hull holds A x + b <= 0
+        facets = np.column_stack([normals, -np.einsum("ij,ij->i", normals, hull.mesh.triangles[:, 0])])
         back = np.linalg.inv(T)
         rank = np.empty(len(plan.order), int)
         rank[plan.order] = np.arange(len(plan.order))

@@ -120,7 +120,7 @@ class ModelSurface:
     (``centers`` (60, 3), ``radii`` (60,)) and its silhouette in polar form (`polar_silhouette`:
     rows are image angles, columns radii, in the normalised view geometry), kept as what `align`
     compares a scan's against: its spectrum over the angles (``spectrum`` (60, a // 2 + 1, r)
-    complex64, ``np.fft.rfft(polar, axis=1)``) and its area (``area`` (60,)). The views are
+    complex64) and its area (``area`` (60,)), `polar_spectra`. The views are
     scale-free, so a scaled model's surface (`scaled`) shares them."""
 
     samples: np.ndarray
@@ -158,8 +158,7 @@ class ModelSurface:
             polar.append(polar_silhouette(points_silhouette(pts, T, params.silhouette), params.roll_step))
         # The spectrum once per model, not once per alignment (each plan aligns a model at two
         # scales, and the store's models again and again): the same IoUs, a fifth of a roll's cost.
-        polar = np.stack(polar)
-        return cls(pts, dirs, np.array(centers), np.array(radii), np.fft.rfft(polar, axis=1), polar.sum(axis=(1, 2)))
+        return cls(pts, dirs, np.array(centers), np.array(radii), *polar_spectra(np.stack(polar)))
 
     def scaled(self, factor: float) -> ModelSurface:
         """The same surface scaled about the object frame's origin (as stored scales are)."""
@@ -261,7 +260,13 @@ def roll_iou(sensed: np.ndarray, models: np.ndarray) -> np.ndarray:
     ``models`` (m, a, r) turned by each of the a rolls: roll k turns a model's image by 2πk/a from
     +x towards +y, as a rotation about the camera's z axis does. One circular correlation per
     model (FFT), summed over radii before the inverse transform."""
-    return spectrum_iou(sensed, np.fft.rfft(models, axis=1), models.sum(axis=(1, 2)))
+    return spectrum_iou(sensed, *polar_spectra(models))
+
+
+def polar_spectra(models: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What `spectrum_iou` compares a scan against, of polar silhouettes (m, a, r): their spectra
+    over the angles (m, a // 2 + 1, r) and their areas (m,)."""
+    return np.fft.rfft(models, axis=1), models.sum(axis=(1, 2))
 
 
 def spectrum_iou(sensed: np.ndarray, spectrum: np.ndarray, area: np.ndarray) -> np.ndarray:

@@ -63,6 +63,21 @@ def test_roll_search_finds_a_known_image_rotation():
         assert iou.max() > 0.9
 
 
+def test_roll_iou_is_the_overlap_over_the_union_of_the_turned_silhouettes():
+    # The FFT's correlation and the areas against the direct sum over the polar cells, roll by roll.
+    a, b = np.zeros((96, 96), np.uint8), np.zeros((96, 96), np.uint8)
+    cv2.fillPoly(a, [np.array([[48, 20], [70, 60], [40, 75], [30, 50]], np.int32)], 1)
+    cv2.circle(b, (55, 40), 18, 1, -1)
+    step = math.radians(2.0)
+    pa, pb = polar_silhouette(a.astype(bool), step), polar_silhouette(b.astype(bool), step)
+    iou = roll_iou(pa, pb[None])[0]
+    weight = np.arange(pa.shape[1], dtype=np.float32) + 0.5  # the radius weight, once in the overlap
+    for k in (0, 13, 90, 170):
+        inter = float(((pa / weight) * np.roll(pb, k, axis=0)).sum())
+        assert iou[k] == pytest.approx(inter / (pa.sum() + pb.sum() - inter), rel=1e-4)
+    assert 0 < iou.min() < iou.max() < 1
+
+
 def test_bracketing_scales_are_the_stored_ones_either_side():
     s = (0.75, 1.0, 1.25, 1.5)
     assert bracketing_scales(1.1, s) == (1.0, 1.25)

@@ -170,8 +170,10 @@ def test_models_read_the_same_from_small_chunks_through_a_bounded_cache(tmp_path
             assert len(a.parts) == len(b.parts)
             assert all(np.array_equal(x, y) for p, q in zip(a.parts, b.parts) for x, y in zip(p, q))
             assert a.mass == b.mass and np.array_equal(a.center_of_mass, b.center_of_mass)
-    # The cache kept many chunks, within its bound, and what it hands out cannot be written into it.
-    assert 1 < len(small._chunks) and small._chunk_bytes <= small.CHUNK_CACHE_BYTES
+    # The cache counts what it keeps, stays within its bound, and what it hands out cannot be written into it.
+    kept = sum(c.nbytes for c in small._chunks.values())
+    assert kept == small._chunk_bytes
+    assert kept <= small.CHUNK_CACHE_BYTES
     assert not next(iter(small._chunks.values())).flags.writeable
 
 
