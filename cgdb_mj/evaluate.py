@@ -37,10 +37,11 @@ scales, alignment fitness, the candidates' scores, orders and outcomes), then ``
 (every figure, the configuration, versions) and ``DIR/evaluate.png`` (Fig. 3). Killed at any
 moment, the same command resumes: finished models are read back, none is computed twice, and the
 report is the one an uninterrupted run gives. A model that fails records its reason; the sweep
-goes on. Each run that computed models appends a line to ``DIR/runs.jsonl`` (its start, wall-clock
-seconds, models computed and reused, workers or scheduler, the same-run mj_collision reference);
-``evaluate.json`` lists them under ``runs``, so a sweep's wall time is on record (a run killed
-before it ended leaves no line).
+goes on. Each run that computed models has a line in ``DIR/runs.jsonl`` (its start, wall-clock
+seconds, models computed and reused, whether it ended, workers or scheduler, the same-run
+mj_collision reference), brought up to date as each model is written; ``evaluate.json`` lists them
+under ``runs``, so a sweep's wall time is on record across kills and resumptions (a killed run's
+line counts its time to its last model written).
 """
 
 from __future__ import annotations
@@ -830,7 +831,8 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
     with ``retry_failed``, a model with a failed query evaluated again), the others computed by
     ``workers`` local processes or the cluster at ``scheduler`` (`evaluate_model`), each model's
     records appended as it finishes; a model whose worker died is recorded as failed. A run that
-    computed models appends its line to ``out/runs.jsonl``, with ``command`` and the commit."""
+    computed models has its line in ``out/runs.jsonl``, with ``command`` and the commit, rewritten as
+    each model is written (`_write_runs`)."""
     from tqdm import tqdm
 
     from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
@@ -843,10 +845,23 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
     bar = tqdm(total=len(names), initial=len(names) - len(pending), desc="evaluate", unit="model", disable=not progress)
     if pending:
         started, t_start, n_before = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), time.perf_counter(), len(records)
+        earlier = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []
+        computed: set[str] = set()
+
+        def log_run(ended: bool) -> None:
+            _write_runs(out / RUNS, [*earlier, {
+                "started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
+                "models_computed": len(computed), "models_reused": len(names) - len(pending), "ended": ended,
+                "workers": None if scheduler else workers, "scheduler": scheduler,
+                "reference_mj_collision_us": _median_reference(records[n_before:]),
+                "command": list(command) if command is not None else None, "cgdb_mj_commit": source_commit()}])
+
         with open(path, "a") as f:
             def write(name: str, recs: list[dict]) -> None:
                 _append(f, recs)  # one write per model: a kill leaves whole models or a cut line
                 records.extend(recs)
+                computed.add(name)
+                log_run(ended=False)
                 bar.update(1)
 
             def failed(name: str, reason: str) -> list[dict]:
@@ -860,15 +875,18 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
 
             isolate_crashes(pending, run_batch, workers, lambda name: write(name, failed(
                 name, "its worker died while evaluating it (a crash in native code, or killed)")))
-        with open(out / RUNS, "a") as f:
-            _append(f, [{"started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
-                         "models_computed": len(pending), "models_reused": len(names) - len(pending),
-                         "workers": None if scheduler else workers, "scheduler": scheduler,
-                         "reference_mj_collision_us": _median_reference(records[n_before:]),
-                         "command": list(command) if command is not None else None,
-                         "cgdb_mj_commit": source_commit()}])
+        log_run(ended=True)
     bar.close()
     return records
+
+
+def _write_runs(path: Path, runs: list[dict]) -> None:
+    """``runs.jsonl`` at ``path`` replaced whole by ``runs``, one line each: a kill leaves the
+    old file or the new one, so a killed run's line says how far it got."""
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w") as f:
+        _append(f, runs)
+    os.replace(tmp, path)
 
 
 def _median_reference(records: list[dict]) -> float | None:

@@ -287,7 +287,8 @@ def test_a_killed_sweep_resumes_to_the_same_report(store, static_sweep, tmp_path
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     records = out / "records.jsonl"
     deadline = time.time() + 300
-    while not (records.exists() and records.read_text().count("\n") >= 6) and proc.poll() is None and time.time() < deadline:
+    runs = out / "runs.jsonl"  # written just after the model's records
+    while not (runs.exists() and records.read_text().count("\n") >= 6) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     assert proc.poll() is None, "the sweep finished before it could be killed"
     os.killpg(proc.pid, signal.SIGKILL)
@@ -299,8 +300,12 @@ def test_a_killed_sweep_resumes_to_the_same_report(store, static_sweep, tmp_path
     fresh = json.loads((static_sweep / "evaluate.json").read_text())
     rep = json.loads((out / "evaluate.json").read_text())
     assert rep["success"] == fresh["success"]
-    # The killed run left no line in runs.jsonl; the one that finished says what it computed.
-    assert [(r["models_computed"], r["models_reused"]) for r in rep["runs"]] == [(1, 1)]
+    # The killed run's line counts its time to the model it wrote; the one that finished says what
+    # it computed: the sweep's wall time is the sum.
+    logged = rep["runs"]
+    assert [(r["models_computed"], r["models_reused"], r["ended"]) for r in logged] == [(1, 0, False), (1, 1, True)]
+    assert all(r["wall_seconds"] > 0 for r in logged)
+    assert logged == [json.loads(x) for x in runs.read_text().splitlines()]
 
 
 def test_a_sweep_of_more_models_in_the_same_folder_reuses_those_done(store, static_sweep, tmp_path):
