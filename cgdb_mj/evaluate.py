@@ -682,9 +682,7 @@ def _read_records(path: Path, retry: Iterable[str] = ()) -> list[dict]:
     redo |= {r["model"] for r in good if r["status"] != "ok" and r["model"] in retry}
     good = [r for r in good if r["model"] not in redo]
     if bad or archived is not None or redo:
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
-        os.replace(tmp, path)
+        _replace_lines(path, good)
     if archived is not None:
         archived.unlink()
     return good
@@ -832,7 +830,7 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
     ``workers`` local processes or the cluster at ``scheduler`` (`evaluate_model`), each model's
     records appended as it finishes; a model whose worker died is recorded as failed. A run that
     computed models has its line in ``out/runs.jsonl``, with ``command`` and the commit, rewritten as
-    each model is written (`_write_runs`)."""
+    each model is written (`_replace_lines`)."""
     from tqdm import tqdm
 
     from cgdb_mj.parallel import available_cores, isolate_crashes, run_tasks
@@ -847,14 +845,15 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
         started, t_start, n_before = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), time.perf_counter(), len(records)
         earlier = _parse_records((out / RUNS).read_text())[0] if (out / RUNS).exists() else []
         computed: set[str] = set()
+        commit = source_commit()  # once: two git calls, and the checkout a run started from
 
         def log_run(ended: bool) -> None:
-            _write_runs(out / RUNS, [*earlier, {
+            _replace_lines(out / RUNS, [*earlier, {
                 "started": started, "wall_seconds": round(time.perf_counter() - t_start, 1),
                 "models_computed": len(computed), "models_reused": len(names) - len(pending), "ended": ended,
                 "workers": None if scheduler else workers, "scheduler": scheduler,
                 "reference_mj_collision_us": _median_reference(records[n_before:]),
-                "command": list(command) if command is not None else None, "cgdb_mj_commit": source_commit()}])
+                "command": list(command) if command is not None else None, "cgdb_mj_commit": commit}])
 
         with open(path, "a") as f:
             def write(name: str, recs: list[dict]) -> None:
@@ -880,12 +879,13 @@ def sweep(out: Path, names: list[str], store: str, config: EvaluateConfig, objec
     return records
 
 
-def _write_runs(path: Path, runs: list[dict]) -> None:
-    """``runs.jsonl`` at ``path`` replaced whole by ``runs``, one line each: a kill leaves the
-    old file or the new one, so a killed run's line says how far it got."""
+def _replace_lines(path: Path, entries: list[dict]) -> None:
+    """The JSON-lines file at ``path`` replaced whole by ``entries``, one line each, through a
+    temporary file renamed over it: a kill leaves the old file or the new one (so a killed run's
+    line in runs.jsonl says how far it got)."""
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w") as f:
-        _append(f, runs)
+        _append(f, entries)
     os.replace(tmp, path)
 
 
