@@ -69,6 +69,33 @@ def test_sample_pregrasps_touch_the_object_aiming_at_its_centre_of_mass(hand, bo
     assert not np.allclose(other[0][0], pregrasps[0][0])
 
 
+def test_sample_pregrasps_aim_at_the_centre_of_mass_of_an_object_off_its_origin(hand):
+    from cgdb_mj.grasping import sample_pregrasps
+
+    off = make_object(trimesh.creation.box((0.06, 0.06, 0.10), trimesh.transformations.translation_matrix([0.04, -0.03, 0.02])), "off-centre box")
+    np.testing.assert_allclose(off.center_of_mass, [0.04, -0.03, 0.02], atol=1e-9)
+    for T, _ in sample_pregrasps(hand, off, 5, seed=3):
+        to_com = off.center_of_mass - T[:3, 3]
+        approach = T[:3, 2]
+        assert to_com @ approach > 0.03
+        np.testing.assert_allclose(to_com - (to_com @ approach) * approach, 0.0, atol=1e-9)
+
+
+def test_sample_pregrasps_retry_approaches_that_start_inside_until_n_are_found(hand):
+    # A wide disc with no standoff: from directions near its rim the open fingers start inside it
+    # and approach_to_contact gives up; the sampler draws again until it has n pre-grasps.
+    from cgdb_mj.grasping import sample_pregrasps, static_scene
+
+    disc = make_object(trimesh.creation.cylinder(radius=0.15, height=0.06, sections=48), "disc")
+    pregrasps = sample_pregrasps(hand, disc, 4, seed=0, standoff=0.0)
+    assert len(pregrasps) == 4
+    scene = static_scene(hand, disc)
+    for T, dofs in pregrasps:
+        scene.set_palm_pose(T)
+        scene.set_joint_angles(barrett.joint_angles(dofs))
+        assert 0.0 <= scene.link_distances().min() <= 1e-4
+
+
 def test_approach_to_contact_stops_at_the_surface_or_says_none(hand, box):
     from cgdb_mj.grasping import approach_to_contact
 
@@ -79,6 +106,52 @@ def test_approach_to_contact_stops_at_the_surface_or_says_none(hand, box):
     away[:3, :3] = away[:3, :3] @ np.diag([1.0, -1.0, -1.0])  # approach +z of the object: away from it
     assert approach_to_contact(hand, box, away, np.zeros(4)) is None
     assert approach_to_contact(hand, box, palm_above(0.03), np.zeros(4)) is None  # starts inside
+
+
+def test_approach_to_contact_gives_up_beyond_max_travel(hand, box):
+    from cgdb_mj.grasping import approach_to_contact
+
+    # The top face is 25 cm ahead of the palm.
+    assert approach_to_contact(hand, box, palm_above(0.3), np.zeros(4), max_travel=0.2) is None
+    T = approach_to_contact(hand, box, palm_above(0.3), np.zeros(4), max_travel=0.3)
+    np.testing.assert_allclose(T[:3, 3], [0, 0, 0.05], atol=1e-4)
+
+
+def test_a_pregrasp_touching_the_object_is_valid_and_closes(hand, box):
+    # approach_to_contact leaves the palm within 0.1 mm of the surface: that pre-grasp touches,
+    # it does not penetrate, and closing from it grasps the box.
+    from cgdb_mj.grasping import approach_to_contact
+
+    T = approach_to_contact(hand, box, palm_above(0.3), np.zeros(4))
+    r = static_grasp(hand, box, T, np.zeros(4))
+    assert r.valid and r.form_closure and "palm" in r.contact_link_names
+
+
+def test_static_grasp_evaluates_with_the_given_friction(hand, box):
+    results = [static_grasp(hand, box, palm_above(0.051), np.zeros(4), mu=mu) for mu in (0.2, 0.5, 1.0)]
+    assert [r.mu for r in results] == [0.2, 0.5, 1.0]
+    # The same closing (friction does not move the fingers), and ε grows with friction.
+    np.testing.assert_array_equal(results[0].dofs, results[2].dofs)
+    assert 0 < results[0].epsilon < results[1].epsilon < results[2].epsilon
+
+
+def test_contacts_are_those_of_the_final_joint_angles(hand, box):
+    # A result's contacts are what the hand touches posed at its T_object_palm and joint_angles
+    # (so a stored grasp can be replayed), not those of the closing's last probe.
+    from cgdb_mj.grasping import static_scene
+    from cgdb_mj.scene import TOUCH_DISTANCE
+
+    scene = static_scene(hand, box)
+    for T, dofs in [(palm_above(0.051), np.zeros(4)), (palm_above(0.06, 0.3), np.array([0.4, 0.1, 0.2, 0.3]))]:
+        r = static_grasp(hand, box, T, dofs)
+        assert r.n_contacts > 0
+        scene.set_palm_pose(r.T_object_palm)
+        scene.set_joint_angles(r.joint_angles)
+        link, dist, points, normals = scene.contacts(patches=True)
+        touching = dist < TOUCH_DISTANCE
+        np.testing.assert_array_equal(r.contact_links, link[touching])
+        np.testing.assert_allclose(r.contact_points, points[touching], atol=1e-9)
+        np.testing.assert_allclose(r.contact_normals, normals[touching], atol=1e-9)
 
 
 def test_pregrasp_in_collision_is_invalid(hand, box):

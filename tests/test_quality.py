@@ -130,6 +130,33 @@ def test_cube_face_centres_with_friction_are_closure():
     assert volume > 0
 
 
+def test_small_friction_is_not_treated_as_frictionless():
+    # Without friction the six face centres are no closure; any μ > 0 gives tangential forces
+    # whose torques close it, with ε growing in proportion to μ.
+    eps_small = ferrari_canny(CUBE_FACE_CENTRES, CUBE_INWARD_NORMALS, ORIGIN, CUBE_RADIUS, 0.05)[0]
+    eps_tiny = ferrari_canny(CUBE_FACE_CENTRES, CUBE_INWARD_NORMALS, ORIGIN, CUBE_RADIUS, 0.01)[0]
+    assert eps_small > 0 and eps_tiny > 0
+    assert eps_small == pytest.approx(5 * eps_tiny, rel=1e-6)
+
+
+def _origin_on_the_boundary():
+    # A frictionless antipodal pair through the centre (wrenches ±e_z, the origin their midpoint)
+    # and six contacts pushing +x: every wrench has f_x >= 0, the hull is full-dimensional and the
+    # origin lies on its facet f_x = 0, not strictly inside.
+    rng = np.random.default_rng(18)
+    points = np.vstack([rng.uniform(-0.4, 0.4, size=(6, 3)), [[0.0, 0.0, 0.5], [0.0, 0.0, -0.5]]])
+    normals = rng.normal(size=(6, 3))
+    normals[:, 0] = np.abs(normals[:, 0]) + 0.1
+    normals = np.vstack([normals, [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])
+    return points, normals, ORIGIN, CUBE_RADIUS, 0.0
+
+
+def test_origin_on_the_boundary_is_not_closure():
+    eps, volume = ferrari_canny(*_origin_on_the_boundary())
+    assert eps == NO_CLOSURE
+    assert volume > 0
+
+
 def test_exactly_symmetric_grasp_matches_a_perturbed_copy():
     # Four contacts per cube face: exactly coplanar wrenches, the case where qhull needs merging.
     # ε is 1-Lipschitz in the wrenches, which move by at most ~2δ/ρ when the points move by δ.
@@ -388,3 +415,19 @@ def test_fast_epsilon_on_clustered_contacts():
         normals = np.repeat(normals, 3, axis=0)
         assert epsilon(points, normals, center, radius, 0.5) == pytest.approx(
             _eps_from_whole_hull(points, normals, center, radius, 0.5), rel=1e-9, abs=1e-12)
+
+
+def test_whole_hull_fallback_equals_the_fast_epsilon():
+    # When rounding leaves the fast ε no support point to add, the whole hull decides: it must give
+    # the same answer, closure or not, and no closure for an origin on the boundary.
+    from cgdb_mj.quality import _BOUNDARY_TOL, _epsilon_of_hull, _hull, epsilon_of_wrenches, grasp_wrenches
+
+    rng = np.random.default_rng(19)
+    grasps = [(*random_grasp(rng, 5), 0.5) for _ in range(6)] + [_origin_on_the_boundary()]
+    answers = []
+    for grasp in grasps:
+        w = grasp_wrenches(*grasp)
+        expect = epsilon_of_wrenches(w)
+        assert _epsilon_of_hull(_hull(w), _BOUNDARY_TOL * np.abs(w).max()) == pytest.approx(expect, rel=1e-9)
+        answers.append(expect > 0)
+    assert any(answers) and not all(answers)

@@ -55,6 +55,31 @@ def test_rank_is_neighbours_closed_then_mean_epsilon_with_own():
     assert cross_test_order(moved, table).tolist() == [1, 2, 3, 0]
 
 
+def test_ties_keep_the_given_order():
+    # Equal votes, equal mean ε, none moved: the candidates' given order decides, in both rankings.
+    cands = [candidate("a", 0.2, g) for g in range(3)] + [candidate("b", 0.2, 0)]
+    table = cross_test(cands, [model("a"), model("b")], lambda c, m: (True, 0.2))
+    votes, mean_eps = cross_test_scores(cands, table)
+    np.testing.assert_array_equal(votes, [1, 1, 1, 1])
+    np.testing.assert_allclose(mean_eps, 0.2)
+    assert cross_test_order(cands, table).tolist() == [0, 1, 2, 3]
+    assert own_epsilon_order(cands).tolist() == [0, 1, 2, 3]
+    # A query brings dozens of candidates, and ties hold among them all (a sort that is not stable
+    # shuffles them once there are more than 16).
+    many = [candidate("a", e, g) for g, e in enumerate(np.repeat([0.1, 0.3, 0.2], 20))]
+    assert own_epsilon_order(many).tolist() == [*range(20, 40), *range(40, 60), *range(20)]
+
+
+def test_own_epsilon_without_closure_does_not_enter_the_mean():
+    # A stored ε of NO_CLOSURE (-1) or exactly 0 is no form-closure result: the mean ε is that of
+    # the closures on the other neighbours alone.
+    cands = [candidate("a", -1.0, 0), candidate("a", 0.0, 1), candidate("a", 0.2, 2)]
+    table = cross_test(cands, [model("a"), model("b")], lambda c, m: (True, 0.4))
+    votes, mean_eps = cross_test_scores(cands, table)
+    np.testing.assert_array_equal(votes, [1, 1, 1])
+    np.testing.assert_allclose(mean_eps, [0.4, 0.4, 0.3])
+
+
 def test_two_scales_of_a_neighbour_share_one_vote_and_own_neighbour_is_never_tested():
     cands = [candidate("a", 0.1), candidate("b", 0.1)]
     models = [model("a", 0.75), model("a", 1.0), model("b", 1.0)]
@@ -198,6 +223,28 @@ def test_in_model_frame_inverts_the_models_pose():
     T_mp[:3, 3] = [0.1, 0.2, 0.3]
     c = Candidate(T_sm @ T_mp, np.zeros(4), "a", 1.0, 0, 0.1)
     np.testing.assert_allclose(in_model_frame(c, TestModel("b", 1.0, T_sm)), T_mp, atol=1e-12)
+
+
+def test_static_simulate_grasps_the_model_where_the_sensor_saw_it(hand):
+    # The box stands turned and shifted in the sensor frame; a candidate whose palm is on its top
+    # face (as seen by the sensor) closes on it as the same pre-grasp does in the box's own frame.
+    import trimesh
+
+    from cgdb_mj import static_grasp
+    from cgdb_mj.ranking import static_simulate
+    from tests.conftest import make_object, palm_above
+
+    box = make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
+    c, s = np.cos(0.7), np.sin(0.7)
+    T_sm = np.eye(4)
+    T_sm[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])
+    T_sm[:3, 3] = [0.3, -0.2, 0.6]
+    T_mp = palm_above(0.051)
+    cand = Candidate(T_sm @ T_mp, np.zeros(4), "a", 1.0, 0, 0.1)
+    expect = static_grasp(hand, box, T_mp, np.zeros(4))
+    assert expect.form_closure
+    closed, eps = static_simulate(hand)(cand, TestModel("box", 1.0, T_sm, payload=box))
+    assert closed and eps == pytest.approx(expect.epsilon, rel=1e-6)
 
 
 def test_random_order_is_a_seeded_permutation():
