@@ -25,7 +25,7 @@ what the full model does:
 Each hypothesis is scored by its fitness (the share of sensed points within ``inlier`` × radius
 of the visible model); the best one is kept. The silhouettes are rasterised with OpenCV rather
 than rendered through a GL context, which takes 0.2 s to create per model against the 1 ms
-this rasterisation takes; `tests/test_align.py` checks that the silhouette equals MuJoCo's render.
+this rasterisation takes; `tests/test_align.py` checks it against MuJoCo's render (IoU > 0.9).
 
 Frames: the scan (``SensorViews``) is in the sensor frame; the model in its own (object) frame at
 its stored scale; ``Alignment.T_sensor_model`` (4, 4) maps model points into the sensor frame.

@@ -137,3 +137,47 @@ def test_nearest_models_rejects_other_view_geometry_and_unknown_models(db):
             simulated_scan(obj, bad)
     with pytest.raises(CgdbInputError, match="inside the bounding sphere"):
         simulated_scan(obj, np.eye(3), distance=0.5)
+
+
+def test_a_cap_fixed_by_two_of_many_cameras_on_one_side_is_exact():
+    # Five cameras within 30 degrees of +z, two of them opposite each other on that rim: the
+    # smallest cap is the 30-degree one about +z, though no hull facet's circumcap is.
+    theta = math.radians(30)
+    d = np.array([[math.sin(theta), 0, math.cos(theta)], [-math.sin(theta), 0, math.cos(theta)],
+                  [0, 0.1, 1.0], [0, -0.1, 1.0], [0.1, 0.05, 1.0]])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    centre, cos_half = smallest_cap(d)
+    np.testing.assert_allclose(centre, [0, 0, 1], atol=1e-9)
+    assert cos_half == pytest.approx(math.cos(theta), abs=1e-9)
+    assert sensed_omega(fake_sensor(d)) == pytest.approx(2 * math.pi * (1 - math.cos(theta)))
+
+
+def test_each_neighbours_view_is_its_own_best_view_by_eq_4(db):
+    # Eq. (4) for every neighbour kept, with the scanned model left out and after nearest(n): the
+    # views stay with their models.
+    from cgdb_mj.descriptors import best_view
+
+    sensor = scan(db, "002_master_chef_can", seed=5)
+    for found in (nearest_models(db, sensor, k=4), nearest_models(db, sensor, k=3, exclude="002_master_chef_can"),
+                  nearest_models(db, sensor, k=4).nearest(2)):
+        capsets = db.capsets(found.omega)
+        assert len(found.views) == len(found.models) == len(found.names) == len(found.distances)
+        expected = [int(best_view(found.cap, capsets[m])) for m in found.models]
+        assert found.views.tolist() == expected
+
+
+def test_nearest_models_refuses_views_normalised_to_another_camera_of_the_same_size(db):
+    # The store's size of image but another margin (so other near and far), or another field of
+    # view at the store's very view distance (so another K): both are refused.
+    from dataclasses import replace as dc_replace
+
+    store = db.config.views
+    obj = db.object_model("025_mug", 1.0)
+    wider = dc_replace(store, margin=1.3)
+    fovy = math.radians(40)
+    same_distance = dc_replace(store, fovy=fovy, margin=store.margin * math.sin(fovy / 2) / math.sin(store.fovy / 2))
+    assert views.view_distance(1.0, same_distance) == pytest.approx(views.view_distance(1.0, store))
+    for other in (wider, same_distance):
+        sensor = simulated_scan(obj, nearby_directions(3, 0.4, 2), seed=2, params=other)
+        with pytest.raises(CgdbInputError, match="view geometry"):
+            nearest_models(db, sensor)

@@ -290,3 +290,17 @@ def test_a_stray_background_pixel_is_left_out_and_named(mug_views):
         views = normalize_sensor_views(spoiled, K, poses)
     assert views.radius == clean.radius and len(views.points) == len(clean.points)
     np.testing.assert_array_equal(views.depth, clean.depth)
+
+
+def test_a_scene_left_in_the_images_is_refused_not_cleaned(mug_views):
+    # Stray pixels are a few (at most 1%); a background patch of 3% of them is a scene that was not
+    # segmented: no points are quietly dropped, the size of what was seen is named.
+    from cgdb_mj.sensor import normalize_sensor_views
+
+    depths, K, poses = mug_views
+    spoiled = [d.copy() for d in depths]
+    n = sum(np.count_nonzero(d) for d in depths)
+    rows = int(np.ceil(0.03 * n / depths[0].shape[1]))
+    spoiled[0][:rows] = 1000.0  # the top rows: background left at the far plane
+    with pytest.raises(CgdbInputError, match="m across, no object a hand grasps"):
+        normalize_sensor_views(spoiled, K, poses)

@@ -296,6 +296,36 @@ def test_nearby_sensed_views_share_one_bounding_sphere(sphere):
         assert np.count_nonzero(closed & ~img) < 0.01 * full  # 0.028 with one footprint for all points
 
 
+def test_a_known_radius_is_kept_and_the_centre_still_estimated(sphere):
+    # A caller who knows the object's size gives its radius alone: the views are made at that
+    # radius's distance about the estimated centre.
+    params = ViewParams(width=160, height=120, fovy=math.radians(55))
+    eye = CENTER + 2.5 * np.array([0.0, -0.6, 0.8])
+    T = views.look_at(eye, CENTER)
+    with DepthRenderer(sphere, params=params) as r:
+        depth = r.render(T)
+    estimated = normalize_sensor_views(depth[None], params.K, T[None])
+    sv = normalize_sensor_views(depth[None], params.K, T[None], radius=1.3)
+    assert sv.radius == 1.3 and sv.radius != estimated.radius
+    np.testing.assert_allclose(sv.center, estimated.center, atol=1e-12)
+    assert np.linalg.norm(sv.T_frame_camera[0, :3, 3] - sv.center) == pytest.approx(views.view_distance(1.3))
+    assert (sv.near, sv.far) == pytest.approx(views.depth_range(1.3))
+
+
+def test_a_wide_depth_camera_is_taken_and_the_intrinsics_of_it_held_upright_are_not(sphere):
+    # A 3:1 sensor (principal point at x = 240 px, beyond the 160 px height) is a camera like any.
+    params = ViewParams(width=480, height=160, fovy=math.radians(40))
+    T = views.look_at(CENTER + 3.5 * np.array([0.6, 0.0, 0.8]), CENTER)
+    with DepthRenderer(sphere, params=params) as r:
+        depth = r.render(T)
+    sv = normalize_sensor_views(depth[None], params.K, T[None])
+    assert sv.radius == pytest.approx(1.0, rel=0.06)
+    # The same images with the K of that camera held upright (160 x 480): its principal point,
+    # (80, 240) px, lies below the 160 px images.
+    with pytest.raises(CgdbInputError, match="principal point"):
+        normalize_sensor_views(depth[None], ViewParams(width=160, height=480, fovy=params.fovy).K, T[None])
+
+
 def test_points_to_depth_keeps_the_nearest_point_per_pixel():
     K = views.camera_intrinsics(8, 8, math.radians(60))
     pts = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 1.0], [0.0, 0.0, 3.0], [0.0, 0.0, -1.0]])
