@@ -7,10 +7,12 @@ spherical cap of solid angle Ω around the view direction v; a cap of half-angle
 Cap_Ω(v) for each of its views v (60 for the truncated-icosahedron viewpoints).
 
 Distances: the Jaccard distance of eq. (3), J(a, b) = (|a ∪ b| − |a ∩ b|) / |a ∪ b|, counted by
-popcount; two empty bags are at distance 0 (as scipy.spatial.distance.jaccard has it). Between a
+popcount; two empty bags are at distance 1 (scipy.spatial.distance.jaccard says 0: sharing no word
+is no evidence of likeness, so an empty bag never matches at distance 0). Between a
 CapSet and a Cap, eq. (1): D(A, b) = min over a ∈ A of J(a, b). Between two CapSets, eq. (2):
 D(A, B) = min over a ∈ A, b ∈ B of J(a, b), the distance of their closest pair of caps, so
-D(A, B) = D(B, A) and D(A, A) = 0 (it is not a metric: the triangle inequality fails).
+D(A, B) = D(B, A) and D(A, A) = 0 unless every cap of A is empty (it is not a metric: the triangle
+inequality fails).
 
 A ``prior`` (words, >= 0; 0 gives eq. (3) exactly) adds that many phantom words to every union:
 J_p(a, b) = 1 − |a ∩ b| / (|a ∪ b| + p). Eq. (3) rates two bags of 3 words sharing 2 as close as two
@@ -228,7 +230,7 @@ def distinguishable_omegas(directions: np.ndarray, nominal: tuple[float, ...] = 
 
 
 def jaccard(a: np.ndarray, b: np.ndarray, prior: float = 0.0) -> np.ndarray:
-    """Eq. (3): (...) float64 Jaccard distance of (..., w) uint64 bitsets, broadcasting; J(∅, ∅) = 0.
+    """Eq. (3): (...) float64 Jaccard distance of (..., w) uint64 bitsets, broadcasting; J(∅, ∅) = 1.
     ``prior`` > 0 (words): the shrunk distance 1 − |a ∩ b| / (|a ∪ b| + prior) (module docstring)."""
     a = _check_packed(a, "bitsets")
     b = _check_packed(b, "bitsets")

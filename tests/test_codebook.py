@@ -244,3 +244,53 @@ def test_ap_codebook_is_deterministic_for_a_seed():
     np.testing.assert_array_equal(a.words, b.words)
     assert a.params == b.params
     assert all(steps >= 1 for _, _, steps in a.params["search"])
+
+
+def test_cluster_means_divide_each_cluster_by_its_own_size():
+    rng = np.random.default_rng(13)
+    x = rng.normal(size=(10, 128))
+    labels = np.array([2, 0, 0, 1, 0, 2, 0, 0, 1, 0])  # clusters of 6, 2 and 2 features
+    means = cluster_means(x, labels, 3)
+    assert means.dtype == np.float32
+    np.testing.assert_allclose(means, [x[labels == j].mean(axis=0) for j in range(3)], rtol=1e-5, atol=1e-6)
+    with pytest.raises(CgdbInputError, match="at least one member"):
+        cluster_means(x, labels, 4)
+
+
+def test_ap_labels_name_each_points_exemplar():
+    # Blobs listed in a shuffled order, so that refining an exemplar can change the order of the
+    # clusters: a point's label is still the index of its own cluster's exemplar.
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        x, _ = blobs(rng, 12, 20, 16, 100.0, 2.0)
+        perm = rng.permutation(len(x))
+        x, truth = x[perm], np.repeat(np.arange(12), 20)[perm]
+        result = affinity_propagation(*knn_graph(x, 40), -3000.0, damping=0.7)
+        assert len(result.exemplars) == 12 and (np.diff(result.exemplars) > 0).all()
+        np.testing.assert_array_equal(result.labels[result.exemplars], np.arange(12))
+        np.testing.assert_array_equal(truth[result.exemplars[result.labels]], truth)
+
+
+def test_ap_points_left_without_an_exemplar_join_the_nearest_one():
+    # A sparse kNN graph (15 of a blob's 19 others) leaves a few points with no edge to any
+    # exemplar; each joins its nearest exemplar, so every word is still the mean of one whole blob.
+    rng = np.random.default_rng(5)
+    x, centres = blobs(rng, 12, 20, 128, 100.0, 3.0)
+    cb = build_codebook_ap(x, 12, n_neighbors=15, descriptor="sift")
+    assert cb.n_words == 12
+    blob = cdist(cb.words, centres).argmin(axis=1)
+    assert sorted(blob) == list(range(12))
+    truth = np.repeat(np.arange(12), 20)
+    np.testing.assert_allclose(cb.words, cluster_means(x, truth, 12)[blob], rtol=1e-5)
+
+
+def test_codebooks_are_rootsift_unless_asked():
+    rng = np.random.default_rng(14)
+    raw = rng.integers(0, 256, size=(300, 128)).astype(np.float32)
+    built = build_codebook_kmeans(raw, 10, seed=0)
+    assert built.descriptor == "rootsift"
+    np.testing.assert_allclose(built.words, build_codebook_kmeans(root_sift(raw), 10, seed=0, descriptor="sift").words,
+                               rtol=1e-5, atol=1e-6)
+    given = Codebook(built.words, "kmeans")
+    assert given.descriptor == "rootsift"
+    np.testing.assert_array_equal(given.quantize(raw), cdist(root_sift(raw), given.words).argmin(axis=1))

@@ -368,3 +368,24 @@ def test_the_jaccard_prior_shrinks_small_bags_and_match_ranks_by_it():
     assert (capset_distance(store[:5], store[5:10], prior=20) >= capset_distance(store[:5], store[5:10])).all()
     with pytest.raises(CgdbInputError, match="prior"):
         match(query, store, 3, prior=-1)
+
+
+def test_cap_refuses_view_indices_outside_the_views():
+    rng = np.random.default_rng(13)
+    packed = pack_bags(random_bags(rng, (60,), k=200, density=0.05))
+    np.testing.assert_array_equal(cap(packed, VIEWS, 59, 0.0), packed[59])
+    for v in (60, -1):
+        with pytest.raises(CgdbInputError, match="does not exist"):
+            cap(packed, VIEWS, v, 0.0)
+
+
+def test_match_refuses_sizes_that_are_wrong_past_the_first_model():
+    rng = np.random.default_rng(14)
+    store = model_store(rng, 20)
+    sizes = cardinality(store)
+    wrong = sizes.copy()
+    wrong[1:] = cardinality(model_store(rng, 19, omega=0.0))  # every model but the first: another Ω's caps
+    with pytest.raises(CgdbInputError, match="same Ω"):
+        match(store[0, 0], store, 3, sizes=wrong)
+    np.testing.assert_array_equal(match(store[5, 5], store, 3, sizes=sizes).models,
+                                  match(store[5, 5], store, 3).models)

@@ -190,3 +190,52 @@ def test_object_features_from_other_directions(mug):
     assert offsets.shape == (7,) and len(desc) == offsets[-1] > 0
     grays = views.depth_to_gray(views.render_views(mug, directions=faces), *views.depth_range(mug.max_radius))
     np.testing.assert_array_equal(desc, features.views_features(grays)[0])
+
+
+def test_keypoints_come_sorted_by_row_column_size_and_angle(mug_grays):
+    for g in mug_grays[::15]:
+        kp, desc = features.sift(g)
+        assert len(kp) > 1
+        order = np.lexsort((kp[:, 3], kp[:, 2], kp[:, 0], kp[:, 1]))
+        np.testing.assert_array_equal(order, np.arange(len(kp)))
+
+
+def test_the_mask_reaches_mask_dilation_pixels_off_the_object(mug_grays):
+    import cv2
+
+    for dilation in (2, 6):
+        off = []
+        for g in mug_grays[::10]:
+            kp, _ = features.sift(g, SiftParams(mask_dilation=dilation))
+            distance = cv2.distanceTransform((g == 0).astype(np.uint8), cv2.DIST_L2, 5)  # pixels to the object
+            off.append(distance[np.rint(kp[:, 1]).astype(int), np.rint(kp[:, 0]).astype(int)])
+        off = np.concatenate(off)
+        # Keypoints are kept up to the dilation away (a square: up to √2 times that on a diagonal).
+        assert (off > dilation - 1).any() and off.max() <= math.sqrt(2) * dilation + 1, (dilation, off.max())
+
+
+def test_cropping_does_not_change_the_wide_descriptors(mug_grays):
+    # The crop is a speed-up: a keypoint found both with the default crop and with a far wider
+    # one has the same wide-window descriptor (its window sees background either way).
+    found = matched = 0
+    for g in mug_grays[::6]:
+        kp, desc = features.sift(g)
+        kp_wide, desc_wide = features.sift(g, SiftParams(crop_pad=100))
+        where = {tuple(k): i for i, k in enumerate(np.round(kp_wide, 3).tolist())}
+        for i, k in enumerate(np.round(kp, 3).tolist()):
+            if tuple(k) in where:
+                matched += 1
+                np.testing.assert_allclose(desc[i], desc_wide[where[tuple(k)]], atol=1e-3)
+        found += len(kp)
+    assert matched >= 0.6 * found
+
+
+def test_the_default_edge_threshold_keeps_the_keypoints_on_straight_edges(mug_grays):
+    # 40, not OpenCV's 10, whose edge test drops much of a depth view's silhouette.
+    default = opencv = 0
+    for g in mug_grays[::10]:
+        kp, desc = features.sift(g)
+        np.testing.assert_array_equal(desc, features.sift(g, SiftParams(edge_threshold=40.0))[1])
+        default += len(kp)
+        opencv += len(features.sift(g, SiftParams(edge_threshold=10.0))[0])
+    assert default > 1.3 * opencv

@@ -304,3 +304,48 @@ def test_the_codebook_follows_the_builds_rule_unless_asked():
     assert codebook_choice(LARGE_STORE - 1, None, None) == (1500, "affinity_propagation")
     assert codebook_choice(644, 1500, "affinity_propagation") == (1500, "affinity_propagation")
     assert codebook_choice(40, 3000, None) == (3000, "affinity_propagation")
+
+
+def test_hand_computed_tiers_dcg_and_interpolated_precision_over_queries_and_classes():
+    # Classes a a a b b; each row's ranking of the others (relevant: same class).
+    labels = np.array(["a", "a", "a", "b", "b"])
+    rankings = {0: [3, 1, 2, 4],  # hits at ranks 2, 3
+                1: [0, 3, 2, 4],  # ranks 1, 3
+                2: [0, 1, 3, 4],  # ranks 1, 2
+                3: [4, 0, 1, 2],  # rank 1
+                4: [0, 1, 3, 2]}  # rank 3
+    d = np.zeros((5, 5))
+    for q, order in rankings.items():
+        d[q, order] = np.arange(1, 5)
+    s = psb_statistics(d, labels)
+    g = 1 / np.log2(3)  # DCG's discount at rank 3
+    per_query = {"first_tier": [1 / 2, 1 / 2, 1, 1, 0], "second_tier": [1, 1, 1, 1, 0],
+                 "dcg": [(1 + g) / 2, (1 + g) / 2, 1, 1, g]}
+    for name, values in per_query.items():
+        assert getattr(s, name) == pytest.approx(np.mean(values)), name
+        assert getattr(s, f"{name}_by_class") == pytest.approx((np.mean(values[:3]) + np.mean(values[3:])) / 2), name
+    # Interpolated precision (the best at that recall or beyond): query 1 reaches recall 1/2 at
+    # rank 1 (precision 1) and recall 1 at rank 3 (2/3); query 0 has 2/3 throughout, query 4 1/3.
+    upto_half = [2 / 3, 1, 1, 1, 1 / 3]
+    beyond = [2 / 3, 2 / 3, 1, 1, 1 / 3]
+    expected = [np.mean(upto_half)] * 10 + [np.mean(beyond)] * 10
+    np.testing.assert_allclose(s.precision, expected, rtol=1e-12)
+    by_class = [(np.mean(upto_half[:3]) + np.mean(upto_half[3:])) / 2] * 10 + \
+               [(np.mean(beyond[:3]) + np.mean(beyond[3:])) / 2] * 10
+    np.testing.assert_allclose(s.precision_by_class, by_class, rtol=1e-12)
+    assert s.recall[9] == 0.5 and s.recall[-1] == 1.0
+
+
+def test_ties_are_broken_by_a_seeded_shuffle_not_by_the_input_order():
+    from cgdb_mj.retrieval import rank_order
+
+    tied = np.zeros((40, 40))
+    order = rank_order(tied)
+    assert order.shape == (40, 39)
+    rows = order.tolist()
+    assert all(sorted(row) == [j for j in range(40) if j != q] for q, row in enumerate(rows))
+    # One seeded shuffle of the models ranks every query's ties, and it is not the input order.
+    assert all([j for j in rows[q] if j != r] == [j for j in rows[r] if j != q] for q in range(40) for r in range(q))
+    assert all(row != sorted(row) for row in rows)
+    np.testing.assert_array_equal(rank_order(tied, seed=0), order)
+    assert not np.array_equal(rank_order(tied, seed=1), order)

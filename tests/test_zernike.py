@@ -233,6 +233,15 @@ def test_open_mesh_is_filled_after_closing_its_gaps():
     assert n_closed == pytest.approx(48**3 * math.pi / 6, rel=0.05)
 
 
+def test_a_hole_of_two_triangles_is_closed_before_filling():
+    closed = trimesh.creation.icosphere(3, 1.0)
+    centres = closed.triangles_center
+    holed = closed.copy()
+    holed.update_faces(~np.isin(np.arange(len(centres)), np.argsort(np.linalg.norm(centres - centres[0], axis=1))[:2]))
+    assert not holed.is_watertight
+    # Closing with the full 3 × 3 × 3 structure bridges it; the 6-connected cross would leave it open.
+    assert len(solid_voxels(holed, grid=48)[0]) == pytest.approx(len(solid_voxels(closed, grid=48)[0]), rel=0.02)
+
 def test_surface_that_encloses_nothing_keeps_its_shell():
     disc = trimesh.creation.cylinder(radius=1.0, height=0.2, sections=32)
     top = disc.copy()
