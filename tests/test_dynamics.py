@@ -260,3 +260,94 @@ def test_published_ycb_masses_replace_the_density_mass(box):
     assert light.mass == pytest.approx(0.1)
     np.testing.assert_allclose(light.center_of_mass, box.center_of_mass, atol=1e-12)
     np.testing.assert_allclose(light.inertia, box.inertia * 0.1 / box.mass, rtol=1e-9)
+
+
+def test_each_direction_holds_within_2_cm_and_15_degrees_and_records_its_load(hand, box):
+    # 5 g on the box gripped across y: it slips out along +x and -x (turning) and -z, holds along
+    # +-y and +z. Each direction is the one named (+x -x +y -y +z -z), judged by the default bounds.
+    r = dynamic_grasp(hand, box, palm_above(0.051), np.zeros(4))
+    d = disturbance_test(hand, box, r, config=DynamicsConfig(disturbance_accel=50.0))
+    assert d.disturbance_held.tolist() == [False, False, True, True, True, False]
+    within = (d.disturbance_displacement < 0.02) & (d.disturbance_rotation < np.radians(15.0))
+    assert np.array_equal(d.disturbance_held, within)
+    # The fingers press on the loaded box in every direction: the deepest contact is on record.
+    assert np.all(d.disturbance_penetration > 0) and np.all(d.disturbance_penetration <= 1e-3)
+
+
+def test_a_direction_fails_when_the_object_turns_past_the_bound_however_little_it_moves(hand, cylinder):
+    w = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4))
+    d = disturbance_test(hand, cylinder, w, config=DynamicsConfig(hold_angle=1e-6))
+    assert d.directions_held == 0 and not d.held_against_all
+    assert np.all(d.disturbance_rotation >= 1e-6) and np.all(d.disturbance_displacement < 1e-3)
+
+
+def _settled(hand, obj, r):
+    """The dynamic scene of ``r`` restored to its settled state (what the disturbance test starts from)."""
+    import mujoco
+
+    sc = dynamic_scene(hand, obj, replace(PhysicsOptions(), mu=r.mu))
+    sc.controller.restore(r.lock_angles, r.actuator_disable)
+    mujoco.mj_setState(sc.model, sc.data, r.settled_state, mujoco.mjtState.mjSTATE_INTEGRATION)
+    mujoco.mj_forward(sc.model, sc.data)
+    return sc
+
+
+def test_the_settled_objects_turn_shift_and_contacts_are_reported_in_its_own_frame(hand, box):
+    # The box turns 1.5 degrees and shifts 1 cm while the fingers close on it.
+    r = dynamic_grasp(hand, box, palm_above(0.051), np.zeros(4))
+    sc = _settled(hand, box, r)
+    R = sc.data.xmat[sc.object_body].reshape(3, 3)
+    assert r.rotation == pytest.approx(np.arccos((np.trace(R) - 1) / 2), rel=1e-6) and r.rotation > 1 * DEG
+    assert r.displacement == pytest.approx(np.linalg.norm(sc.data.xipos[sc.object_body] - box.center_of_mass), rel=1e-9)
+    # Its final contacts in its own frame lie on its faces (the box spans +-3, +-3, +-5 cm).
+    q = np.abs(r.contact_points) - [0.03, 0.03, 0.05]
+    gap = np.where((q > 0).any(axis=1), np.linalg.norm(np.maximum(q, 0), axis=1), q.max(axis=1))
+    assert r.n_contacts > 0 and np.all(np.abs(gap) < 1e-3), gap
+
+
+def test_the_final_contacts_are_every_hand_object_pair_within_the_touch_band(hand, cylinder):
+    from cgdb_mj.scene import TOUCH_DISTANCE
+
+    r = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4))
+    _, dist, _, _ = _settled(hand, cylinder, r).touching_contacts()
+    # Some pairs press, some rest a fraction of a millimetre apart: both count for ε.
+    assert (dist < 0).any() and ((dist > 0) & (dist < TOUCH_DISTANCE)).any()
+    assert r.n_contacts == int((dist < TOUCH_DISTANCE).sum())
+
+
+def test_the_disturbance_test_runs_at_its_grasps_friction_and_hand_locks(hand, cylinder):
+    # A grasp simulated at μ 0.3 is disturbed at μ 0.3, whatever the config's physics says.
+    slippery = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4), mu=0.3)
+    assert slippery.held
+    default = disturbance_test(hand, cylinder, slippery)
+    own = disturbance_test(hand, cylinder, slippery, config=DynamicsConfig(physics=replace(PhysicsOptions(), mu=0.3)))
+    assert np.array_equal(default.disturbance_displacement, own.disturbance_displacement)
+    # Another closing on the same scene in between (spread 0.5, every clutch broken away) leaves
+    # a grasp's disturbance as it was: its spread and clutch locks are restored with its state.
+    w = dynamic_grasp(hand, cylinder, WRAP, np.zeros(4))
+    first = disturbance_test(hand, cylinder, w)
+    other = dynamic_grasp(hand, cylinder, WRAP, np.array([0.5, 0, 0, 0]))
+    assert other.held and other.breakaway.all() and not w.breakaway.any()
+    again = disturbance_test(hand, cylinder, w)
+    for key in ("disturbance_displacement", "disturbance_rotation", "disturbance_penetration"):
+        assert np.array_equal(getattr(first, key), getattr(again, key)), key
+
+
+def test_a_squeeze_starts_with_the_clutches_its_static_closing_broke(hand):
+    # Statically the wide box stops every proximal link: each distal joint closed on alone. The
+    # squeeze frees the box from that closing with those clutches already disengaged.
+    wide = make_object(trimesh.creation.box((0.09, 0.08, 0.06)), "wide box")
+    closing = static_grasp(hand, wide, palm_above(0.031), np.zeros(4))
+    assert hand.broken_clutches(closing.joint_angles).all()
+    r = dynamic_grasp(hand, wide, palm_above(0.031), np.zeros(4), protocol="squeeze", closed=closing)
+    assert r.held and r.breakaway.all()
+    assert r.settle_time < 0.5  # it settles from the closing at once; it does not close again
+
+
+def test_held_against_all_needs_every_direction_and_the_penetration_bound_is_inclusive(hand, cylinder):
+    w = disturbance_test(hand, cylinder, dynamic_grasp(hand, cylinder, WRAP, np.zeros(4)))
+    assert w.directions_held == 6 and w.held_against_all
+    assert not replace(w, directions_held=5).held_against_all
+    assert not replace(w, held=False).held_against_all
+    # A link pressed exactly to the bound is within it; deeper is not.
+    assert verdict(True, 4, 1.5e-3, 0.2, 1.5e-3) == "" and verdict(True, 4, 1.5001e-3, 0.2, 1.5e-3) == "penetration"

@@ -178,6 +178,170 @@ def test_the_report_gives_the_share_grasped_within_the_first_n_on_records_of_kno
     assert report([best_first], EvaluateConfig(top=2, dynamic=False))["success"]["static"]["scan_hull"]["mean"] == [1.0, 1.0]
 
 
+def test_the_report_counts_only_each_orders_first_top_and_a_short_order_misses_the_rest():
+    # top 2 of three candidates: the third's success is beyond it. top 3 of two: no third to succeed.
+    beyond = _record("a", 0, [False, False, True], {"cross_test": [0, 1, 2], "own_epsilon": [0, 1, 2], "random": [2, 1, 0]})
+    s = report([beyond], EvaluateConfig(top=2, dynamic=False))["success"]["static"]
+    assert s["cross_test"]["mean"] == [0.0, 0.0] and s["random"]["mean"] == [1.0, 1.0]
+    short = [_record("a", 0, [False, True], {o: [0, 1] for o in ("cross_test", "own_epsilon", "random")}),
+             _record("b", 0, [False, False], {o: [0, 1] for o in ("cross_test", "own_epsilon", "random")})]
+    s = report(short, EvaluateConfig(top=3, dynamic=False))["success"]["static"]
+    assert s["cross_test"]["mean"] == [0.0, 0.5, 0.5] and s["oracle"]["mean"] == [0.5] * 3
+
+
+def test_a_dynamic_oracle_is_that_analysis_own_and_the_speed_reference_is_the_median():
+    # Both candidates close statically; neither holds dynamically: the dynamic oracle finds none.
+    recs = [_record("a", 0, [True, True], {"cross_test": [0, 1], "own_epsilon": [1, 0], "random": [0, 1]},
+                    dynamic={0: False, 1: False}) for _ in range(3)]
+    for r, us in zip(recs, (10.0, 11.0, 30.0)):
+        r["mj_collision_us"] = us
+    rep = report(recs, EvaluateConfig(top=2))
+    assert rep["success"]["static"]["oracle"]["mean"] == [1.0, 1.0]
+    assert rep["success"]["dynamic_paper"]["oracle"]["mean"] == [0.0, 0.0]
+    assert rep["seconds_per_query"]["reference_mj_collision_us"] == 11.0  # one slow query does not move it
+
+
+@pytest.fixture(scope="module")
+def box():
+    import trimesh
+
+    from tests.conftest import make_object
+
+    return make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
+
+
+# Barrett pre-grasps on the 6 x 6 x 10 cm box: out of reach (no contact), and two that close on
+# it statically (the first too high for the paper's protocol to settle, the squeeze holds it).
+FAR, HIGH, LOW, FAR2 = 0, 1, 2, 3
+HEIGHTS = {FAR: 0.5, HIGH: 0.09, LOW: 0.051, FAR2: 0.4}
+
+
+def test_static_judging_closes_each_orders_top_to_its_first_closure_and_the_others_for_the_oracle(hand, box):
+    from cgdb_mj.evaluate import judge_static
+    from cgdb_mj.grasping import static_grasp
+    from tests.conftest import palm_above
+
+    def close(j):
+        return static_grasp(hand, box, palm_above(HEIGHTS[j]), np.zeros(4))
+
+    # Neither of the top 2 closes: the oracle goes on to the first candidate that does, and stops.
+    got = judge_static({"cross_test": np.array([FAR, FAR2, HIGH, LOW])}, 2, 4, close)
+    assert sorted(got) == [FAR, HIGH, FAR2] and got[HIGH].form_closure and not got[FAR2].form_closure
+    # Each order up to its first closure; one closed, the oracle is known.
+    got = judge_static({"cross_test": np.array([HIGH, FAR, LOW, FAR2]), "random": np.array([FAR2, LOW, FAR, HIGH])},
+                       2, 4, close)
+    assert sorted(got) == [HIGH, LOW, FAR2]
+    assert sorted(judge_static({"cross_test": np.array([HIGH, FAR, LOW, FAR2])}, 2, 4, close, every=True)) == [0, 1, 2, 3]
+
+
+def test_dynamic_judging_simulates_each_protocol_on_its_own_to_its_first_grasp_held_everywhere(hand, box):
+    from cgdb_mj.dynamics import UNTIL_FAILURE, dynamic_grasp
+    from cgdb_mj.evaluate import judge_dynamic
+    from cgdb_mj.grasping import static_grasp
+    from tests.conftest import palm_above
+
+    def simulate(j, protocol):
+        T = palm_above(HEIGHTS[j])
+        closed = static_grasp(hand, box, T, np.zeros(4)) if protocol == "squeeze" else None
+        return dynamic_grasp(hand, box, T, np.zeros(4), protocol=protocol, disturb=True, closed=closed, config=UNTIL_FAILURE)
+
+    orders, evaluated = {"cross_test": np.array([FAR, HIGH, LOW]), "random": np.array([HIGH, LOW, FAR])}, [FAR, HIGH, LOW]
+    got = judge_dynamic(orders, 2, evaluated, simulate)
+    # The paper's protocol: nothing holds in the cross-test's top 2, LOW does in the random order's.
+    assert got["dynamic_paper"] == [False, False, True] and got["disturbance_paper"] == [False, False, True]
+    assert got["reason_paper"] == ["no contacts", "not settled", ""]
+    # The squeeze holds HIGH: both orders have their success, LOW is never simulated.
+    assert got["dynamic_squeeze"] == [False, True, None] and got["disturbance_squeeze"] == [False, True, None]
+    assert got["reason_squeeze"] == ["no contacts", "", None]
+    every = judge_dynamic(orders, 2, evaluated, simulate, every=True)
+    assert every["dynamic_squeeze"] == [False, True, True] and every["dynamic_paper"] == got["dynamic_paper"]
+
+
+def test_the_six_queries_are_the_caps_round_the_viewpoints_nearest_the_box_faces():
+    import trimesh
+
+    from cgdb_mj.evaluate import query_views
+    from cgdb_mj.views import viewpoints
+
+    directions = viewpoints()
+    queries = query_views(directions, trimesh.creation.box((0.06, 0.08, 0.10)))
+    assert len(queries) == 6
+    faces = np.vstack([np.eye(3), -np.eye(3)])
+    # One query per face of the box, centred on the viewpoint nearest that face's normal.
+    facing = [int(np.argmax(faces @ directions[c])) for c, _ in queries]
+    assert sorted(facing) == list(range(6))
+    for (centre, members), f in zip(queries, facing):
+        assert centre == int(np.argmax(directions @ faces[f]))
+        # Cap_π: a solid angle of π sr, the viewpoints within 60 degrees of the centre.
+        near = directions @ directions[centre] / np.linalg.norm(directions, axis=1) / np.linalg.norm(directions[centre])
+        assert members.tolist() == np.flatnonzero(near >= 0.5 - 1e-9).tolist() and centre in members
+
+
+def test_resuming_keeps_every_whole_model_once_and_drops_a_cut_line_and_a_model_short_of_a_query(tmp_path):
+    from cgdb_mj.evaluate import _read_records
+
+    def lines(records):
+        return "".join(json.dumps(r) + "\n" for r in records)
+
+    path = tmp_path / "records.jsonl"
+    whole = [{"model": "a", "view_set": v, "status": "ok"} for v in range(6)]
+    short = [{"model": "b", "view_set": v, "status": "ok"} for v in range(5)]  # its last query lost
+    path.write_text(lines(whole + short))
+    assert _read_records(path) == whole and path.read_text() == lines(whole)
+    # A line a kill cut short is dropped from the file too: the next model's lines start on a line of their own.
+    path.write_text(lines(whole) + lines(whole[:1])[:20])
+    assert _read_records(path) == whole and path.read_text() == lines(whole)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["records.jsonl"]
+    # ... and a last line cut just before its newline, whole but unterminated, is ended.
+    path.write_text(lines(whole)[:-1])
+    assert _read_records(path) == whole and path.read_text() == lines(whole)
+    # A failed query stays on record unless its model is to be tried again.
+    failed = whole[:5] + [{"model": "a", "view_set": 5, "status": "error", "reason": "died"}]
+    path.write_text(lines(failed))
+    assert _read_records(path) == failed and _read_records(path, retry=["b"]) == failed
+    assert _read_records(path, retry=["a"]) == [] and path.read_text() == ""
+
+
+def _benchmark(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_comparing_two_sweeps_gives_each_ones_figures_and_an_interval_about_their_difference():
+    from pathlib import Path
+
+    compare = _benchmark("compare_sweeps").compare
+    sweeps = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "evaluate"
+    a, b = sweeps / "robot_primitives", sweeps / "robot_primitives_paper"
+    res = compare(a, b, [1, 2, 5])
+    assert res["models"] == 14 and res["queries"] == 84
+    for side, folder in (("a", a), ("b", b)):
+        # Every query of these sweeps ran: each side's share is its own report's.
+        own = json.loads((folder / "evaluate.json").read_text())
+        assert own["queries_failed"] == 0
+        for analysis, rows in res["success"].items():
+            assert list(rows) == ["top 1", "top 2", "top 5"], analysis
+            for n in (1, 2, 5):
+                figure = own["success"][analysis]["cross_test"]["mean"][n - 1]
+                assert rows[f"top {n}"][side] == pytest.approx(figure, abs=1e-3)
+    for rows in res["success"].values():
+        for row in rows.values():
+            lo, hi = row["95% interval"]
+            assert row["b - a"] == pytest.approx(row["b"] - row["a"], abs=2e-3) and lo <= row["b - a"] <= hi
+    # The models differ in how much the change costs them: the resampled interval has a width.
+    lo, hi = res["success"]["dynamic_squeeze"]["top 1"]["95% interval"]
+    assert lo < res["success"]["dynamic_squeeze"]["top 1"]["b - a"] < hi < 0  # the squeeze's drop is clear
+    same = compare(a, a, [1])
+    assert all(row["b - a"] == 0 and row["95% interval"] == [0, 0]
+               for rows in same["success"].values() for row in rows.values())
+
+
 def test_a_query_leaves_out_its_whole_ycb_family_and_only_it():
     names = ["025_mug", "065-a_cups", "065-b_cups", "065-j_cups", "072-a_toy_airplane", "box_000", "m1065"]
     assert query_family("065-b_cups", names) == ("065-a_cups", "065-b_cups", "065-j_cups")
