@@ -525,8 +525,9 @@ def dynamic_check(hand, db: Database, candidates: list[Candidate], order: np.nda
     ``verify`` is 0 or there is nothing to check on. With ``pool`` (and no ``verify_simulate``)
     the simulations run in its workers, the gate a batch of candidates ahead."""
     gated = options.verify_scan and bool(candidates)
-    # One neighbour left (the others did not fit) has no other to test on, but the scan still is.
-    if options.verify == 0 or not (len(models) > 1 or gated):
+    # One neighbour left (the others did not fit) has no other to test on, but the scan still is;
+    # its scales are one neighbour, not several.
+    if options.verify == 0 or not (len({m.name for m in models}) > 1 or gated):
         return order, np.zeros(0, int), None, {}
     many, lookahead = None, 1
     if verify_simulate is not None and pool is not None:

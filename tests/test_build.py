@@ -86,6 +86,22 @@ def test_unitless_models_reach_the_reference_radius(tmp_path):
     assert approximate_radius(db.mesh("brick", 1.0)) == pytest.approx(0.06, rel=1e-6)
 
 
+def test_the_approximate_radius_is_the_area_weighted_mean_plus_two_deviations():
+    """The CGDB's size measure (`scales`): two small triangles, areas 3:1, centred 1 cm and 3 cm
+    either side of their area-weighted centroid: mean 1.5 cm, deviation sqrt(0.75) cm; and the
+    YCB mug's 6.4 cm (the module docstring's figure)."""
+    def triangle(x: float, size: float) -> np.ndarray:
+        a = np.deg2rad([90.0, 210.0, 330.0])
+        return np.column_stack([x + size * np.cos(a), size * np.sin(a), np.zeros(3)])
+
+    two = trimesh.Trimesh(np.vstack([triangle(0.01, 1e-4 * np.sqrt(3.0)), triangle(-0.03, 1e-4)]), [[0, 1, 2], [3, 4, 5]],
+                          process=False)
+    assert approximate_radius(two) == pytest.approx(0.015 + 2.0 * np.sqrt(0.75) * 0.01, rel=1e-9)
+    from cgdb_mj.demo import DEFAULT_DATABASE
+
+    assert approximate_radius(Database(DEFAULT_DATABASE).mesh("025_mug", 1.0)) == pytest.approx(0.064, abs=5e-4)
+
+
 def test_broken_meshes_are_repaired_or_rejected_with_a_reason(tmp_path):
     src = tmp_path / "models"
     src.mkdir()

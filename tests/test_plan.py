@@ -13,7 +13,7 @@ from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
 from cgdb_mj.plan import (SCAN, PlanOptions, dynamic_check, find_neighbours, main, no_candidate_reason, plan_from_scan,
                           scan_hull, transfer)
-from cgdb_mj.ranking import cross_test_order, in_model_frame
+from cgdb_mj.ranking import TestModel, cross_test_order, in_model_frame
 from cgdb_mj.sensor import nearby_directions, normalize_sensor_views, simulated_scan
 from tests.conftest import store_without_step
 
@@ -352,3 +352,100 @@ def test_cli_writes_plan_json_and_png(db, tmp_path):
                  "--out", str(out)]) == 2
     assert main(["--depth", str(tmp_path / "d0.npy"), "--intrinsics", "1,1,1,1", "--poses", str(tmp_path / "poses.npy"),
                  "--out", str(tmp_path / "poses.npy")]) == 2
+
+
+def test_the_ranked_candidates_are_the_transferred_ones_as_cleared_in_rank_order(plan):
+    """What a user executes is ``plan.candidates``: each the transferred candidate it ranks, with
+    the pose as backed out of the scan (not as transferred) and how far it was moved."""
+    assert any(c.backoff > 0 for c in plan.candidates)  # some were moved: the check below means something
+    for c, i in zip(plan.candidates, plan.order, strict=True):
+        t = plan.transferred[i]
+        np.testing.assert_array_equal(c.T_sensor_palm, t.T_sensor_palm)
+        np.testing.assert_array_equal(c.pregrasp_dofs, t.pregrasp_dofs)
+        assert (c.neighbour, c.scale, c.grasp, c.own_epsilon, c.backoff) == (t.neighbour, t.scale, t.grasp, t.own_epsilon,
+                                                                             t.backoff)
+    assert [d["backoff"] for d in plan.to_dict()["candidates"]] == [c.backoff for c in plan.candidates]
+
+
+def test_the_clearance_option_bounds_the_back_off(db, scan, hand, plan):
+    assert max(c.backoff for c in plan.transferred) > 0.01  # the default 5 cm moves some further
+    short = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=0, clearance=0.005)
+    backoffs = [c.backoff for c in short.transferred]
+    assert max(backoffs) <= 0.005 and any(b > 0 for b in backoffs)
+    none = plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", verify=0, clearance=0.0)
+    assert all(c.backoff == 0.0 for c in none.transferred)
+
+
+def test_the_shipped_planner_tries_up_to_three_stand_ins(db, scan):
+    # Module docstring, step 3: up to ``reach`` (3) more models tried for those that do not fit.
+    nb = find_neighbours(scan, db, PlanOptions(), exclude="006_mustard_bottle")
+    assert len(nb.names) == 3 + 3
+
+
+def test_the_dynamic_check_runs_with_two_neighbours_and_no_gate(db, hand, plan):
+    """Two neighbours that fit give each candidate one other to be checked on: the check runs
+    without the scan's hull too (``verify_scan=False``)."""
+    names = sorted({m.name for m in plan.models})
+    two = [next(m for m in plan.models if m.name == n) for n in names[:2]]
+    cands = [c for c in plan.transferred if c.neighbour in names[:2]]
+    calls = []
+
+    def simulate(c, m):
+        calls.append((c.neighbour, m.name))
+        return True, 0.1
+
+    order = np.arange(len(cands))
+    got, verified, table, votes = dynamic_check(hand, db, cands, order, two, None, PlanOptions(verify=5, verify_scan=False),
+                                                verify_simulate=simulate)
+    other = next(n for n in names[:2] if n != cands[0].neighbour)
+    assert verified.tolist() == [0] and votes == {0: 1.0} and calls == [(cands[0].neighbour, other)]
+    assert got.tolist() == order.tolist()  # the first held on the other: it stays first
+
+
+def test_one_neighbour_at_two_scales_has_no_other_to_check_on(db, hand, plan):
+    """Two scales of one model are not two neighbours: without the scan's hull there is nothing to
+    check a candidate on, so the check is skipped rather than run on nothing."""
+    name = plan.models[0].name
+    scales = [TestModel(name, s, plan.models[0].T_sensor_model, plan.models[0].payload) for s in (0.75, 1.25)]
+    cands = [c for c in plan.transferred if c.neighbour == name]
+    calls = []
+
+    def simulate(c, m):
+        calls.append((c.neighbour, m.name))
+        return True, 0.1
+
+    order = np.arange(len(cands))
+    got, verified, table, votes = dynamic_check(hand, db, cands, order, scales, None, PlanOptions(verify=5, verify_scan=False),
+                                                verify_simulate=simulate)
+    assert got.tolist() == order.tolist() and verified.tolist() == [] and table is None and votes == {} and calls == []
+
+
+def test_the_model_cache_tells_hands_and_alignment_settings_apart(db):
+    """One store planned with two hands, or aligned with other settings, must not get the other's
+    cached grasps or surface."""
+    from cgdb_mj.align import AlignParams
+    from cgdb_mj.plan import _ModelCache
+
+    cache = _ModelCache(db)
+    barrett = cache.grasps("025_mug", 1.0, "barrett")
+    panda = cache.grasps("025_mug", 1.0, "panda")
+    np.testing.assert_array_equal(panda["pregrasp_dofs"], db.grasps("025_mug", 1.0, hand="panda")["pregrasp_dofs"])
+    assert panda["pregrasp_dofs"].shape[1] != barrett["pregrasp_dofs"].shape[1]
+    assert len(cache.surface("025_mug", AlignParams()).samples) == AlignParams().samples
+    assert len(cache.surface("025_mug", AlignParams(samples=3000)).samples) == 3000
+
+
+def test_a_simulation_pool_simulates_at_its_own_friction_and_a_plan_at_another_is_refused(db, hand, scan):
+    from cgdb_mj.plan import _cache
+    from cgdb_mj.ranking import Candidate, TestModel, static_simulate
+    from cgdb_mj.simulation_pool import SimulationPool
+
+    g = db.grasps("025_mug", 1.0)
+    mug = TestModel("025_mug", 1.0, np.eye(4), _cache(db).object_model("025_mug", 1.0))
+    pairs = [(Candidate(T, d, "x", 1.0, i, 0.0), mug) for i, (T, d) in enumerate(zip(g["T_object_palm"][:3], g["pregrasp_dofs"]))]
+    at = {mu: [static_simulate(hand, mu=mu)(c, m) for c, m in pairs] for mu in (0.3, db.config.planner.mu)}
+    assert at[0.3] != at[db.config.planner.mu]  # ε depends on μ
+    with SimulationPool(db, hand, workers=1, mu=0.3) as pool:
+        assert pool.mu == 0.3 and pool.static(pairs) == at[0.3]
+        with pytest.raises(CgdbInputError, match="the simulation pool simulates barrett at μ 0.3, the plan barrett at μ 0.5"):
+            plan_from_scan(scan, db, hand, k=3, exclude="006_mustard_bottle", pool=pool)

@@ -210,3 +210,107 @@ def test_a_hand_may_ask_for_more_held_checks_not_fewer(box, hand_checks, checks)
     thorough.held_checks = hand_checks
     none = plan_grasps(thorough, box, CONFIG, keep=lambda r: False, max_checks=7)
     assert none.n_grasps == 0 and none.refused == checks
+
+
+def test_the_selection_keeps_the_best_of_each_neighbourhood_first_and_drops_only_true_duplicates(hand, box, planned):
+    """The module docstring's rule on five closures of known ε (one real closing at frictions
+    that order its ε): a duplicate is near in position AND orientation, a neighbour's second
+    grasp comes after every neighbourhood's first, and the kept are reported best ε first. The
+    archive starts with room for one and grows."""
+    from dataclasses import replace
+
+    from cgdb_mj.planner import _Archive, _Candidate, _rotation
+
+    r0 = static_grasp(hand, box, planned.T_object_palm[0], planned.pregrasp_dofs[0], mu=CONFIG.mu)
+
+    def closure(x: float, yaw_deg: float, mu: float):
+        T = np.eye(4)
+        T[:3, :3], T[0, 3] = _rotation(np.array([0.0, 0.0, np.deg2rad(yaw_deg)])), x
+        return _Candidate(T[:3, :3], T[:3, 3], 0.0, ()), replace(r0, T_object_palm=T, mu=mu)
+
+    grasps = [closure(0.0, 0.0, 1.0),    # 0: the best
+              closure(0.05, 0.0, 0.8),   # 1: its orientation, 5 cm away: neither duplicate nor neighbour
+              closure(0.0, 90.0, 0.6),   # 2: its place, 90 deg turned: neither
+              closure(0.005, 0.0, 0.9),  # 3: 5 mm and 0 deg from 0: a duplicate, never kept
+              closure(0.02, 20.0, 0.7)]  # 4: 2 cm and 20 deg from 0: its neighbour, not a duplicate
+    eps = [r.epsilon for _, r in grasps]
+    assert eps[0] > eps[3] > eps[1] > eps[4] > eps[2] > 0
+    archive = _Archive(1)
+    for cand, r in grasps:
+        archive.add(cand, r, CONFIG)
+    assert archive.n == 5
+    assert archive.select(3) == [0, 1, 2]  # one per neighbourhood first: 4 waits behind 2
+    assert archive.select(4) == [0, 1, 4, 2] == archive.select(5)  # then 4, reported in ε order; 3 never
+
+
+def test_a_check_that_refuses_every_grasp_is_asked_about_every_closure_best_first(hand, box, planned):
+    """Refused grasps neither block their duplicates nor crowd their neighbourhood, so with checks
+    enough every closure of the search is asked about, in ε order: the best closure found is the
+    best grasp kept."""
+    asked = []
+    none = plan_grasps(hand, box, CONFIG, keep=lambda r: asked.append(r.epsilon) and False, max_checks=10**6)
+    assert none.closures == planned.closures == len(asked) == none.refused and none.n_grasps == 0
+    assert np.all(np.diff(asked) <= 0) and asked[0] == planned.epsilon[0]
+
+
+def test_exactly_min_wanted_grasps_is_enough_and_none_shares_a_neighbourhood(hand, box):
+    config = PlannerConfig(max_candidates=300, max_grasps=5, min_wanted=5, seed=3)
+    r = plan_grasps(hand, box, config)
+    assert r.n_grasps == 5 and r.reason == ""
+    d_pos, d_ang = r.pose_distances()
+    near = (d_pos < config.neighbour_distance) & (d_ang < config.neighbour_angle)
+    np.fill_diagonal(near, False)
+    assert not near.any()  # the box has more than 5 neighbourhoods: one grasp in each
+
+
+def test_a_plateau_ends_the_search_only_with_every_place_filled_and_plateau_candidates_without_gain(hand, box):
+    from dataclasses import replace
+
+    config = PlannerConfig(max_candidates=1000, plateau=100, seed=3)
+    r = plan_grasps(hand, box, config)
+    lo, hi = config.standoff_range
+    assert np.all((r.standoff >= lo) & (r.standoff <= hi))  # refined grasps too
+    assert r.stopped_by == "plateau" and r.n_grasps == config.max_grasps
+    # The 15th grasp came with the 15th candidate at the earliest, and 100 more followed it that
+    # raised the kept grasps' total ε by at most 2%: the same search cut before them had all 15.
+    assert r.candidates >= config.max_grasps + config.plateau
+    cut = plan_grasps(hand, box, replace(config, max_candidates=r.candidates - config.plateau))
+    assert cut.stopped_by == "max_candidates" and cut.n_grasps == config.max_grasps
+    assert cut.epsilon.sum() <= r.epsilon.sum() <= (1.0 + config.plateau_gain) * cut.epsilon.sum()
+
+
+def test_the_configured_friction_scores_the_grasps(hand, box):
+    config = PlannerConfig(max_candidates=150, seed=3, mu=0.3)
+    r = plan_grasps(hand, box, config)
+    assert r.n_grasps > 0
+    for T, dofs, eps in zip(r.T_object_palm, r.pregrasp_dofs, r.epsilon):
+        assert static_grasp(hand, box, T, dofs, mu=0.3).epsilon == eps != static_grasp(hand, box, T, dofs, mu=0.5).epsilon
+
+
+def test_an_object_with_one_part_the_hand_spans_is_searched(hand):
+    """Too large means every convex part too wide in its narrowest direction: a 40 x 40 x 2 cm
+    plate (its 2 cm edge), and a 40 cm block with a 2 cm rod on it (the rod), are searched."""
+    from cgdb_mj import ObjectModel
+
+    plate = make_object(trimesh.creation.box((0.4, 0.4, 0.02)), "plate")
+    block, rod = trimesh.creation.box((0.4, 0.4, 0.4)), trimesh.creation.box((0.02, 0.02, 0.2))
+    rod.apply_translation([0.0, 0.0, 0.3])
+    both = trimesh.util.concatenate([block, rod])
+    handled = ObjectModel.from_parts(both, tuple((np.asarray(m.vertices), np.asarray(m.faces, np.int32)) for m in (block, rod)),
+                                     "block_with_rod")
+    for obj in (plate, handled):
+        r = plan_grasps(hand, obj, PlannerConfig(max_seconds=1e-9))  # past the size gate, then out of time
+        assert r.stopped_by == "max_seconds" and "too large" not in r.reason
+
+
+def test_refinement_keeps_the_stand_off_in_its_range(hand, box):
+    from dataclasses import replace
+
+    from cgdb_mj.planner import _Search
+
+    search, rng = _Search(hand, box, CONFIG), np.random.default_rng(0)
+    lo, hi = CONFIG.standoff_range
+    for edge in (lo, hi):
+        parent = replace(search.random_candidate(rng), standoff=edge)
+        standoffs = np.array([search.perturb(parent, rng).standoff for _ in range(100)])
+        assert np.all((standoffs >= lo) & (standoffs <= hi)) and np.any(standoffs == edge)
