@@ -382,24 +382,30 @@ def test_the_shipped_planner_tries_up_to_three_stand_ins(db, scan):
     assert len(nb.names) == 3 + 3
 
 
-def test_the_dynamic_check_runs_with_two_neighbours_and_no_gate(db, hand, plan):
-    """Two neighbours that fit give each candidate one other to be checked on: the check runs
-    without the scan's hull too (``verify_scan=False``)."""
-    names = sorted({m.name for m in plan.models})
-    two = [next(m for m in plan.models if m.name == n) for n in names[:2]]
-    cands = [c for c in plan.transferred if c.neighbour in names[:2]]
+def _check_without_gate(db, hand, cands, models):
+    """`dynamic_check` of ``cands`` on ``models`` with no scan hull, every simulation held:
+    (order, verified, table, votes) and the (candidate's neighbour, model) pairs simulated."""
     calls = []
 
     def simulate(c, m):
         calls.append((c.neighbour, m.name))
         return True, 0.1
 
-    order = np.arange(len(cands))
-    got, verified, table, votes = dynamic_check(hand, db, cands, order, two, None, PlanOptions(verify=5, verify_scan=False),
-                                                verify_simulate=simulate)
+    got = dynamic_check(hand, db, cands, np.arange(len(cands)), models, None, PlanOptions(verify=5, verify_scan=False),
+                        verify_simulate=simulate)
+    return got, calls
+
+
+def test_the_dynamic_check_runs_with_two_neighbours_and_no_gate(db, hand, plan):
+    """Two neighbours that fit give each candidate one other to be checked on: the check runs
+    without the scan's hull too (``verify_scan=False``)."""
+    names = sorted({m.name for m in plan.models})
+    two = [next(m for m in plan.models if m.name == n) for n in names[:2]]
+    cands = [c for c in plan.transferred if c.neighbour in names[:2]]
+    (got, verified, table, votes), calls = _check_without_gate(db, hand, cands, two)
     other = next(n for n in names[:2] if n != cands[0].neighbour)
     assert verified.tolist() == [0] and votes == {0: 1.0} and calls == [(cands[0].neighbour, other)]
-    assert got.tolist() == order.tolist()  # the first held on the other: it stays first
+    assert got.tolist() == list(range(len(cands)))  # the first held on the other: it stays first
 
 
 def test_one_neighbour_at_two_scales_has_no_other_to_check_on(db, hand, plan):
@@ -408,16 +414,9 @@ def test_one_neighbour_at_two_scales_has_no_other_to_check_on(db, hand, plan):
     name = plan.models[0].name
     scales = [TestModel(name, s, plan.models[0].T_sensor_model, plan.models[0].payload) for s in (0.75, 1.25)]
     cands = [c for c in plan.transferred if c.neighbour == name]
-    calls = []
-
-    def simulate(c, m):
-        calls.append((c.neighbour, m.name))
-        return True, 0.1
-
-    order = np.arange(len(cands))
-    got, verified, table, votes = dynamic_check(hand, db, cands, order, scales, None, PlanOptions(verify=5, verify_scan=False),
-                                                verify_simulate=simulate)
-    assert got.tolist() == order.tolist() and verified.tolist() == [] and table is None and votes == {} and calls == []
+    (got, verified, table, votes), calls = _check_without_gate(db, hand, cands, scales)
+    assert got.tolist() == list(range(len(cands))) and verified.tolist() == [] and table is None
+    assert votes == {} and calls == []
 
 
 def test_the_model_cache_tells_hands_and_alignment_settings_apart(db):
