@@ -21,7 +21,8 @@ Conventions, used by every function here:
   sizes are comparable (:func:`depth_range`, :func:`depth_to_gray`).
 - **Up vector** of a database view (:func:`look_at`): the object's +z projected onto the image
   plane points up in the image; within 8 degrees of the poles (never the case for the 60
-  viewpoints, whose largest |z| is 0.963), +y is used instead, so there is no degeneracy.
+  viewpoints, whose largest |z| is 0.979, 11.6 degrees off), +y is used instead, so there is no
+  degeneracy.
 - **Resolution**: 256 x 256 pixels, fovy 30 degrees by default (the paper does not say; Ohbuchi
   et al., whose depth-image SIFT the paper builds on, used 256 x 256). With the SIFT settings of
   ``cgdb_mj.features`` this gives 46 features per view on the PSB train split (35 with

@@ -109,6 +109,17 @@ def test_the_default_database_carries_every_stored_grasps_dynamic_quality():
     assert len(r["squeeze_held"]) == 15 and set(r) >= {"paper_reason", "squeeze_directions"}
 
 
+def test_a_store_without_dynamics_gives_a_scaled_ycb_object_its_published_mass_times_the_cube(tmp_path):
+    # The dynamics step is optional: without it the dynamic analysis takes the masses from the
+    # published table, the real object's density at any scale (0.414 kg x 1.25^3 for the can).
+    from cgdb_mj.masses import dynamic_object
+    from tests.conftest import store_without_step
+
+    db = Database(store_without_step(DEFAULT_DATABASE, tmp_path / "nodynamics.zarr", "dynamics"))
+    assert not db.has("dynamics") and db.dynamic_mass("002_master_chef_can", 1.25) is None
+    assert dynamic_object(db, "002_master_chef_can", 1.25).mass == pytest.approx(0.414 * 1.25**3)
+
+
 def test_the_default_databases_inspire_grasps_all_hold_where_its_build_checked_them():
     """The Inspire's grasps must hold (`Hand.grasps_must_hold`): its stored grasps are those the
     squeeze protocol held in the build, and its dynamics step, run after, holds every one."""

@@ -260,6 +260,8 @@ def test_published_ycb_masses_replace_the_density_mass(box):
     assert light.mass == pytest.approx(0.1)
     np.testing.assert_allclose(light.center_of_mass, box.center_of_mass, atol=1e-12)
     np.testing.assert_allclose(light.inertia, box.inertia * 0.1 / box.mass, rtol=1e-9)
+    # Given again, a mass replaces the last one (the density on record follows the mass).
+    assert with_mass(light, 0.25).mass == pytest.approx(0.25)
 
 
 def test_each_direction_holds_within_2_cm_and_15_degrees_and_records_its_load(hand, box):

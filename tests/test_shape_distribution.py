@@ -52,7 +52,8 @@ def test_a_far_tail_lands_in_the_last_bin():
 @pytest.mark.parametrize("bad", [dict(points=1), dict(bins=0), dict(max_ratio=0.0), dict(max_ratio=-1.0),
                                  dict(max_ratio=float("inf"))])
 def test_out_of_range_parameters_are_refused(bad):
-    with pytest.raises(CgdbInputError, match="D2 needs"):
+    # The message names the parameters, not something that went wrong later with them.
+    with pytest.raises(CgdbInputError, match="D2 needs points >= 2, bins >= 1 and a finite max_ratio > 0"):
         d2_histogram(trimesh.creation.box((1, 1, 1)), **bad)
 
 
@@ -60,5 +61,7 @@ def test_a_mesh_without_area_is_refused():
     flat = trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [2, 0, 0]], faces=[[0, 1, 2]], process=False)
     with pytest.raises(CgdbInputError, match="surface area"):
         d2_histogram(flat)
-    with pytest.raises(CgdbInputError, match="finite"):
-        d2_histogram(trimesh.Trimesh(vertices=[[0, 0, np.nan], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]], process=False))
+    for bad in (np.nan, np.inf):  # an infinite vertex makes an infinite area, not a missing one
+        with pytest.raises(CgdbInputError, match="finite vertices"):
+            d2_histogram(trimesh.Trimesh(vertices=[[0, 0, bad], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]],
+                                         process=False))

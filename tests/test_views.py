@@ -81,6 +81,16 @@ def test_viewpoint_order_is_documented_and_angles_match():
     v = views.viewpoints()
     np.testing.assert_array_equal(v, views.viewpoints())
     assert np.all(np.diff(v[:, 2].round(9)) <= 0)  # from the +z pole down
+    assert v[0, 2] == v[:, 2].max()
+    # The nearest to a pole are the (0, ±1, ±3φ) vertices, 11.6° off it: the +z up rule of look_at
+    # holds for every viewpoint (it switches within 8°).
+    phi = (1 + math.sqrt(5)) / 2
+    pole_z = np.abs(v[:, 2]).max()
+    assert pole_z == pytest.approx(3 * phi / math.sqrt(1 + 9 * phi**2)) and pole_z < math.cos(math.radians(8))
+    # Within each ring of equal z, by azimuth atan2(y, x) ascending: the stored views' order.
+    z, azimuth = v[:, 2].round(9), np.arctan2(v[:, 1], v[:, 0])
+    for ring in np.unique(z):
+        assert np.all(np.diff(azimuth[z == ring]) > 0), f"ring z = {ring}"
     a = views.view_angles()
     assert a.shape == (60, 60)
     np.testing.assert_allclose(a, a.T)
@@ -101,6 +111,21 @@ def test_view_poses_look_at_the_centre_with_a_rigid_opencv_frame():
     # At the poles the up rule switches instead of degenerating.
     T = views.look_at([0, 0, 5.0], [0, 0, 0])
     np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12)
+
+
+def test_face_directions_are_the_outward_normals_of_the_bounding_box_faces_in_pairs():
+    # A box turned and moved off the origin: its oriented bounding box is the box itself, whose
+    # faces are perpendicular to the columns of the rotation.
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [0.4, -0.7, 1.2]).as_matrix()
+    T[:3, 3] = [0.1, -0.2, 0.3]
+    box = trimesh.creation.box((0.3, 0.2, 0.1), transform=T)
+    d = views.face_directions(box)
+    assert d.shape == (6, 3)
+    np.testing.assert_allclose(d[1::2], -d[::2], atol=1e-12)  # +a, -a for each axis
+    # Each is the outward normal of one of the box's faces, and the three axes are the box's.
+    np.testing.assert_allclose((box.face_normals @ d.T).max(axis=0), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.sort(np.abs(d[::2] @ T[:3, :3]), axis=1), [[0, 0, 1]] * 3, atol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -124,6 +149,12 @@ def test_unit_sphere_backprojects_to_radius_one_within_a_pixel(sphere, sphere_re
     silhouette_px = f * math.tan(math.asin(1.0 / d))
     area = np.count_nonzero(r.render(poses[5]))
     assert area == pytest.approx(math.pi * silhouette_px**2, rel=0.02)
+    # ViewParams: at margin 1.05 the sphere touches 95% of the half-height (tan(asin(sin 15° / 1.05))
+    # / tan 15° = 0.949), whatever its size: the distance is margin * r / sin(fovy / 2).
+    assert math.sqrt(area / math.pi) / (0.5 * r.params.height) == pytest.approx(0.949, abs=0.005)
+    # A non-rigid pose is refused, not rendered as if it were one.
+    with pytest.raises(CgdbInputError, match="rigid"):
+        r.render(np.diag([2.0, 1.0, 1.0, 1.0]) @ poses[5])
 
 
 def test_render_is_linear_depth_in_the_spheres_range(sphere, sphere_renderer):
@@ -133,6 +164,8 @@ def test_render_is_linear_depth_in_the_spheres_range(sphere, sphere_renderer):
     assert obj.dtype == np.float32 and depth[0, 0] == 0.0  # background is 0
     assert obj.min() == pytest.approx(near, abs=2e-3)  # the sphere's front point
     assert obj.max() < views.view_distance(1.0)
+    # The grey range is the sphere's depth range: its front point to its back point, d - r to d + r.
+    assert far - near == pytest.approx(2.0) and (near + far) / 2 == pytest.approx(views.view_distance(1.0))
 
 
 def test_same_render_twice_is_identical(sphere, sphere_renderer):
@@ -152,9 +185,16 @@ def test_open_mesh_shows_its_inside():
     with DepthRenderer(obj) as r:
         T = views.look_at([0, 0, 0.5], [0, 0, 0], up=[0, 1, 0])
         depth = r.render(T)
+        # A direction renders the database view from it: from above (+z), at the database distance
+        # about the centre of mass (the box's centre), into the box again.
+        from_above = r.render(np.array([0.0, 0.0, 1.0]))
+        np.testing.assert_array_equal(from_above, r.render(views.view_poses(np.zeros(3), obj.max_radius,
+                                                                            directions=[[0.0, 0.0, 1.0]])[0]))
     h, w = depth.shape
     # The inside of the bottom (a back face seen from above) is at 0.55 m.
     assert depth[h // 2, w // 2] == pytest.approx(0.55, abs=1e-3)
+    assert obj.max_radius == pytest.approx(math.sqrt(3) * 0.05)
+    assert from_above[h // 2, w // 2] == pytest.approx(views.view_distance(obj.max_radius) + 0.05, abs=1e-3)
 
 
 def test_renderer_close_is_idempotent_and_a_closed_renderer_refuses(sphere):
@@ -196,8 +236,11 @@ def test_gray_is_the_same_for_models_of_different_size():
 def test_depth_to_gray_maps_near_bright_far_dark_background_black():
     g = views.depth_to_gray(np.array([[1.0, 3.0, 2.0, 0.0, np.inf]], np.float32), 1.0, 3.0)
     np.testing.assert_array_equal(g, [[255, 1, 128, 0, 0]])
-    with pytest.raises(CgdbInputError):
-        views.depth_to_gray(np.ones((2, 2)), 2.0, 1.0)
+    # The nearest grey level: 2.9 m is 1 + 254 * 0.05 = 13.7, so 14.
+    assert views.depth_to_gray(np.array([[2.9]], np.float32), 1.0, 3.0)[0, 0] == 14
+    for near, far in ((2.0, 1.0), (1.0, 1.0)):  # an empty range too: no grey level is defined
+        with pytest.raises(CgdbInputError):
+            views.depth_to_gray(np.ones((2, 2)), near, far)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,6 +376,17 @@ def test_points_to_depth_keeps_the_nearest_point_per_pixel():
     assert np.count_nonzero(d) == 1 and d.max() == 1.0
     d3 = views.points_to_depth(pts[:1], K, 8, 8, footprint=3)
     assert np.count_nonzero(d3) == 9
+    # A point lands on the pixel whose centre is nearest its projection (u, v) = (4.6, 2.2): (5, 2);
+    # a footprint of 3 covers the 3 x 3 pixels around that one.
+    f, c = K[0, 0], K[0, 2]
+    p = np.array([[(4.6 - c) / f * 2.0, (2.2 - c) / f * 2.0, 2.0]])
+    assert list(zip(*np.nonzero(views.points_to_depth(p, K, 8, 8)))) == [(2, 5)]
+    rows, cols = np.nonzero(views.points_to_depth(p, K, 8, 8, footprint=3))
+    assert set(zip(rows, cols)) == {(r, c) for r in (1, 2, 3) for c in (4, 5, 6)}
+    # At the image's right edge the square is cut off, not wrapped onto the next row's first pixel.
+    edge = np.array([[(7.0 - c) / f * 2.0, 0.0, 2.0]])
+    rows, cols = np.nonzero(views.points_to_depth(edge, K, 8, 8, footprint=3))
+    assert len(rows) == 6 and set(cols) == {6, 7}
 
 
 def test_depth_noise_follows_its_model_and_is_seeded():
