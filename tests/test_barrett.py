@@ -72,7 +72,9 @@ def test_joint_limits_in_mjcf_match_the_reference(hand):
         assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
 
 
-@pytest.mark.parametrize("bad", [[0, 0, 0, 2.6], [-0.1, 0, 0, 0], [3.2, 0, 0, 0], [0, 0, 0], [0, np.nan, 0, 0]])
+# Four values in another shape are not the four DOFs either.
+@pytest.mark.parametrize("bad", [[0, 0, 0, 2.6], [-0.1, 0, 0, 0], [3.2, 0, 0, 0], [0, 0, 0], [0, np.nan, 0, 0],
+                                 [[0, 0], [0, 0]], [[0], [0], [0], [0]]])
 def test_dofs_outside_limits_are_rejected(hand, bad):
     with pytest.raises(CgdbInputError):
         hand.fingertips(np.array(bad, float))
@@ -114,6 +116,11 @@ def test_bad_pose_rejected(hand):
         check_pose(np.diag([2.0, 1, 1, 1]))
     with pytest.raises(CgdbInputError, match="4x4"):
         check_pose(np.eye(3))
+    # A mirror image, a projective last row and a 0.1% stretch are not rigid either.
+    for T in (np.diag([1.0, 1, -1, 1]), np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0.5, 1]]),
+              np.diag([1.001, 1, 1, 1])):
+        with pytest.raises(CgdbInputError, match="rigid"):
+            check_pose(T)
 
 
 def test_palm_frame_is_graspit(hand):
@@ -122,3 +129,36 @@ def test_palm_frame_is_graspit(hand):
     np.testing.assert_allclose(d.site("palm").xpos, 0)
     # Open fingers lie at the palm surface; closing sweeps the tips towards +z.
     assert np.all(hand.fingertips(np.array([0, 1.5, 1.5, 1.5]))[:, 2] > 0.05)
+
+
+def test_planner_postures_stay_in_the_eigengrasp_search_space(hand):
+    """The Barrett's search space is (spread, closure): EG1 moves the spread alone and EG2 every
+    finger together, so a posture (s, c) is the DOFs (s, c, c, c) whatever the eigengrasp origin;
+    random and perturbed postures stay within spread [0, pi] and closure [0, max_pregrasp_closure],
+    and `sample_pregrasps`' open hands draw every spread in [0, pi] with the fingers open."""
+    from cgdb_mj import PlannerConfig
+
+    config = PlannerConfig()
+    for s, c in ((0.0, 0.0), (0.3, 0.2), (2.5, 0.45), (np.pi, config.max_pregrasp_closure)):
+        np.testing.assert_allclose(hand.dofs_from_posture((s, c)), [s, c, c, c], atol=1e-12)
+    rng = np.random.default_rng(0)
+    postures = [hand.random_posture(rng, config) for _ in range(200)]
+    postures += [hand.perturb_posture(p, rng, config) for p in postures + [(np.pi, config.max_pregrasp_closure)] * 200]
+    p = np.array(postures)
+    assert np.all(p >= 0) and np.all(p[:, 0] <= np.pi) and np.all(p[:, 1] <= config.max_pregrasp_closure)
+    open_ = np.array([hand.open_dofs(rng) for _ in range(200)])
+    np.testing.assert_array_equal(open_[:, 1:], 0.0)
+    assert open_[:, 0].min() < 0.1 * np.pi and open_[:, 0].max() > 0.9 * np.pi and open_[:, 0].max() <= np.pi
+
+
+def test_footprint_is_the_widest_open_hand_and_reach_the_furthest_fingertip(hand):
+    """The planner starts approaches clear of the object from these: the footprint is the widest
+    the open hand gets around its approach axis over every spread (F1/F2 straight out sideways, at
+    spread 90 deg), the reach how far the furthest fingertip gets past the palm (never less than
+    the palm itself), each with the tip clearance; the reference kinematics give both."""
+    widest = max(np.linalg.norm(reference_fingertips(np.array([s, 0, 0, 0]))[:, :2], axis=1).max()
+                 for s in np.linspace(0, np.pi, 37))
+    assert hand.footprint() == pytest.approx(widest + barrett.TIP_CLEARANCE, abs=1e-3)
+    for dofs in ([0.5, 0.2, 1.0, 2.0], [2.0, 2.4, 0.0, 0.3], [0, 0, 0, 0]):
+        furthest = max(reference_fingertips(np.array(dofs))[:, 2].max(), 0.0)
+        assert hand.reach(np.array(dofs, float)) == pytest.approx(furthest + barrett.TIP_CLEARANCE, abs=1e-3)

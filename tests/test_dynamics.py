@@ -190,13 +190,30 @@ def test_breakaway_distal_keeps_closing_after_the_proximal_link_stops(hand):
     q = r.joint_angles
     coupled = barrett.distal_angle(q[[1, 4, 6]] - barrett.PROXIMAL_OFFSET)
     assert np.all(q[[2, 5, 7]] > coupled + 20 * DEG)
+    # A broken-away finger's DOF is its distal joint's (distal = DOF/3 + 42.46 deg), up to its limit.
+    np.testing.assert_allclose(np.minimum(r.dofs[1:], barrett.DOF_UPPER[1:]),
+                               np.minimum(3 * (q[[2, 5, 7]] - barrett.DISTAL_OFFSET), barrett.DOF_UPPER[1:]), atol=1e-9)
     assert {"f1_proximal", "f2_proximal", "f3_proximal"} <= {barrett.LINK_NAMES[i] for i in r.contact_links}
+    # The clutches are armed after arm_time only: armed after the closing has ended, none lets go.
+    late = dynamic_grasp(hand, box, palm_above(0.031), np.zeros(4), config=DynamicsConfig(arm_time=2.9))
+    assert not late.breakaway.any()
     # Without breakaway (a narrower box the distal links reach first) the coupling holds.
     narrow = make_object(trimesh.creation.box((0.09, 0.07, 0.06)), "narrow box")
     r = dynamic_grasp(hand, narrow, palm_above(0.031), np.zeros(4))
     assert r.held and not r.breakaway.any()
     q = r.joint_angles
     np.testing.assert_allclose(q[[2, 5, 7]], barrett.distal_angle(q[[1, 4, 6]] - barrett.PROXIMAL_OFFSET), atol=0.5 * DEG)
+
+
+def test_a_broken_away_fingers_dofs_stay_within_the_hands_limits(hand):
+    # The distal joints of the wide box's broken-away fingers press into their upper limit (a soft
+    # constraint in MuJoCo, passed by about a degree); the result's DOFs are still the hand's DOFs,
+    # within [dof_lower, dof_upper] (`Hand`), so that they can be posed and closed from again.
+    wide = make_object(trimesh.creation.box((0.09, 0.08, 0.06)), "wide box")
+    r = dynamic_grasp(hand, wide, palm_above(0.031), np.zeros(4))
+    assert r.breakaway.all()
+    assert np.all(r.dofs >= barrett.DOF_LOWER) and np.all(r.dofs <= barrett.DOF_UPPER), r.dofs
+    hand.check_dofs(r.dofs)
 
 
 def test_a_link_touching_at_the_pregrasp_does_not_break_away_at_once(hand, cylinder):
@@ -245,6 +262,7 @@ def test_dynamic_scene_uses_one_friction_and_collides_the_fingers(hand, box):
     mujoco.mj_collision(m, sc.data)
     pairs = {tuple(sorted(sc.geom_link[g])) for g in sc.data.contact.geom[: sc.data.ncon]}
     assert any(a >= 0 and b >= 0 and a != b for a, b in pairs)
+    assert len(sc.current_contacts()[0]) == 0  # hand-object contacts only: the box is 45 cm away
     # ... while the palm-proximal pairs, which overlap by design at the joint housings, are excluded.
     sc.set_joint_angles(barrett.joint_angles(np.zeros(4)))
     mujoco.mj_kinematics(m, sc.data)
@@ -344,6 +362,9 @@ def test_a_squeeze_starts_with_the_clutches_its_static_closing_broke(hand):
     r = dynamic_grasp(hand, wide, palm_above(0.031), np.zeros(4), protocol="squeeze", closed=closing)
     assert r.held and r.breakaway.all()
     assert r.settle_time < 0.5  # it settles from the closing at once; it does not close again
+    # ... its couplings off from the start: each distal joint stays past its proximal's coupled angle.
+    q = r.joint_angles
+    assert np.all(q[[2, 5, 7]] > barrett.distal_angle(q[[1, 4, 6]] - barrett.PROXIMAL_OFFSET) + 20 * DEG)
 
 
 def test_held_against_all_needs_every_direction_and_the_penetration_bound_is_inclusive(hand, cylinder):

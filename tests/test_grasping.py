@@ -174,6 +174,41 @@ def test_breakaway_distal_keeps_closing(hand):
     np.testing.assert_allclose(r.dofs[1:3], barrett.DOF_UPPER[1:3])
 
 
+def test_a_stopped_finger_is_within_the_closing_tolerance_of_touching(hand, box):
+    # A finger that the object stopped touches it: none of its links sinks in at the result's joint
+    # angles, and one more closing tolerance of its DOF makes one of them penetrate (the step was
+    # bisected down to the tolerance). So too for a finger whose clutch broke away (the mug's best
+    # stored grasp breaks F1's and F2's): its proximal joint stays, its distal joint curls on at
+    # DOF/3 until the distal link touches.
+    from cgdb_mj.database import Database
+    from cgdb_mj.demo import DEFAULT_DATABASE
+    from cgdb_mj.grasping import static_scene
+
+    db = Database(DEFAULT_DATABASE)
+    mug, g = db.object_model("025_mug", 1.0), db.grasps("025_mug", 1.0)
+    cases = [(box, palm_above(0.051), np.zeros(4)), (box, palm_above(0.06, 0.3), np.array([0.4, 0.1, 0.2, 0.3])),
+             (mug, g["T_object_palm"][0], g["pregrasp_dofs"][0])]
+    tol, seen_broken = hand.closing_tolerance, 0
+    for obj, T, pre in cases:
+        r = static_grasp(hand, obj, T, pre)
+        scene = static_scene(hand, obj)
+        scene.set_palm_pose(r.T_object_palm)
+        scene.set_joint_angles(r.joint_angles)
+        assert scene.link_distances().min() >= -1e-6
+        proximal = r.joint_angles[[1, 4, 6]] - barrett.PROXIMAL_OFFSET  # where each proximal joint stopped
+        broken = hand.broken_clutches(r.joint_angles)
+        seen_broken += broken.sum()
+        for i, f in enumerate(barrett.FINGERS):
+            assert r.dofs[1 + i] < barrett.DOF_UPPER[1 + i] - 5 * DEG  # every finger here met the object
+            dofs, prox = r.dofs.copy(), proximal.copy()
+            dofs[1 + i] += tol
+            if not broken[i]:
+                prox[i] += tol
+            scene.set_joint_angles(barrett.joint_angles(dofs, prox))
+            assert {hand.link_names[k] for k in scene.penetrating_links()} & {f"{f}_proximal", f"{f}_distal"}, (f, r.dofs)
+    assert seen_broken >= 2
+
+
 def test_links_stop_touching_not_penetrating(hand, box):
     r = static_grasp(hand, box, palm_above(0.051), np.zeros(4))
     assert r.n_contacts >= 3
@@ -250,6 +285,22 @@ def test_a_free_object_scene_carries_the_objects_mass_properties(hand):
         np.testing.assert_allclose(m.body_ipos[b], obj.center_of_mass, atol=1e-12)
         np.testing.assert_allclose(np.sort(m.body_inertia[b]), np.linalg.eigvalsh(obj.inertia), rtol=1e-6)
         assert m.nv == 8 + 6  # the hand's joints and the object's free joint
+    import mujoco
+
+    # A turned box off the origin: its centre of mass where it was moved, and its inertia, which has
+    # products, turned back by the body's principal axes (iquat).
+    turn = trimesh.transformations.rotation_matrix(0.5, [1, 2, 3])
+    turn[:3, 3] = [0.01, -0.02, 0.03]
+    turned = make_object(trimesh.creation.box((0.04, 0.06, 0.10), turn), "turned box")
+    with GraspScene(hand, turned, free_object=True) as scene:
+        m, b = scene.model, scene.object_body
+        np.testing.assert_allclose(m.body_ipos[b], [0.01, -0.02, 0.03], atol=1e-9)
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, m.body_iquat[b])
+        R = R.reshape(3, 3)
+        box_axes = turned.mass / 12 * np.diag([0.06**2 + 0.10**2, 0.04**2 + 0.10**2, 0.04**2 + 0.06**2])
+        np.testing.assert_allclose(R @ np.diag(m.body_inertia[b]) @ R.T, turn[:3, :3] @ box_axes @ turn[:3, :3].T,
+                                   atol=1e-3 * np.abs(box_axes).max())
 
 
 def test_a_closing_narrows_its_collision_queries_and_restores_them(hand, box):

@@ -69,7 +69,7 @@ def test_panda_palm_frame_and_open_pads(panda):
     assert panda.reach(np.zeros(2)) == pytest.approx(0.040 + 0.005 + 0.0035, abs=1e-3)
 
 
-@pytest.mark.parametrize("width", [0.02, 0.04, 0.06])
+@pytest.mark.parametrize("width", [0.02, 0.0333, 0.04, 0.06])  # 33.3 mm: a contact off the bisection's dyadic points
 def test_panda_jaws_close_on_the_object_sides(panda, width):
     obj = box(width, 0.05, 0.08)
     r = static_grasp(panda, obj, above(obj, 0.03), np.zeros(2))
@@ -79,6 +79,40 @@ def test_panda_jaws_close_on_the_object_sides(panda, width):
     # Contacts on the box's two x faces, normals pointing into it.
     assert np.allclose(np.abs(r.contact_points[:, 0]), width / 2, atol=1e-3)
     assert np.all(r.contact_normals[:, 0] * np.sign(r.contact_points[:, 0]) < -0.9)
+    # Each jaw stopped within the closing tolerance of touching: one tolerance more and it penetrates.
+    from cgdb_mj.grasping import static_scene
+
+    scene = static_scene(panda, obj)
+    scene.set_palm_pose(r.T_object_palm)
+    for k, link in enumerate(("leftfinger", "rightfinger")):
+        dofs = r.dofs.copy()
+        dofs[k] += panda.closing_tolerance
+        scene.set_joint_angles(panda.joint_angles(dofs))
+        assert scene.penetrating_links() == {panda.link_names.index(link)}
+    scene.set_joint_angles(r.joint_angles)  # ... and where it stopped, it does not
+    assert scene.link_distances().min() >= -1e-7
+
+
+def test_contact_patches_where_they_are_asked_for(panda):
+    """A flat pad on a flat face touches along a patch (multi-CCD): `contacts(patches=True)`, what
+    a static grasp's contacts are, and a dynamic scene with `PhysicsOptions.multiccd` on (the
+    default) give several points per jaw; a plain query and a dynamic scene with it off, fewer."""
+    from cgdb_mj.grasping import static_scene
+
+    obj = box(0.04, 0.05, 0.08)
+    T, q = above(obj, 0.03), panda.joint_angles(np.full(2, (OPENING - 0.04) / 2 - 1e-4))  # pads 0.1 mm off
+    scene = static_scene(panda, obj)
+    scene.set_palm_pose(T)
+    scene.set_joint_angles(q)
+    plain, patches = (np.bincount(scene.contacts(patches=p)[0], minlength=3)[1:] for p in (False, True))
+    assert np.all(plain >= 1) and np.all(patches >= 2 * plain)
+    per_jaw = []
+    for multiccd in (True, False):
+        dyn = dynamic_scene(panda, obj, replace(PhysicsOptions(), multiccd=multiccd))
+        dyn.set_palm_pose(T)
+        dyn.set_joint_angles(q)
+        per_jaw.append(np.bincount(dyn.touching_contacts()[0], minlength=3)[1:])
+    np.testing.assert_array_equal(per_jaw, [patches, plain])
 
 
 def test_panda_off_centre_each_jaw_stops_at_its_side(panda):
@@ -173,6 +207,86 @@ def test_urdf_hand_grasps(tmp_path):
     assert r.form_closure
     np.testing.assert_allclose(r.dofs, 0.03, atol=2e-4)
     assert dynamic_grasp(h, obj, T, np.zeros(2), protocol="squeeze").held
+
+
+def test_urdf_hand_extent_and_palm_frame_from_its_boxes(tmp_path):
+    """The jaw's palm frame is the URDF's turned half a turn about z (+y along the left slide's
+    axis, URDF -y), so its left finger sits at palm y = -5 cm. The footprint and reach come from
+    the file's boxes: the base's corner (20, 60) mm out from the approach axis and the fingers'
+    tops 60 mm past the palm, plus the 5 mm clearance. A closing axis given with a component
+    along the approach is taken across it: the same hand."""
+    h = MjcfHand(urdf_description(tmp_path))
+    d = mujoco.MjData(h.model)
+    mujoco.mj_kinematics(h.model, d)
+    left = d.body("jaw/left").xpos
+    np.testing.assert_allclose(left, [0.0, -0.05, 0.0], atol=1e-9)
+    assert h.footprint() == pytest.approx(np.hypot(0.02, 0.06) + 0.005, abs=1e-9)
+    for dofs in (np.zeros(2), np.array([0.045, 0.01])):
+        assert h.reach(dofs) == pytest.approx(0.06 + 0.005, abs=1e-9)
+    slanted = MjcfHand(urdf_description(tmp_path, closing_axis=(0.0, -1.0, 0.3)))
+    ds = mujoco.MjData(slanted.model)
+    mujoco.mj_kinematics(slanted.model, ds)
+    np.testing.assert_allclose(ds.geom_xpos, d.geom_xpos, atol=1e-9)
+    np.testing.assert_allclose(ds.geom_xmat, d.geom_xmat, atol=1e-9)
+
+
+SITE_JAW = """<mujoco model="sitejaw"><worldbody><body name="base">
+  <geom type="box" size="0.02 0.06 0.02" pos="0 0 -0.02"/>
+  <site name="tcp" pos="0 0 0.01" xyaxes="0 0 1 1 0 0"/>
+  <body name="left" pos="0 0.05 0"><joint name="left_slide" type="slide" axis="0 -1 0" range="0 0.045"/>
+    <geom type="box" size="0.01 0.005 0.03" pos="0 0 0.03"/></body>
+  <body name="right" pos="0 -0.05 0"><joint name="right_slide" type="slide" axis="0 1 0" range="0 0.045"/>
+    <geom type="box" size="0.01 0.005 0.03" pos="0 0 0.03"/></body>
+</body></worldbody></mujoco>"""
+
+
+def test_a_palm_site_is_the_palm_frame(tmp_path):
+    """With ``palm_site`` the palm frame is that site's: here 1 cm above the base, its x along the
+    file's z and its y along the file's x (so the approach, its z, is the file's +y), so the left
+    finger's body, at (0, 5, 0) cm in the file, is at (-1, 0, 5) cm in the palm frame."""
+    path = tmp_path / "sitejaw.xml"
+    path.write_text(SITE_JAW)
+    h = MjcfHand(HandDescription(name="sitejaw", file=path, root_body="base", palm_site="tcp",
+                                 dofs=(DofSpec("left", ("left_slide",), 0.045), DofSpec("right", ("right_slide",), 0.045)),
+                                 motor=MotorSpec(speed=0.05, force=40.0, kv=1000.0)))
+    d = mujoco.MjData(h.model)
+    mujoco.mj_kinematics(h.model, d)
+    np.testing.assert_allclose(d.body("sitejaw/left").xpos, [-0.01, 0.0, 0.05], atol=1e-9)
+    np.testing.assert_allclose(d.body("sitejaw/right").xpos, [-0.01, 0.0, -0.05], atol=1e-9)
+    # Its extent in that turned frame: the base's corner (file z, x) = (-4, 2) cm is 5 cm down the
+    # palm's x from the site, 2 cm along its y; the base's end at file y = 6 cm the furthest ahead.
+    assert h.footprint() == pytest.approx(np.hypot(0.05, 0.02) + 0.005, abs=1e-9)
+    assert h.reach(np.zeros(2)) == pytest.approx(0.06 + 0.005, abs=1e-9)
+
+
+def test_a_motors_damping_and_armature_replace_the_files(tmp_path):
+    """`MotorSpec.damping` and `.armature` are every hand joint's in the dynamic scene."""
+    motor = MotorSpec(speed=0.05, force=40.0, kv=1000.0, damping=0.3, armature=0.02)
+    h = MjcfHand(urdf_description(tmp_path, motor=motor))
+    sc = dynamic_scene(h, box(0.03, 0.03, 0.08), PhysicsOptions())
+    np.testing.assert_array_equal(sc.model.dof_damping[sc.hand_dof_adr], 0.3)
+    np.testing.assert_array_equal(sc.model.dof_armature[sc.hand_dof_adr], 0.02)
+
+
+def test_links_that_overlap_at_the_pregrasp_do_not_stop_the_closing(tmp_path):
+    """Each jaw carries a plate behind the palm, the two overlapping whatever the travel (as
+    interleaved links may): a pair touching at the pre-grasp does not stop a closing, so the jaws
+    still close 3 cm each onto the 3 cm box, as the plain jaw's do (`test_urdf_hand_grasps`)."""
+    def plate(xyz, size):
+        return f'    <collision><origin xyz="{xyz}"/><geometry><box size="{size}"/></geometry></collision>\n  </link>\n'
+
+    urdf = URDF.replace('  </link>\n  <link name="right">', plate("0 -0.05 -0.045", "0.01 0.12 0.004") + '  <link name="right">')
+    urdf = urdf.replace('  </link>\n  <joint name="left_slide"', plate("0 0 -0.045", "0.01 0.02 0.004") + '  <joint name="left_slide"')
+    path = tmp_path / "plates.urdf"
+    path.write_text(urdf)
+    h = MjcfHand(urdf_description(tmp_path, file=path))
+    assert h.link_names == ("palm", "left", "right")
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0, 0, 0.08]
+    r = static_grasp(h, box(0.03, 0.03, 0.08), T, np.zeros(2))
+    assert r.form_closure
+    np.testing.assert_allclose(r.dofs, 0.03, atol=2e-4)
 
 
 @pytest.mark.parametrize("changes, message", [
@@ -280,6 +394,8 @@ def test_inspire_palm_frame_fingers_and_couplings(inspire):
     assert closed_tip[:, 2].max() > 0.0 and closed_tip[:, 1].max() < open_tip[:, 1].min()
     thumb = _geom_points(inspire, "inspire/r_thumb_distal_col", [1, 0, 0, 0, 0, 0])
     assert thumb[:, 2].min() > 0.05
+    # The widest part it takes: the opposed thumb's reach in front of the palm less 5 mm.
+    assert inspire.max_part_width == pytest.approx(thumb[:, 2].max() - 0.005, abs=1e-3)
     q = inspire.joint_angles([0.5, 0.5, 0.5, 0, 0, 0])
     names = [n.split("/")[1] for n in inspire.joint_names]
     assert q[names.index("joint_r_index_distal")] == pytest.approx(0.91)
