@@ -76,6 +76,10 @@ def test_unknown_model_and_scale_are_clear_errors(small_store):
         db.object_model("teapot")
     with pytest.raises(CgdbInputError, match="scale 2.0 is not stored"):
         db.object_model("box_000", 2.0)
+    # A row is 0 <= i < len: -1 is no model (Python's last), len(db) is past the end.
+    for i in (-1, len(db)):
+        with pytest.raises(CgdbInputError, match=f"model index {i} out of range: the store has {len(db)} models"):
+            db.object_model(i)
 
 
 def test_unitless_models_reach_the_reference_radius(tmp_path):
@@ -232,8 +236,10 @@ def test_a_collection_none_of_which_can_be_built_and_bad_settings_are_refused(tm
     (src / "junk.off").write_text("OFF\n3 1 0\n0 0 0\n")
     with pytest.raises(CgdbInputError, match="no model of .* could be made simulable: junk: "):
         build(folder(src, metric=True), tmp_path / "db.zarr", steps=["objects"], workers=1, progress=False)
-    for bad in (dict(scales=()), dict(scales=(1.0, -1.0)), dict(max_faces=0), dict(density=0.0),
-                dict(n_words=0), dict(codebook_method="som")):
+    # The docstring's bounds: scales distinct, finite and > 0; max_faces an int >= 4 (a tetrahedron).
+    for bad in (dict(scales=()), dict(scales=(1.0, -1.0)), dict(scales=(0.0, 1.0)), dict(scales=(1.0, 1.25, 1.0)),
+                dict(max_faces=0), dict(max_faces=3), dict(density=0.0),
+                dict(n_words=0), dict(codebook_method="som"), dict(codebook_descriptor="orb")):
         with pytest.raises(CgdbInputError, match="BuildConfig"):
             BuildConfig(**bad)
 

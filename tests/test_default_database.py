@@ -11,6 +11,7 @@ import pytest
 from cgdb_mj.database import Database
 from cgdb_mj.demo import DEFAULT_DATABASE
 from cgdb_mj.descriptors import match, pack_bags
+from cgdb_mj.errors import CgdbInputError
 
 
 def test_the_default_database_bags_are_its_codebooks_and_each_model_matches_itself():
@@ -224,3 +225,35 @@ def test_a_model_read_again_is_served_from_the_kept_chunks_the_oldest_dropped_fi
     assert reads
     db.drop_chunks()
     assert not db._chunks and db._chunk_bytes == 0
+
+
+def test_a_models_grasps_at_a_scale_are_its_row_of_the_layout():
+    """``grasps(model, scale)`` and ``dynamic_results`` read row ``model * n_scales + scale`` of
+    the hand's CSR offsets (database.py's layout), for every hand: any other row is another
+    model's grasps, or the same model's at another size."""
+    db = Database(DEFAULT_DATABASE)
+    n_scales = len(db.scales)
+    for hand in db.hands:
+        grasps, dynamics = ("grasps", "dynamics") if hand == "barrett" else (f"hands/{hand}/grasps", f"hands/{hand}/dynamics")
+        offsets, epsilon = db.root[f"{grasps}/offsets"][:], db.root[f"{grasps}/epsilon"][:]
+        for i, j in ((1, 0), (7, 3), (len(db) - 1, 2)):
+            row = i * n_scales + j
+            a, b = offsets[row], offsets[row + 1]
+            got = db.grasps(db.names[i], db.scales[j], hand)
+            assert db.grasp_counts(hand)[i, j] == b - a
+            np.testing.assert_array_equal(got["epsilon"], epsilon[a:b], err_msg=f"{hand} {i} {j}")
+            assert got["reason"] == str(db.root[f"{grasps}/reason"][row])
+            np.testing.assert_array_equal(db.dynamic_results(i, db.scales[j], hand)["squeeze_epsilon"],
+                                          db.root[f"{dynamics}/squeeze_epsilon"][a:b])
+
+
+def test_a_hand_without_its_dynamics_step_says_how_to_add_it(tmp_path):
+    """Another hand's grasps without their dynamics (an optional step) is a store to finish, not
+    a damaged one: the error gives the build command."""
+    from tests.conftest import store_without_step
+
+    db = Database(store_without_step(DEFAULT_DATABASE, tmp_path / "s.zarr", "dynamics:panda"))
+    assert db.grasp_counts("panda").sum() > 0  # its grasps still read
+    with pytest.raises(CgdbInputError, match="has no dynamics for the hand 'panda': add them with "
+                                             "`python -m cgdb_mj.build --hand panda --steps dynamics`"):
+        db.dynamic_results(0, 1.0, "panda")

@@ -145,6 +145,14 @@ def test_bad_additions_are_refused_and_leave_the_store_as_it_was(stores, tmp_pat
         add_models(unfinished, OLD, workers=1, progress=False)
     with pytest.raises(CgdbInputError, match="no cgdb_mj database"):
         add_models(tmp_path / "nowhere.zarr", NEW)
+    # Views of other directions (60 still): the new models' bags would not be comparable.
+    turned = tmp_path / "turned.zarr"
+    shutil.copytree(before, turned)
+    root = zarr.open_group(str(turned), mode="r+")
+    d = root["views/directions"][:]
+    root["views/directions"][...] = d[:, [1, 2, 0]]
+    with pytest.raises(CgdbInputError, match="another view geometry than this version's 60 viewpoints"):
+        add_models(turned, NEW, workers=1, progress=False)
 
 
 def test_a_labs_own_hand_in_the_store_gets_the_added_models_grasps_from_its_recorded_file(stores, tmp_path):
@@ -168,6 +176,8 @@ def test_names_take_their_sources_prefix_where_they_collide():
     assert [s.name for s in unique_names([theirs], [box.name], "x")] == [f"folder-{box.name}"]
     with pytest.raises(CgdbInputError, match="cannot be told apart"):
         unique_names([theirs], [box.name, f"folder-{box.name}"], "source folder:/x")
+    # Two new models of one name: the second takes its prefix, as against the store's names.
+    assert [s.name for s in unique_names([box, theirs], [], "x")] == [box.name, f"folder-{box.name}"]
     both = combine([OLD, Collection("folder:/x", (theirs,))])
     assert both.names() == [m.name for m in OLD.models] + [f"folder-{box.name}"]
     assert both.name == "primitives:old + folder:/x"
@@ -271,6 +281,8 @@ def test_a_shrunk_store_no_longer_claims_the_builds_count_of_refused_closures(st
     steps = dict(root.attrs["steps"])
     steps["grasps:panda"] = {**steps["grasps:panda"], "refused_by_held_check": 7}
     root.attrs["steps"] = steps
+    with pytest.raises(CgdbInputError, match="would leave .* empty"):
+        remove_models(store, list(Database(store).names))
     remove_models(store, [OLD.models[0].name])
     kept = Database(store).steps["grasps:panda"]
     assert "refused_by_held_check" not in kept and kept["model_scales"] == 2 * len(CONFIG.scales)
@@ -363,7 +375,16 @@ def test_a_store_that_does_not_fit_is_not_merged(stores, tmp_path, capsys):
         root.attrs["steps"] = {**steps, "grasps:panda": {**steps["grasps:panda"], setting: 3000}}
         with pytest.raises(CgdbInputError, match=f"grasps of 'panda' were planned with another hand .*{setting}: None"):
             merge_store(store, other)
+    # A lab's hand file edited since the store's grasps (its digest), and dynamics run otherwise.
+    root.attrs["steps"] = {**steps, "grasps:panda": {**steps["grasps:panda"], "hand_sha1": "ab" * 20}}
+    with pytest.raises(CgdbInputError, match="grasps of 'panda' were planned with another hand .*hand_sha1: None"):
+        merge_store(store, other)
     root.attrs["steps"] = steps
+    dynamics = dict(root["dynamics"].attrs)
+    root["dynamics"].attrs["mu"] = dynamics["mu"] + 0.25
+    with pytest.raises(CgdbInputError, match=f"dynamics of barrett ran with another configuration .*mu: {dynamics['mu']!r} in the store"):
+        merge_store(store, other)
+    root["dynamics"].attrs.put(dynamics)
     remove_hand(other, "panda")
     with pytest.raises(CgdbInputError, match=r"has no finished grasps:panda step, which .* holds"):
         merge_store(store, other)
@@ -389,10 +410,15 @@ def test_a_merged_model_whose_name_the_store_has_takes_its_sources_prefix(stores
     root.attrs["steps"] = {**steps, "views": {**steps["views"], "failed": {MODELS.models[0].name: "no features"}}}
     store = tmp_path / "s.zarr"
     shutil.copytree(before, store)
+    ours = zarr.open_group(str(store), mode="r+")  # the store's own failures stay with the merged ones
+    ours.attrs["steps"] = {**ours.attrs["steps"], "views": {**ours.attrs["steps"]["views"],
+                                                            "failed": {MODELS.models[1].name: "no features"}}}
     merge_store(store, other)
     db = Database(store)
     renamed = f"primitives-{MODELS.models[0].name}"
     assert db.names == Database(before).names + (renamed,)
     np.testing.assert_array_equal(db.mesh(renamed).vertices, Database(other).mesh(0).vertices)
-    assert db.steps["views"]["failed"] == {renamed: "no features"}
+    assert db.steps["views"]["failed"] == {MODELS.models[1].name: "no features", renamed: "no features"}
+    # The summary's mean is over every view of every model: stored features / (60 views x models).
+    assert db.steps["views"]["features_per_view"] == db.root["views/features"].shape[0] / (60 * len(db))
     assert db.verify()

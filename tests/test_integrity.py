@@ -107,6 +107,77 @@ def test_offsets_and_counts_that_disagree_are_errors_on_open(store):
         Database(store).grasps(0)
 
 
+def test_offsets_that_stop_short_or_leave_a_model_no_part_are_errors_on_open(store):
+    """CSR offsets end at their values' length (the module docstring), and every model has a
+    convex part to simulate."""
+    root = zarr.open_group(str(store), mode="a")
+    vo = root["mesh/vertex_offsets"][:]
+    write_array(root["mesh"], "vertex_offsets", np.concatenate([vo[:-1], vo[-1:] - 1]))  # the last vertex left out
+    with pytest.raises(CgdbInputError, match=rf"mesh/vertex_offsets end at {vo[-1] - 1}, not at the length of mesh/vertices \({vo[-1]}\)"):
+        Database(store)
+    write_array(root["mesh"], "vertex_offsets", vo)
+    mo = root["parts/model_offsets"][:]
+    write_array(root["parts"], "model_offsets", np.concatenate([[0], mo[:1], mo[2:]]))  # the first model's parts given to the second
+    with pytest.raises(CgdbInputError, match="parts/model_offsets give a model no convex part"):
+        Database(store)
+
+
+@pytest.mark.parametrize("array", ["grasps/dofs", "hands/panda/grasps/T_object_palm", "dynamics/paper_held",
+                                   "hands/inspire/dynamics/squeeze_epsilon"])
+def test_a_per_grasp_array_a_row_short_is_an_error_on_open(store, array):
+    # Its rows are the grasps (grasps/epsilon's length): one short, every later grasp would read its neighbour's row.
+    root = zarr.open_group(str(store), mode="a")
+    group, _, leaf = array.rpartition("/")
+    data = root[array][:]
+    write_array(root[group], leaf, data[:-1])
+    with pytest.raises(CgdbInputError, match=rf"array {array} has shape \({len(data) - 1},.*the layout wants \({len(data)}"):
+        Database(store)
+
+
+def test_an_array_written_without_checksums_is_an_error_on_open(store):
+    from zarr.codecs import ZstdCodec
+
+    root = zarr.open_group(str(store), mode="a")
+    eps = root["grasps/epsilon"][:]
+    root["grasps"].create_array("epsilon", shape=eps.shape, dtype=eps.dtype, compressors=(ZstdCodec(),),
+                                overwrite=True)[...] = eps
+    with pytest.raises(CgdbInputError, match="array grasps/epsilon has no checksums"):
+        Database(store)
+
+
+def _face_index(root, value):
+    faces = root["mesh/faces"][:]
+    faces[0, 0] = value(root["mesh/vertex_offsets"][:])
+    write_array(root["mesh"], "faces", faces)
+
+
+def _edit(name, change):
+    def apply(root):
+        group, _, leaf = name.rpartition("/")
+        data = root[name][:]
+        change(data)
+        write_array(root[group], leaf, data)
+    return apply
+
+
+@pytest.mark.parametrize("damage, message", [
+    # Face indices are local to their model: the first model's vertex count is the next model's first vertex.
+    (lambda root: _face_index(root, lambda vo: vo[1] - vo[0]), "mesh/faces holds vertex indices outside their mesh"),
+    (lambda root: _face_index(root, lambda vo: -1), "mesh/faces holds vertex indices outside their mesh"),
+    (_edit("grasps/standoff", lambda a: a.__setitem__(0, np.inf)), "grasps/standoff holds 1 values that are not finite"),
+    (_edit("models/name", lambda a: a.__setitem__(1, a[0])), "models/name holds empty or repeated model names"),
+    (_edit("scales/mass", lambda a: a.__setitem__((0, 0), 0.0)), "scales/mass holds values that are not > 0"),
+    (_edit("hands/panda/grasps/epsilon", lambda a: a.__setitem__(0, 0.0)), "epsilon holds stored grasps that are not in form closure"),
+    (_edit("bags/sizes", lambda a: a.__setitem__((0, 0), a[0, 0] + 1)), "bags/sizes disagrees with the bags of bags/packed"),
+], ids=["face-past-its-mesh", "face-negative", "inf", "repeated-name", "zero-mass", "zero-epsilon", "bag-size"])
+def test_verify_finds_values_the_layout_forbids(store, damage, message):
+    """Shapes and offsets agree (the store opens), but the values break the layout's rules."""
+    damage(zarr.open_group(str(store), mode="a"))
+    db = Database(store)
+    with pytest.raises(CgdbInputError, match=message):
+        db.verify()
+
+
 def test_an_older_store_is_refused_with_the_fix_and_upgrade_keeps_every_value(store):
     # The older format: the same arrays without checksums.
     root = zarr.open_group(str(store), mode="a")

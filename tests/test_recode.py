@@ -1,12 +1,13 @@
 """recode: a store copied with another codebook keeps everything else and can be resumed."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import zarr
 
-from cgdb_mj.build import build
+from cgdb_mj.build import build, work_dir
 from cgdb_mj.collections import primitives
 from cgdb_mj.database import BuildConfig, Database
 from cgdb_mj.descriptors import pack_bags
@@ -40,6 +41,20 @@ def test_recoded_store_has_new_words_and_the_same_grasps(store, tmp_path):
     assert new.verify()["arrays"] == old.verify()["arrays"]
 
 
+def test_a_recode_takes_the_descriptor_space_given_and_keeps_the_settings_not_given(store, tmp_path, capsys):
+    """Settings left None keep the store's (`recode`): --descriptor sift alone gives a raw-SIFT
+    codebook of the store's size and method, recorded in the copy's configuration and steps."""
+    out = tmp_path / "sift.zarr"
+    assert main([str(store), "--out", str(out), "--descriptor", "sift"]) == 0
+    line = json.loads(capsys.readouterr().out)
+    assert line["config"] == {"n_words": CONFIG.n_words, "codebook_method": "kmeans", "codebook_descriptor": "sift"}
+    new = Database(out)
+    assert new.codebook().descriptor == "sift" and new.codebook().method == "kmeans"
+    assert new.codebook().words.shape == (CONFIG.n_words, 128) and new.config.codebook_descriptor == "sift"
+    assert new.steps["codebook"] == line["codebook"] == {"complete": True, "words": CONFIG.n_words}
+    assert Database(store).codebook().descriptor == "rootsift"
+
+
 def test_a_build_resumed_on_the_recoded_store_takes_its_new_settings(store, tmp_path):
     out = recode(store, tmp_path / "k32.zarr", n_words=32)
     stamp = zarr.open_group(str(out), mode="r")["codebook/words"][:]
@@ -63,6 +78,11 @@ def test_bad_recodes_are_one_line_errors_and_leave_nothing(store, tmp_path, caps
         recode(bare, tmp_path / "y.zarr", n_words=8)
     assert main([str(store), "--out", str(store / "inner.zarr")]) == 2
     assert "inside" in capsys.readouterr().err
+    # A build folder of that name: a build resumed on the copy would take its staged results.
+    work_dir(tmp_path / "z.zarr").mkdir()
+    with pytest.raises(CgdbInputError, match="an earlier build's work folder"):
+        recode(store, tmp_path / "z.zarr", n_words=8)
+    assert not (tmp_path / "z.zarr").exists()
 
 
 def test_a_recode_that_fails_midway_leaves_no_store(store, tmp_path, monkeypatch):
