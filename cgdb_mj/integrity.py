@@ -350,7 +350,7 @@ class _Checker:
         """``name``'s shape must be ``shape`` (None: any length on that axis)."""
         got = self.arrays[name].shape
         if len(got) != len(shape) or any(s is not None and g != s for g, s in zip(got, shape)):
-            want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+            want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
             self.fail(f"array {name} has shape {got}, the layout wants {want}")
 
     def length(self, name: str, shape: tuple | None = None) -> int:

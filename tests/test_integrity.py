@@ -130,7 +130,8 @@ def test_a_per_grasp_array_a_row_short_is_an_error_on_open(store, array):
     group, _, leaf = array.rpartition("/")
     data = root[array][:]
     write_array(root[group], leaf, data[:-1])
-    with pytest.raises(CgdbInputError, match=rf"array {array} has shape \({len(data) - 1},.*the layout wants \({len(data)}"):
+    want = rf"\({len(data)},\)" if data.ndim == 1 else rf"\({len(data)}, "  # a 1-tuple written as one
+    with pytest.raises(CgdbInputError, match=rf"array {array} has shape \({len(data) - 1},.*the layout wants {want}"):
         Database(store)
 
 
