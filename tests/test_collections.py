@@ -116,6 +116,7 @@ def test_psb_synthetic_layout(tmp_path: Path) -> None:
     assert c.names() == ["m5", "m105"]
     assert c.missing == ("m7",)
     assert c["m5"].labels == ("cube", "solid")
+    assert c["m5"].label == "cube"  # the most specific (base) class, not a coarse level
     assert c["m105"].labels == ("cube",)  # "-1" at a coarse level means unclassified there
     assert np.allclose(c["m105"].load_mesh().extents, (1, 2, 3))
     # the benchmark/ folder itself is accepted as the root too
@@ -130,6 +131,18 @@ def test_read_cla_rejects_garbage(tmp_path: Path) -> None:
     bad.write_text("PSB 1\n1 2\n\nx 0 2\n1\n")
     with pytest.raises(CgdbInputError, match="short of 1"):
         read_cla(bad)
+    bad.write_text("PSB 1\n2 2\n\nx 0 2\n1\n\ny 0 1\n2\n")  # x's second id missing, y follows
+    with pytest.raises(CgdbInputError, match="ids too few"):
+        read_cla(bad)
+    bad.write_text("PSB 1\n2 1\n\nx 0 0\n5\n")  # an id under a class that lists none
+    with pytest.raises(CgdbInputError, match="outside a class"):
+        read_cla(bad)
+
+
+def test_read_cla_keeps_the_first_class_of_a_model_listed_twice(tmp_path: Path) -> None:
+    twice = tmp_path / "twice.cla"
+    twice.write_text("PSB 1\n2 1\n\nx 0 1\n5\n\ny 0 1\n5\n")
+    assert read_cla(twice) == {5: "x"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,6 +208,14 @@ def test_folder_same_stem_different_suffix(tmp_path: Path) -> None:
     assert folder(tmp_path).names() == ["a.obj", "a.stl"]
 
 
+def test_folder_labels_by_relative_file_path_and_without_repeats(tmp_path: Path) -> None:
+    """A labels row may name a model by its file's relative path (``b.stl`` for the model ``b``);
+    a repeated row adds no second copy of a label."""
+    trimesh.creation.box().export(tmp_path / "b.stl")
+    (tmp_path / "labels.csv").write_text("name,label\nb.stl,box\nb.stl,box\nb.stl,block\n")
+    assert folder(tmp_path, labels=tmp_path / "labels.csv")["b"].labels == ("box", "block")
+
+
 def test_folder_errors(tmp_path: Path) -> None:
     with pytest.raises(CgdbInputError, match="does not exist"):
         folder(tmp_path / "nowhere")
@@ -221,6 +242,10 @@ def test_load_mesh_errors(tmp_path: Path) -> None:
         ModelSpec("x", "folder", (), False, str(junk)).load_mesh()
     with pytest.raises(CgdbInputError, match="source"):
         ModelSpec("x", "shapenet", (), False, None)
+    points = tmp_path / "points.off"
+    points.write_text("OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n")  # vertices, no faces
+    with pytest.raises(CgdbInputError, match="no triangles"):
+        ModelSpec("x", "folder", (), False, str(points)).load_mesh()
 
 
 # --------------------------------------------------------------------------------------------
@@ -275,6 +300,24 @@ def test_primitives_deterministic_and_sized() -> None:
         assert ma.params != mo.params
     va, vo = a["box_000"].load_mesh().vertices, other["box_000"].load_mesh().vertices
     assert not np.array_equal(va, vo)
+    # Each shape has the size its params say (z the axis of revolution): a box its extents, a
+    # cylinder or cone its diameter across x and y (32 sections: vertices on both axes) and its
+    # height along z, an ellipsoid twice its semi-axes (the icosphere has a vertex on each axis).
+    for m in a:
+        p, ext = m.param_dict(), m.load_mesh().extents
+        expected = {"box": lambda: (p["x"], p["y"], p["z"]),
+                    "cylinder": lambda: (2 * p["radius"], 2 * p["radius"], p["height"]),
+                    "cone": lambda: (2 * p["radius"], 2 * p["radius"], p["height"]),
+                    "sphere": lambda: (2 * p["rx"], 2 * p["ry"], 2 * p["rz"])}.get(m.label)
+        if expected:
+            assert np.allclose(ext, expected(), atol=1e-9), (m.name, ext, p)
+        if m.label == "mug":
+            # The handle is a ring in the xz plane: what sticks out of the body (x > radius) is
+            # no wider in y than the ring's tube.
+            v = m.load_mesh().vertices
+            body_x = v[:, 0].min() + p["radius"]  # the body's axis
+            handle = v[v[:, 0] > body_x + p["radius"] + 1e-9]
+            assert len(handle) and np.abs(handle[:, 1]).max() <= p["handle_thickness"] + 1e-9, m.name
     # one stream per class: more models per class extend, not reshuffle
     assert primitives(3, seed=7)["torus_001"] == a["torus_001"]
 
@@ -307,6 +350,9 @@ def test_parse_source_forms(tmp_path: Path) -> None:
     _make_folder(tmp_path / "models")
     f = parse_source(f"folder:{tmp_path / 'models'}")
     assert f["brick"].labels == ("box",)  # labels.csv inside the folder is picked up
+    assert not any(m.metric for m in f)  # unit-less unless said otherwise
+    fm = parse_source(f"folder:{tmp_path / 'models'}:metric")
+    assert fm.names() == f.names() and all(m.metric for m in fm)
     _write_psb(tmp_path / "psb")
     t = parse_source(f"psb:{tmp_path / 'psb'}:test")
     assert t.name == "psb:test" and t.missing == ("m7",)
@@ -330,6 +376,8 @@ def test_parse_source_errors(tmp_path: Path) -> None:
             parse_source(bad)
     with pytest.raises(CgdbInputError, match="SEED"):
         parse_source("primitives:2:x")
+    with pytest.raises(CgdbInputError, match=r"use primitives\[:N\[:SEED\]\]"):
+        parse_source("primitives:2:5:9")
     # every model listed but none on disk: an empty collection is an error
     cla = tmp_path / "benchmark" / "classification" / "v1" / "base"
     cla.mkdir(parents=True)

@@ -17,6 +17,67 @@ def test_a_local_pools_workers_share_the_cores(monkeypatch):
         close()
 
 
+def test_threads_setting_is_a_positive_integer_and_a_pool_keeps_it(monkeypatch):
+    """``$CGDB_MJ_THREADS`` set: every model gets that many threads, also in a local pool's
+    workers (the share of the cores is only the default)."""
+    from cgdb_mj.errors import CgdbInputError
+
+    for bad in ("0", "-2", "two", "1.5", ""):
+        monkeypatch.setenv(parallel.THREADS_ENV, bad)
+        with pytest.raises(CgdbInputError, match="positive integer"):
+            parallel.model_threads()
+    monkeypatch.setenv(parallel.THREADS_ENV, "3")
+    assert parallel.model_threads() == 3
+    submit, _, close = parallel.executor(2)
+    try:
+        assert submit(parallel.model_threads).result() == 3
+    finally:
+        close()
+    for workers in (0, True, 1.0, "2"):
+        with pytest.raises(CgdbInputError, match="give a number of local processes"):
+            parallel.executor(workers)
+
+
+def test_a_failing_task_is_recorded_and_a_dying_worker_returns_its_keys(monkeypatch):
+    """One task's exception goes to ``failed`` and the others still finish; a task whose worker
+    dies (native crash, kill) is returned as broken, for ``isolate_crashes``, not recorded as failed."""
+    import os
+
+    done, failed = {}, {}
+    broken = parallel.run_tasks([(0, int, ("x",)), (1, int, ("7",))], 1, None, done.__setitem__, failed.__setitem__)
+    assert broken == set() and done == {1: 7}
+    assert list(failed) == [0] and isinstance(failed[0], ValueError)
+    done.clear(), failed.clear()
+    calls = [(0, os._exit, (1,)), (1, os.getpid, ())]
+    broken = parallel.run_tasks(calls, 1, None, done.__setitem__, failed.__setitem__)
+    assert broken == {0, 1} and done == {} and failed == {}  # the pool died with 1 still waiting
+    # A pool per task: the crash is one pool's, the keys of every pool are returned together.
+    broken = parallel.run_tasks(calls, 1, None, done.__setitem__, failed.__setitem__, tasks_per_worker=1)
+    assert broken == {0} and list(done) == [1] and failed == {}
+
+
+def _pid_once_both_workers_run(folder: str) -> int:
+    """A task that leaves its worker's pid in ``folder`` and returns it once two workers have."""
+    import os
+    import time
+
+    open(os.path.join(folder, str(os.getpid())), "w").close()
+    for _ in range(2000):
+        if len(os.listdir(folder)) >= 2:
+            break
+        time.sleep(0.005)
+    return os.getpid()
+
+
+def test_tasks_per_worker_counts_every_worker_of_the_pool(tmp_path):
+    """2 workers, 2 tasks each: 4 tasks are one pool's, so they run on 2 processes only (the first
+    two tasks wait for each other, so both workers run)."""
+    results: dict[int, int] = {}
+    parallel.run_tasks([(i, _pid_once_both_workers_run, (str(tmp_path),)) for i in range(4)], 2, None,
+                       results.__setitem__, lambda key, exc: pytest.fail(str(exc)), tasks_per_worker=2)
+    assert sorted(results) == list(range(4)) and len(set(results.values())) == 2
+
+
 def test_a_dask_clusters_tasks_get_one_thread_each_a_pools_malloc_and_no_profiler(caplog):
     distributed = pytest.importorskip("distributed")
 

@@ -24,6 +24,17 @@ def test_a_result_carries_its_command_and_commit(tmp_path):
     assert written["provenance"]["cgdb_mj_commit"] == source_commit()
     assert written["provenance"]["mujoco"] and written["provenance"]["numpy"]
     assert stamp()["command"] == ["python", *sys.argv]  # by default this process's command line
+    assert stamp([])["command"] == []  # a command given, even an empty one, is the one recorded
+
+
+def test_a_library_not_installed_is_recorded_as_none(monkeypatch):
+    """`versions`: None, not a made-up version, for a distribution this environment lacks."""
+    from cgdb_mj import provenance
+
+    monkeypatch.setattr(provenance, "DISTRIBUTIONS", ("numpy", "cgdb-mj-no-such-distribution"))
+    got = provenance.versions()
+    assert got["cgdb-mj-no-such-distribution"] is None
+    assert got["numpy"] == __import__("numpy").__version__ and got["python"] == sys.version.split()[0]
 
 
 def test_a_benchmark_run_from_the_shell_records_its_command_line(tmp_path):
@@ -77,3 +88,9 @@ def test_a_commit_reads_dirty_when_the_package_a_script_or_an_asset_changed_not_
     (tmp_path / "assets/hand/hand.xml").write_text("<mujoco model='h'/>\n")  # a hand model: the package loads it
     assert source_commit(tmp_path) == head + "+dirty"
     assert source_commit(tmp_path / "cgdb_mj") is None  # not a checkout's root
+
+
+def test_a_checkout_git_cannot_read_has_no_commit(tmp_path):
+    # A .git that points nowhere (a moved worktree): git fails, and the result says "unknown".
+    (tmp_path / ".git").write_text("gitdir: /nonexistent/cgdb_mj/worktree\n")
+    assert source_commit(tmp_path) is None
