@@ -283,16 +283,12 @@ def disturbance_test(hand: Hand, obj: ObjectModel, result: DynamicResult, *,
     physics = replace(config.physics, mu=result.mu)
     sc = dynamic_scene(hand, obj, physics)
     m, d = sc.model, sc.data
-    full = _STATE
     force = config.disturbance_accel * obj.mass
     chunk = max(1, int(round(0.05 / m.opt.timestep)))  # 50 ms between checks
     n_chunks = int(math.ceil(config.disturbance_time / m.opt.timestep / chunk))
     held, disp, rot, pen = np.zeros(6, bool), np.zeros(6), np.zeros(6), np.zeros(6)
     for k, direction in enumerate(DIRECTIONS):
         _restore(sc, result)
-        mujoco.mj_setState(m, d, result.settled_state, full)
-        d.xfrc_applied[:] = 0
-        mujoco.mj_forward(m, d)
         x0, q0 = d.xipos[sc.object_body].copy(), d.xquat[sc.object_body].copy()
         d.xfrc_applied[sc.object_body, :3] = force * direction
         ok, calm = True, 0
@@ -346,8 +342,12 @@ def _invalid(hand, protocol, mu, d0, T) -> DynamicResult:
 
 
 def _restore(sc: _DynamicScene, result: DynamicResult) -> None:
-    """Model-level settings a settled state relies on (the hand's locks, the motors' groups)."""
+    """``sc`` put back at ``result``'s settled state: first the model-level settings the state
+    relies on (the hand's locks, the motors' groups), then the state itself (its applied forces,
+    none when settled, included)."""
     sc.controller.restore(result.lock_angles, result.actuator_disable)
+    mujoco.mj_setState(sc.model, sc.data, result.settled_state, _STATE)
+    mujoco.mj_forward(sc.model, sc.data)
 
 
 def _simulate(sc: _DynamicScene, obj: ObjectModel, T, q0, broken, protocol, mu, config) -> DynamicResult:
@@ -366,7 +366,9 @@ def _simulate(sc: _DynamicScene, obj: ObjectModel, T, q0, broken, protocol, mu, 
     lock_angles, disabled = ctl.hand_state()
     return DynamicResult(
         protocol=protocol, valid=True, held=not reason, reason=reason, mu=float(mu),
-        dofs=ctl.final_dofs(q), joint_angles=q, breakaway=ctl.breakaway.copy(),
+        # A joint pressed into its limit passes it by the soft limit's give: the DOFs stay within.
+        dofs=np.clip(ctl.final_dofs(q), sc.hand.dof_lower, sc.hand.dof_upper), joint_angles=q,
+        breakaway=ctl.breakaway.copy(),
         contact_points=points, contact_normals=normals, contact_links=link, epsilon=eps,
         displacement=math.dist(d.xipos[sc.object_body], x0),
         rotation=_angle_between(quat0, d.xquat[sc.object_body]), max_penetration=max_pen,

@@ -30,6 +30,12 @@ def make_object(mesh: trimesh.Trimesh, name: str):
     return ObjectModel.from_mesh(mesh, name)
 
 
+@pytest.fixture(scope="module")
+def box():
+    """A 6 x 6 x 10 cm box about the origin: the objects' grasping tests close on."""
+    return make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
+
+
 def palm_above(height: float, roll: float = 0.0) -> np.ndarray:
     """T_object_palm with the palm at z = height looking down (approach -z of the object frame)."""
     c, s = np.cos(roll), np.sin(roll)

@@ -32,11 +32,6 @@ def sphere():
     return make_object(trimesh.creation.icosphere(3, 0.025), "sphere")
 
 
-@pytest.fixture(scope="module")
-def box():
-    return make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
-
-
 WRAP = palm_above(0.036)  # palm 1 mm above the cylinder
 PINCH = palm_above(0.10)  # only the fingertips reach the sphere
 
@@ -303,12 +298,10 @@ def test_a_direction_fails_when_the_object_turns_past_the_bound_however_little_i
 
 def _settled(hand, obj, r):
     """The dynamic scene of ``r`` restored to its settled state (what the disturbance test starts from)."""
-    import mujoco
+    from cgdb_mj.dynamics import _restore
 
     sc = dynamic_scene(hand, obj, replace(PhysicsOptions(), mu=r.mu))
-    sc.controller.restore(r.lock_angles, r.actuator_disable)
-    mujoco.mj_setState(sc.model, sc.data, r.settled_state, mujoco.mjtState.mjSTATE_INTEGRATION)
-    mujoco.mj_forward(sc.model, sc.data)
+    _restore(sc, r)
     return sc
 
 

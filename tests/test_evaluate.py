@@ -201,15 +201,6 @@ def test_a_dynamic_oracle_is_that_analysis_own_and_the_speed_reference_is_the_me
     assert rep["seconds_per_query"]["reference_mj_collision_us"] == 11.0  # one slow query does not move it
 
 
-@pytest.fixture(scope="module")
-def box():
-    import trimesh
-
-    from tests.conftest import make_object
-
-    return make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
-
-
 # Barrett pre-grasps on the 6 x 6 x 10 cm box: out of reach (no contact), and two that close on
 # it statically (the first too high for the paper's protocol to settle, the squeeze holds it).
 FAR, HIGH, LOW, FAR2 = 0, 1, 2, 3
@@ -302,21 +293,11 @@ def test_resuming_keeps_every_whole_model_once_and_drops_a_cut_line_and_a_model_
     assert _read_records(path, retry=["a"]) == [] and path.read_text() == ""
 
 
-def _benchmark(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_comparing_two_sweeps_gives_each_ones_figures_and_an_interval_about_their_difference():
     from pathlib import Path
 
-    compare = _benchmark("compare_sweeps").compare
+    from benchmarks.compare_sweeps import compare
+
     sweeps = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "evaluate"
     a, b = sweeps / "robot_primitives", sweeps / "robot_primitives_paper"
     res = compare(a, b, [1, 2, 5])

@@ -13,11 +13,6 @@ from tests.conftest import make_object, palm_above
 DEG = np.pi / 180
 
 
-@pytest.fixture(scope="module")
-def box():
-    return make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
-
-
 def test_closing_on_empty_space_gives_no_contacts(hand, box):
     r = static_grasp(hand, box, palm_above(0.5), np.zeros(4))
     assert r.valid and r.n_contacts == 0 and not r.form_closure and r.epsilon == -1.0

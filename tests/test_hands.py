@@ -442,6 +442,16 @@ def test_inspire_wraps_a_cylinder_and_holds_it(inspire):
     assert not static_grasp(inspire, obj, T, np.array([0.7, 0, 0, 0, 0, 0])).form_closure
 
 
+def test_an_inspire_closing_on_nothing_reports_dofs_within_its_limits(inspire):
+    """Closing on empty space, the thumb's swing sags past its lower limit by the soft limit's give
+    (about 1e-4 rad): the simulation reports the DOFs within the limits, which check_dofs accepts."""
+    cube = box(0.02, 0.02, 0.02)
+    r = dynamic_grasp(inspire, cube, above(cube, 0.5), np.zeros(6), protocol="squeeze")
+    assert r.reason == "no contacts"
+    assert np.all(r.dofs >= inspire.dof_lower) and np.all(r.dofs <= inspire.dof_upper), r.dofs
+    inspire.check_dofs(r.dofs)
+
+
 def test_inspire_planner_searches_opposition_and_closure(inspire):
     p = plan_grasps(inspire, _cylinder(0.025, 0.2), PlannerConfig(max_candidates=200, seed=0))
     assert p.n_grasps >= 5 and np.all(p.epsilon > 0)

@@ -18,11 +18,6 @@ CONFIG = PlannerConfig(max_candidates=300, seed=3)
 
 
 @pytest.fixture(scope="module")
-def box():
-    return make_object(trimesh.creation.box((0.06, 0.06, 0.10)), "box")
-
-
-@pytest.fixture(scope="module")
 def planned(hand, box):
     return plan_grasps(hand, box, CONFIG)
 

@@ -397,11 +397,10 @@ class BarrettController(Controller):
         return True
 
     def final_dofs(self, q: np.ndarray) -> np.ndarray:
-        """A broken-away finger's DOF is its distal joint's, DOF = 3 (distal - 42.46 deg); within the
-        DOF limits (a joint pressed into its limit passes it by the soft limit's give)."""
+        """A broken-away finger's DOF is its distal joint's, DOF = 3 (distal - 42.46 deg)."""
         prox_dof = q[[1, 4, 6]] - PROXIMAL_OFFSET
         finger_dof = np.where(self.broken, 3.0 * (q[[2, 5, 7]] - DISTAL_OFFSET), prox_dof)
-        return np.clip(np.concatenate([[q[0]], finger_dof]), DOF_LOWER, DOF_UPPER)
+        return np.concatenate([[q[0]], finger_dof])
 
     @property
     def breakaway(self) -> np.ndarray:

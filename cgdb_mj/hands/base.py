@@ -116,7 +116,8 @@ class Controller(ABC):
 
     @abstractmethod
     def final_dofs(self, q: np.ndarray) -> np.ndarray:
-        """The DOFs (n_dofs,) of joint angles ``q`` reached by this closing."""
+        """The DOFs (n_dofs,) of joint angles ``q`` reached by this closing (the simulation clips
+        them to the hand's limits, which a joint pressed into its soft limit passes)."""
 
     @property
     def breakaway(self) -> np.ndarray:

@@ -569,7 +569,7 @@ class _ServoController(Controller):
         for k, dof in enumerate(h.description.dofs):
             r = h.joint_names.index(h._ns + dof.joints[0])
             out[k] = (q[r] - h._offset[r]) / h._gain[r, k]
-        return np.clip(out, h.dof_lower, h.dof_upper)
+        return out
 
 
 def _lighten_meshes(spec: mujoco.MjSpec, xml_path: Path, max_faces: int, memo: dict) -> None:
