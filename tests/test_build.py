@@ -230,6 +230,44 @@ def test_a_store_refuses_other_specs_of_the_same_names_and_never_overwrites_a_fo
     assert not work_dir(stale).exists()
 
 
+def test_a_build_resumed_on_a_store_of_the_older_format_names_the_upgrade(tmp_path):
+    from cgdb_mj.database import OLD_FORMATS
+
+    coll = primitives(1, seed=5)
+    out = tmp_path / "db.zarr"
+    open_store(out, coll, BuildConfig())
+    zarr.open_group(str(out), mode="a").attrs["format"] = OLD_FORMATS[0]
+    with pytest.raises(CgdbInputError, match="older format .*cgdb_mj.database upgrade STORE"):
+        open_store(out, coll, BuildConfig())
+
+
+def test_a_step_builds_the_steps_it_needs_once_and_counts_the_models_the_source_lacks(tmp_path):
+    """``steps=["codebook"]`` renders the views first; asked again of a finished store, no step is
+    computed again (the build log gains no line); the objects step records the models the source
+    declares but does not have."""
+    from cgdb_mj.collections import Collection
+
+    src = primitives(1, seed=5)
+    coll = Collection(src.name, src.models[:2], ("lost_000",))
+    config = BuildConfig(scales=(1.0,), n_words=8, codebook_method="kmeans")
+    out = build(coll, tmp_path / "db.zarr", config, steps=["codebook"], workers=1, progress=False)
+    db = Database(out)
+    assert db.has("views") and db.has("codebook") and not db.has("grasps")
+    assert db.steps["objects"]["missing_from_source"] == 1
+    log = (work_dir(out) / "log.jsonl").read_text()
+    assert sorted(logged_keys(out)) == sorted(2 * [s.name for s in coll])  # objects and views, once each
+    build(coll, out, config, steps=["codebook"], workers=1, progress=False)
+    assert (work_dir(out) / "log.jsonl").read_text() == log
+
+
+def test_the_dynamics_summary_counts_grasps_held_and_held_in_all_six_directions():
+    from cgdb_mj.build import held_shares
+
+    held = np.array([True, True, True, False])
+    assert held_shares(held, np.array([6, 5, 6, 0], np.int8)) == {"held": 0.75, "all_6_directions": 0.5}
+    assert held_shares(held[:0], np.zeros(0, np.int8)) == {"held": 0.0, "all_6_directions": 0.0}
+
+
 def test_a_collection_none_of_which_can_be_built_and_bad_settings_are_refused(tmp_path):
     src = tmp_path / "models"
     src.mkdir()

@@ -24,6 +24,8 @@ def triangle_soup(n: int = 100, seed: int = 0) -> trimesh.Trimesh:
     return trimesh.Trimesh(v, np.arange(3 * n).reshape(n, 3), process=False)
 
 
+# A build that never gives up on the hung model would loop: the test fails at 3 min instead.
+@pytest.mark.timeout(180)
 def test_a_model_that_hangs_coacd_is_rejected_for_its_time_limit_and_the_build_goes_on(tmp_path):
     src = tmp_path / "meshes"
     src.mkdir()
@@ -57,15 +59,22 @@ def test_a_foreign_work_folder_is_never_deleted(tmp_path):
     with pytest.raises(CgdbInputError, match="not a cgdb_mj build's work folder"):
         build(primitives(1, seed=0), out, steps=["objects"], workers=1, progress=False)
     assert (work / "notes.txt").read_text() == "mine" and not out.exists()
+    # A folder without the marker is taken for an older build's only when it holds nothing but
+    # what a build writes there: a log.jsonl beside one's own files does not make it a build's.
+    (work / "log.jsonl").write_text("")
+    with pytest.raises(CgdbInputError, match="not a cgdb_mj build's work folder"):
+        build(primitives(1, seed=0), out, steps=["objects"], workers=1, progress=False)
+    assert (work / "notes.txt").read_text() == "mine" and not out.exists()
 
 
 def test_a_build_marks_its_work_folder_and_records_its_command(tmp_path, capsys):
     out = tmp_path / "db.zarr"
     assert main(["--source", "primitives:1:0", "--out", str(out), "--steps", "objects", "--workers", "2",
-                 "--quiet", "--limit", "2"]) == 0
+                 "--quiet", "--limit", "2", "--model-timeout", "0"]) == 0
     assert (work_dir(out) / WORK_MARKER).is_file()
     prov = Database(out).root.attrs["provenance"]["objects"]
     assert prov["command"][:3] == ["python -m cgdb_mj.build", "--source", "primitives:1:0"]
+    assert prov["model_timeout"] is None  # --model-timeout 0: no limit
     # `python -m cgdb_mj.database info` shows it to whoever finds the store.
     from cgdb_mj.database import main as database_main
 
@@ -92,6 +101,25 @@ def test_bad_build_options_are_one_line_errors_before_anything_is_written(tmp_pa
     assert main(["--source", "primitives:1:0", "--out", str(out), "--quiet", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err and not out.exists()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(model_timeout=0), "model_timeout=0: give a number of seconds > 0"),
+    (dict(model_timeout=-5.0), "model_timeout=-5.0"),
+    (dict(workers=0), "workers=0: give at least 1"),
+    (dict(workers=2.0), "workers=2.0"),
+    (dict(models=0), "is empty: nothing to build"),
+])
+def test_bad_build_arguments_are_refused_before_anything_is_written(tmp_path, kwargs, message):
+    from cgdb_mj.collections import Collection
+
+    coll = primitives(1, seed=0)
+    if kwargs.pop("models", None) == 0:
+        coll = Collection("nothing", [], coll.missing)
+    out = tmp_path / "db.zarr"
+    with pytest.raises(CgdbInputError, match=message):
+        build(coll, out, steps=["objects"], progress=False, **kwargs)
+    assert not out.exists() and not work_dir(out).exists()
 
 
 def test_a_missing_dask_is_found_before_the_store_is_created(tmp_path, monkeypatch):

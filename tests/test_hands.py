@@ -694,9 +694,10 @@ def test_a_hand_step_staged_before_a_setting_existed_resumes_while_it_is_off(tmp
         _check_staged_settings(store, "grasps:jaw", {**now, "give_up_after": 900})
 
 
-def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, capsys):
-    """`build --hand FILE` stores the hand's grasps under its name with the file's path; the store
-    then loads it by name (`database show --hand jaw` writes its page), and a moved file is named."""
+def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, capsys, monkeypatch):
+    """`build --hand FILE` stores the hand's grasps under its name with the file's absolute path
+    (given relative to the working folder); the store then loads it by name (`database show --hand
+    jaw` writes its page), and a moved file is named."""
     from cgdb_mj.build import main as build_main
     from cgdb_mj.database import Database
     from cgdb_mj.database import main as database_main
@@ -706,7 +707,9 @@ def test_build_takes_a_description_file_and_the_store_remembers_it(tmp_path, cap
     args = ["--source", "primitives:1:5", "--limit", "2", "--out", str(out), "--workers", "1", "--quiet",
             "--planner-candidates", "40"]
     assert build_main([*args, "--steps", "objects"]) == 0
-    assert build_main([*args, "--steps", "grasps", "--hand", str(desc)]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert build_main([*args, "--steps", "grasps", "--hand", desc.name]) == 0
+    monkeypatch.chdir(tmp_path.parent)  # the store finds the hand wherever it is opened from
     db = Database(out)
     assert db.hands == ("jaw",)
     assert db.steps["grasps:jaw"]["hand_file"] == str(desc.resolve())
