@@ -28,6 +28,8 @@ def test_help_version_and_usage_errors(command):
     text = " ".join(help_.stdout.split())  # argparse wraps help lines
     if command in DEFAULTS:
         assert re.search(DEFAULTS[command], text), text
+    # A flag, or an option left out by default, says nothing more than its help.
+    assert "(default: False)" not in text and "(default: None)" not in text, text
     # Every option says what it does: help on its line, or on the next one, indented.
     lines = help_.stdout.splitlines()
     for i, line in enumerate(lines):
@@ -63,3 +65,29 @@ def test_public_names_survive_importing_every_submodule():
             importlib.import_module(m.name)
     shadowed = [n for n in cgdb_mj.__all__ if type(getattr(cgdb_mj, n)).__name__ == "module"]
     assert not shadowed, f"public names that are submodules too: {shadowed}"
+
+
+def test_an_out_folder_is_the_commands_own_or_left_alone(tmp_path):
+    """--out: a new or empty folder becomes the command's (marked), its own marked folder is taken
+    again, and a folder it did not write (a user's, another command's) or a file is refused untouched."""
+    from cgdb_mj.cli import own_out_dir
+    from cgdb_mj.errors import CgdbInputError
+
+    new = tmp_path / "new" / "deeper"
+    assert own_out_dir(new, "plan", make=False) == new and not (tmp_path / "new").exists()  # checked only
+    assert own_out_dir(new, "plan") == new and (new / ".cgdb_mj-plan").is_file()
+    (new / "plan.json").write_text("{}")
+    assert own_out_dir(new, "plan", make=False) == own_out_dir(new, "plan") == new  # its own, run again
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert own_out_dir(empty, "plan") == empty and (empty / ".cgdb_mj-plan").is_file()
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "notes.md").write_text("mine")
+    for folder, command in ((theirs, "plan"), (new, "retrieval")):
+        for make in (False, True):
+            with pytest.raises(CgdbInputError, match="did not write"):
+                own_out_dir(folder, command, make=make)
+    assert [p.name for p in theirs.iterdir()] == ["notes.md"] and not (new / ".cgdb_mj-retrieval").exists()
+    with pytest.raises(CgdbInputError, match="is a file"):
+        own_out_dir(theirs / "notes.md", "plan")

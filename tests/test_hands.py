@@ -599,6 +599,26 @@ def test_a_description_file_reads_as_the_description_in_code(tmp_path):
      "give_up_after must be a whole number >= 0, got 2.5"),
     (lambda t: t.replace('root_body = "world"', 'root_body = "world"\nmax_candidates = -1'),
      "max_candidates must be a whole number >= 0, got -1"),
+    (lambda t: t.split("[[dofs]]")[0], "no 'dofs' .required"),
+    (lambda t: t.split("[[dofs]]")[0].replace('root_body = "world"', 'root_body = "world"\ndofs = []'),
+     "dofs must be one or more"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = ""'), "root_body = '': give a non-empty string"),
+    (lambda t: t.replace('name = "left"', 'name = ""'), r"\[\[dofs\]\] 1: name = '': give a non-empty"),
+    (lambda t: t.replace('joints = ["left_slide"]', 'joints = [""]'), r"\[\[dofs\]\] 1: joints = \[''\]: give the file's"),
+    (lambda t: t.replace('joints = ["left_slide"]', 'joints = ["left_slide"]\ngains = 1.0'),
+     r"\[\[dofs\]\] 1: gains must be a list"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\napproach = [0.0, 1.0]'), r"approach = \[0.0, 1.0\]: give 3"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\nclearance = true'), "clearance = True: give a finite"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\nclearance = inf'), "clearance = inf: give a finite"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\nmax_mesh_faces = 0'),
+     "max_mesh_faces = 0: give a positive whole number"),
+    (lambda t: t.replace("[motor]\nspeed = 0.05\nforce = 40.0\nkv = 1000.0\n", "").replace(
+        'root_body = "world"', 'root_body = "world"\nmotor = 5'), r"motor must be a \[motor\] table"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\neigengrasps = []'), "eigengrasps must be a list of rows"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\neigengrasps = [[1.0]]'),
+     r"eigengrasps row = \[1.0\]: give 2 finite numbers"),
+    (lambda t: t.replace('root_body = "world"', 'root_body = "world"\neigengrasps = [[1.0, 1.0]]\nposture_ranges = [0.5, 0.5]'),
+     r"posture_ranges = \[0.5, 0.5\]: give 1 finite number"),
 ])
 def test_bad_description_files_are_one_line_errors(tmp_path, edit, message):
     with pytest.raises(CgdbInputError, match=message) as err:

@@ -190,6 +190,139 @@ def test_settled_pose_is_where_the_simulation_left_the_object(db):
     assert _distance_to_surface(moved, points).max() < 0.003
 
 
+def _unit_geometry(page: view3d.Page, layer: str, item: int | str) -> list[tuple[np.ndarray, trimesh.Trimesh]]:
+    """(transform, geometry before it) of each node the page draws in ``layer`` for ``item``."""
+    index = next(i for i, la in enumerate(_meta(page)["layers"]) if la["label"].startswith(layer))
+    return [(page.scene.graph[n][0], page.scene.geometry[page.scene.graph[n][1]])
+            for n in page.scene.graph.nodes_geometry if n.startswith(f"L{index}_{item}_")]
+
+
+def test_a_grasps_page_shows_the_grasps_asked_for_with_their_mu_and_dynamic_verdicts(db):
+    # max_grasps grasps and no more; friction cones as wide as the μ asked for (radius μ at unit
+    # height, in every grasp); each grasp's lines say what the store's dynamic results say of it.
+    page = view3d.grasps_view(db, "025_mug", 1.0, "barrett", max_grasps=2, mu=0.3)
+    meta = _meta(page)
+    assert [it["label"] for it in meta["items"]] == ["grasp 0 (1 of 15)", "grasp 1 (2 of 15)"]
+    assert "friction cones (μ=0.3)" in [la["label"] for la in meta["layers"]]
+    # Seen from OBLIQUE_VIEW: the camera on that side of the scene's centre, looking at it.
+    lo, hi = page.scene.bounds
+    camera = page.scene.camera_transform
+    towards = camera[:3, 3] - (lo + hi) / 2
+    view = np.asarray(view3d.OBLIQUE_VIEW) / np.linalg.norm(view3d.OBLIQUE_VIEW)
+    np.testing.assert_allclose(towards / np.linalg.norm(towards), view, atol=1e-9)
+    np.testing.assert_allclose(camera[:3, 2], view, atol=1e-9)  # a camera looks along its -z
+    dyn = db.dynamic_results("025_mug", 1.0, "barrett")
+    for g, it in enumerate(meta["items"]):
+        cones = _unit_geometry(page, "friction cones", g)
+        assert len(cones) == len(_drawn_at(page, "contacts", g)) >= 2
+        for _, cone in cones:
+            v = cone.vertices
+            assert np.hypot(v[:, 0], v[:, 1]).max() / np.ptp(v[:, 2]) == pytest.approx(0.3)
+        for p, line in zip(("squeeze", "paper"), it["info"][2:], strict=True):
+            held = bool(dyn[f"{p}_held"][g])
+            assert line.startswith(f"{p}: held, {int(dyn[f'{p}_directions'][g])}/6" if held else f"{p}: not held"), line
+
+
+def test_a_dynamic_page_draws_cones_and_disturbances_on_the_settled_object(db):
+    # The bottle moves 3 cm and turns 15 degrees while the hand squeezes it: the friction cones
+    # open out of the settled object (against its turned contact normals), and the six disturbance
+    # arrows start at its settled centre of mass along +x -x +y -y +z -z, green for those it held.
+    from cgdb_mj.dynamics import DIRECTIONS, disturbance_test, dynamic_grasp
+    from cgdb_mj.hands import load
+    from cgdb_mj.masses import dynamic_object
+
+    hand = load("barrett")
+    obj = dynamic_object(db, "021_bleach_cleanser", 1.0)
+    g = db.grasps("021_bleach_cleanser", 1.0)
+    r = disturbance_test(hand, obj, dynamic_grasp(hand, obj, g["T_object_palm"][0], g["pregrasp_dofs"][0],
+                                                  protocol="squeeze"))
+    assert r.rotation > np.radians(10) and r.directions_held > 0
+    T = view3d.settled_object_pose(hand, obj, r)
+    page = view3d.dynamic_view(hand, obj, r)
+    points = r.contact_points @ T[:3, :3].T + T[:3, 3]
+    moved = obj.mesh.copy().apply_transform(T)
+    (settled,) = _drawn_at(page, "object settled", "n")
+    assert _distance_to_surface(moved, settled.vertices).max() < 0.002
+    outwards = -r.contact_normals @ T[:3, :3].T
+    cones = _drawn_at(page, "friction cones", "n")
+    assert len(cones) == r.n_contacts
+    for cone in cones:
+        v = cone.vertices
+        i = np.argmin(np.linalg.norm(points[:, None] - v[None], axis=2).min(axis=1))
+        apex = v[np.argmin(np.linalg.norm(v - points[i], axis=1))]
+        assert np.linalg.norm(apex - points[i]) < 1e-6
+        axis = v[np.linalg.norm(v - apex, axis=1) > 1e-9].mean(axis=0) - apex
+        assert np.degrees(np.arccos(axis @ outwards[i] / np.linalg.norm(axis))) < 1.0
+    com = T[:3, :3] @ obj.center_of_mass + T[:3, 3]
+    arrows = _drawn_at(page, "disturbances", "n")
+    length = 1.6 * obj.max_radius
+    seen = []
+    for arrow in arrows:
+        along = (arrow.vertices - com) @ DIRECTIONS.T  # (n, 6)
+        k = int(np.argmax(along.max(axis=0)))
+        seen.append(k)
+        assert along[:, k].min() == pytest.approx(0.0, abs=1e-6) and along[:, k].max() == pytest.approx(length)
+        off_axis = np.linalg.norm(arrow.vertices - com - np.outer(along[:, k], DIRECTIONS[k]), axis=1)
+        assert off_axis.max() < 0.08 * length
+        colour = tuple(arrow.visual.material.baseColorFactor)
+        assert colour == (view3d.HELD_RGBA if r.disturbance_held[k] else view3d.FAILED_RGBA), k
+    assert sorted(seen) == list(range(6))
+
+
+@pytest.fixture(scope="module")
+def bleach_plan(db):
+    """A plan of a simulated scan of the bleach bottle, from the other models of the store."""
+    from cgdb_mj import plan_from_scan
+    from cgdb_mj.hands import load
+    from cgdb_mj.sensor import nearby_directions, simulated_scan
+
+    obj = db.object_model("021_bleach_cleanser", 1.0)
+    scan = simulated_scan(obj, nearby_directions(3, 0.4, seed=4), seed=4, params=db.config.views)
+    hand = load("barrett")
+    return plan_from_scan(scan, db, hand, k=3, exclude="021_bleach_cleanser"), scan, hand
+
+
+def test_a_plan_page_draws_the_scan_its_aligned_neighbours_and_the_candidates_where_they_are(bleach_plan):
+    # Sensor frame: the scan's points (a share of them, up to MAX_POINTS), each neighbour where its
+    # alignment put it, on the scan (its inverse pose lies 4 cm off), and each candidate's hand at its
+    # pose with the fingers at its pre-grasp.
+    from scipy.spatial import cKDTree
+
+    plan, scan, hand = bleach_plan
+    page = view3d.plan_view(plan, scan, hand=hand, top=2)
+    scan_points = np.asarray(scan.points)
+    assert len(scan_points) > view3d.MAX_POINTS
+    (cloud,) = [g for g in page.scene.geometry.values() if isinstance(g, trimesh.PointCloud)]
+    drawn = np.asarray(cloud.vertices)
+    assert len(drawn) == view3d.MAX_POINTS
+    assert cKDTree(scan_points).query(drawn)[0].max() == 0  # the scan's own points
+    np.testing.assert_allclose(drawn.min(axis=0), scan_points.min(axis=0), atol=0.01)
+    np.testing.assert_allclose(drawn.max(axis=0), scan_points.max(axis=0), atol=0.01)
+    neighbour = trimesh.util.concatenate(_drawn_at(page, _meta(page)["layers"][1]["label"], "n"))
+    assert np.median(_distance_to_surface(neighbour, scan_points)) < 0.01
+    for rank, c in enumerate(plan.candidates[:2]):
+        at = [mesh.copy().apply_transform(Tg) for mesh, Tg in
+              view3d.hand_geoms(hand, c.T_sensor_palm, hand.joint_angles(c.pregrasp_dofs))]
+        expected = trimesh.util.concatenate(at)
+        shown = trimesh.util.concatenate(_drawn_at(page, "candidates", rank))
+        assert np.abs(shown.bounds - expected.bounds).max() < 1e-9 and shown.area == pytest.approx(expected.area)
+        assert _distance_to_surface(expected, shown.vertices).max() < 1e-3
+
+
+def test_each_primitive_geom_is_drawn_at_its_size():
+    # A lab's hand file may build its links of any of MuJoCo's primitives (the shipped hands use
+    # boxes, cylinders and meshes only): each is drawn as large as MuJoCo makes it.
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string("""<mujoco><worldbody>
+      <geom type="box" size="0.01 0.02 0.03"/><geom type="cylinder" size="0.01 0.02"/>
+      <geom type="capsule" size="0.01 0.02"/><geom type="sphere" size="0.015"/>
+      <geom type="ellipsoid" size="0.01 0.02 0.03"/></worldbody></mujoco>""")
+    for g in range(model.ngeom):
+        mesh = view3d._geom_mesh(model, g)
+        np.testing.assert_allclose(mesh.bounds, [-model.geom_aabb[g, 3:], model.geom_aabb[g, 3:]], rtol=0.03, atol=1e-4)
+
+
 def test_grasps_page_lists_the_stored_grasps_and_stays_small(db):
     page = view3d.grasps_view(db, "025_mug", 1.0, "inspire")
     g = db.grasps("025_mug", 1.0, "inspire")
@@ -212,6 +345,7 @@ def test_show_refuses_bad_input_before_any_work(tmp_path, capsys):
              ("025_mug", "--scale", "3"): "scale 3.0 is not stored",
              ("025_mug", "--hand", "allegro"): "unknown hand 'allegro'",
              ("025_mug", "--dynamic", "squeeze", "--grasp", "99"): "has 15 barrett grasps",
+             ("025_mug", "--dynamic", "squeeze", "--grasp", "15"): "has 15 barrett grasps (rows 0 to 14)",
              ("025_mug", "--grasps", "0"): "at least 1"}
     for extra, message in cases.items():
         assert main(["show", store, *extra, "--out", str(tmp_path / "p.html")]) == 2
@@ -226,6 +360,8 @@ def test_show_refuses_bad_input_before_any_work(tmp_path, capsys):
     assert "needs one MODEL and --out" in capsys.readouterr().err
     with pytest.raises(CgdbInputError, match="top"):
         view3d.plan_view(None, None, top=0)
+    with pytest.raises(CgdbInputError, match="--dynamic 'shake': choose one of"):  # checked before the object is made
+        view3d.stored_view(Database(DEFAULT_DATABASE), "025_mug", dynamic="shake")
 
 
 # --- in a real browser ------------------------------------------------------------------------
@@ -263,15 +399,8 @@ def test_every_hand_draws(db, browser, hand, tmp_path):
 
 
 @needs_browser
-def test_plan_page_in_a_browser(db, browser, tmp_path):
-    from cgdb_mj import plan_from_scan
-    from cgdb_mj.hands import load
-    from cgdb_mj.sensor import nearby_directions, simulated_scan
-
-    obj = db.object_model("021_bleach_cleanser", 1.0)
-    scan = simulated_scan(obj, nearby_directions(3, 0.4, seed=4), seed=4, params=db.config.views)
-    hand = load("barrett")
-    plan = plan_from_scan(scan, db, hand, k=3, exclude="021_bleach_cleanser")
+def test_plan_page_in_a_browser(bleach_plan, browser, tmp_path):
+    plan, scan, hand = bleach_plan
     page = view3d.plan_view(plan, scan, hand=hand)
     meta = _meta(page)
     assert meta["items"][0]["label"].endswith("(best)")
