@@ -6,7 +6,8 @@ the plan-latency work further (issue 34). Two measurements on one core:
   timers on (``mjcb_time``): microseconds per step in each of MuJoCo's stages, beside the wall
   time per step of the whole analysis (the rest: the squeeze's static closing, the ε of the final
   contacts, the Python settle loop and the hand's controller).
-- **The ε hulls.** `bench_plan`'s scans planned twice, the second pass counted: each Qhull call of
+- **The ε hulls.** Scans as `bench_plan` makes them (its directions and seeds, each scan in
+  `sensor.random_frame`) planned twice, the second pass counted: each Qhull call of
   `quality.epsilon` by its options and outcome (Q0 first, Qx where Q0 fails, QJ last), with its time
   and its number of points, and the hulls' share of the counted pass.
 
@@ -44,17 +45,16 @@ def step_timers(db: Database, hand, n_grasps: int) -> dict:
     mujoco.set_mjcb_time(lambda: (time.perf_counter() - t0) * 1e6)
     totals: dict[str, float] = {}
     steps, wall, held = 0, 0.0, 0
+    names = db.names[:n_grasps]
     try:
-        for name in db.names[:n_grasps]:
+        for name in names:
             obj = dynamic_object(db, name, 1.0)
             g = db.grasps(name, 1.0)
             data = dynamic_scene(hand, obj, UNTIL_FAILURE.physics).data
             # Once untimed, so that the scenes (the squeeze's static one too) are compiled: a warm plan's.
             dynamic_grasp(hand, obj, g["T_object_palm"][0], g["pregrasp_dofs"][0], protocol="squeeze",
                           config=UNTIL_FAILURE, disturb=True)
-            for timer in data.timer:
-                timer.duration, timer.number = 0.0, 0
-            t = time.perf_counter()
+            t = time.perf_counter()  # the closing starts with mj_resetData, which zeroes the timers
             r = dynamic_grasp(hand, obj, g["T_object_palm"][0], g["pregrasp_dofs"][0], protocol="squeeze",
                               config=UNTIL_FAILURE, disturb=True)
             wall += time.perf_counter() - t
@@ -66,7 +66,7 @@ def step_timers(db: Database, hand, n_grasps: int) -> dict:
                 totals[stage] = totals.get(stage, 0.0) + timer.duration
     finally:
         mujoco.set_mjcb_time(None)
-    return {"grasps": n_grasps, "held_against_all": held, "steps": steps,
+    return {"grasps": len(names), "held_against_all": held, "steps": steps,
             "us_per_step": {k: round(v / max(steps, 1), 2) for k, v in totals.items() if v},
             "wall_us_per_step": round(wall / max(steps, 1) * 1e6, 2)}
 
@@ -117,7 +117,7 @@ def hull_calls(db: Database, hand, n_scans: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grasps", type=int, default=30, help="models whose first stored grasp is analysed dynamically")
-    ap.add_argument("--scans", type=int, default=20, help="scans planned (bench_plan's), counted on the second pass")
+    ap.add_argument("--scans", type=int, default=20, help="scans planned, counted on the second pass")
     ap.add_argument("--out", help="write the report here (JSON)")
     args = ap.parse_args()
     db, hand = Database(DEFAULT_DATABASE), BarrettHand()

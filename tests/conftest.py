@@ -83,3 +83,9 @@ def mug_views():
                       for d in ([1.0, 0.2, 0.5], [0.9, 0.5, 0.6])])
     with DepthRenderer(obj, params=SENSOR) as r:
         return [r.render(T) for T in poses], SENSOR.K.copy(), poses
+
+
+def table_figures(rows: list[str]) -> list[list[str]]:
+    """The figure cells (bold kept) of the README headline table's markdown rows, the set and
+    planner columns dropped."""
+    return [[c.strip() for c in row.strip().strip("|").split("|")][2:] for row in rows]

@@ -16,6 +16,7 @@ import pytest
 from benchmarks import headline as headline_mod
 from benchmarks import replay_records, sweep_time
 from cgdb_mj.evaluate import PROTOCOLS, _records_text, load_sweep
+from tests.conftest import table_figures
 
 SWEEPS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "evaluate"
 SMALL = "robot_ycb_left_out"  # 9 models, 54 records, a runs.jsonl, the scan-hull baseline
@@ -193,7 +194,7 @@ def _cells(table: dict, name: str) -> list[list[str]]:
     """The figure cells of a set's shipped, paper's and scan-hull rows."""
     lines = headline_mod.markdown(table).splitlines()
     at = next(i for i, line in enumerate(lines) if f"(`{name}`)" in line)
-    return [[c.strip() for c in row.strip().strip("|").split("|")][2:] for row in lines[at:at + 3]]
+    return table_figures(lines[at:at + 3])
 
 
 def test_a_headline_figure_is_bold_only_where_its_interval_excludes_0():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 import subprocess
 import sys
@@ -44,15 +45,20 @@ def test_the_quick_start_refuses_unknown_objects_in_one_line():
     assert out.stderr.strip() == "error: --object 'mugg' is not a YCB object: did you mean 025_mug?"
 
 
-def _mug_grasps(n: int, seed: int) -> list:
-    """The demo's grasps recomputed with the library: the Barrett on the YCB mug."""
+@functools.cache
+def _barrett_and_mug():
     from cgdb_mj.collections import ycb
-    from cgdb_mj.grasping import sample_pregrasps, static_grasp
     from cgdb_mj.hands import load
     from cgdb_mj.objects import ObjectModel
 
-    hand = load("barrett")
-    obj = ObjectModel.from_mesh(ycb()["025_mug"].load_mesh(), "025_mug")
+    return load("barrett"), ObjectModel.from_mesh(ycb()["025_mug"].load_mesh(), "025_mug")
+
+
+def _mug_grasps(n: int, seed: int) -> list:
+    """The demo's grasps recomputed with the library: the Barrett on the YCB mug."""
+    from cgdb_mj.grasping import sample_pregrasps, static_grasp
+
+    hand, obj = _barrett_and_mug()
     return hand, [static_grasp(hand, obj, T, d) for T, d in sample_pregrasps(hand, obj, n, seed)]
 
 

@@ -7,13 +7,9 @@ import json
 from pathlib import Path
 
 from benchmarks.headline import RESULTS, markdown
+from tests.conftest import table_figures
 
 README = Path(__file__).resolve().parent.parent / "README.md"
-
-
-def _figures(rows: list[str]) -> list[list[str]]:
-    """The figure cells (bold kept) of markdown table rows, the set and planner columns dropped."""
-    return [[c.strip() for c in row.strip().strip("|").split("|")][2:] for row in rows]
 
 
 def test_the_readme_headline_table_is_the_committed_one():
@@ -22,5 +18,5 @@ def test_the_readme_headline_table_is_the_committed_one():
     start = text.index(made[0])  # the header, as headline.py writes it
     shown = text[start:].split("\n\n")[0].splitlines()
     assert len(shown) == len(made)
-    for got, want in zip(_figures(shown[2:]), _figures(made[2:]), strict=True):
+    for got, want in zip(table_figures(shown[2:]), table_figures(made[2:]), strict=True):
         assert got == want, (got, want)

@@ -92,16 +92,17 @@ def _deepest_inside(parts, points: np.ndarray) -> float:
 
 # --- what the pages draw, without a browser ---------------------------------------------------
 
-def _drawn_at(page: view3d.Page, layer: str, item: int | str) -> list[trimesh.Trimesh]:
-    """The meshes a page draws in the layer whose label starts with ``layer``, for one item ("n":
-    those drawn for every item), placed."""
+def _nodes(page: view3d.Page, layer: str, item: int | str) -> list[tuple[np.ndarray, trimesh.Trimesh]]:
+    """(transform, geometry before it) of each node a page draws in the layer whose label starts
+    with ``layer``, for one item ("n": those drawn for every item)."""
     index = next(i for i, la in enumerate(_meta(page)["layers"]) if la["label"].startswith(layer))
-    out = []
-    for node in page.scene.graph.nodes_geometry:
-        if node.startswith(f"L{index}_{item}_"):
-            T, geom = page.scene.graph[node]
-            out.append(page.scene.geometry[geom].copy().apply_transform(T))
-    return out
+    return [(page.scene.graph[n][0], page.scene.geometry[page.scene.graph[n][1]])
+            for n in page.scene.graph.nodes_geometry if n.startswith(f"L{index}_{item}_")]
+
+
+def _drawn_at(page: view3d.Page, layer: str, item: int | str) -> list[trimesh.Trimesh]:
+    """The meshes of `_nodes`, placed."""
+    return [geom.copy().apply_transform(T) for T, geom in _nodes(page, layer, item)]
 
 
 def test_a_grasps_page_draws_each_hand_on_its_contacts(db):
@@ -190,13 +191,6 @@ def test_settled_pose_is_where_the_simulation_left_the_object(db):
     assert _distance_to_surface(moved, points).max() < 0.003
 
 
-def _unit_geometry(page: view3d.Page, layer: str, item: int | str) -> list[tuple[np.ndarray, trimesh.Trimesh]]:
-    """(transform, geometry before it) of each node the page draws in ``layer`` for ``item``."""
-    index = next(i for i, la in enumerate(_meta(page)["layers"]) if la["label"].startswith(layer))
-    return [(page.scene.graph[n][0], page.scene.geometry[page.scene.graph[n][1]])
-            for n in page.scene.graph.nodes_geometry if n.startswith(f"L{index}_{item}_")]
-
-
 def test_a_grasps_page_shows_the_grasps_asked_for_with_their_mu_and_dynamic_verdicts(db):
     # max_grasps grasps and no more; friction cones as wide as the μ asked for (radius μ at unit
     # height, in every grasp); each grasp's lines say what the store's dynamic results say of it.
@@ -213,7 +207,7 @@ def test_a_grasps_page_shows_the_grasps_asked_for_with_their_mu_and_dynamic_verd
     np.testing.assert_allclose(camera[:3, 2], view, atol=1e-9)  # a camera looks along its -z
     dyn = db.dynamic_results("025_mug", 1.0, "barrett")
     for g, it in enumerate(meta["items"]):
-        cones = _unit_geometry(page, "friction cones", g)
+        cones = _nodes(page, "friction cones", g)
         assert len(cones) == len(_drawn_at(page, "contacts", g)) >= 2
         for _, cone in cones:
             v = cone.vertices
